@@ -1,0 +1,43 @@
+# Two commands for a fresh machine: `make demo` and `make test`.
+# Both (re)create .venv when it is missing or older than pyproject.toml, then run.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.dimsam-installed
+PYTEST_ARGS ?=
+
+.PHONY: demo test lint format typecheck test-fast test-slow models clean-venv venv
+
+venv: $(STAMP)
+
+# The stamp records the sha256 of pyproject.toml; a changed pyproject means a reinstall.
+$(STAMP): pyproject.toml
+	@if [ ! -x $(BIN)/python ]; then $(PY) -m venv $(VENV); fi
+	$(BIN)/python -m pip install --quiet --upgrade "pip>=24"
+	$(BIN)/python -m pip install --quiet -e '.[all]'
+	@sha256sum pyproject.toml > $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/dimsam demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy shared_schemas
+
+# pytest exit code 5 means "no tests collected": that is a failure here, never hidden.
+test: $(STAMP) lint typecheck
+	@$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests (exit 5): failing"; exit 1; fi; exit $$rc
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow $(PYTEST_ARGS)
+
+clean-venv:
+	rm -rf $(VENV)

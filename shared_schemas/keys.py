@@ -1,0 +1,46 @@
+"""Versioned Zenoh key expressions. Build keys only through these functions."""
+
+from __future__ import annotations
+
+import re
+
+API_VERSION = "v1"
+ROOT = "dimsam"
+SAMPLER_PREFIX = f"{ROOT}/sampler/{API_VERSION}"
+OBS_WILDCARD = f"{ROOT}/obs/*/pointcloud"
+LATENT_WILDCARD = f"{ROOT}/latent/*"
+REPLICA_WILDCARD = f"{ROOT}/replicas/{API_VERSION}/*"
+
+# Zenoh reserves * $ ? # and / inside a chunk; object ids stay to a safe alphabet.
+_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
+
+
+def _check_id(value: str, field: str) -> str:
+    if not _ID.fullmatch(value):
+        raise ValueError(f"{field} must match [A-Za-z0-9_.-]{{1,128}}, got {value!r}")
+    return value
+
+
+def sampler_key(operation: str) -> str:
+    """``dimsam/sampler/v1/<operation>``, e.g. ``dimsam/sampler/v1/diffpush/forward``."""
+    return f"{SAMPLER_PREFIX}/{operation}"
+
+
+def obs_key(object_id: str) -> str:
+    return f"{ROOT}/obs/{_check_id(object_id, 'object_id')}/pointcloud"
+
+
+def latent_key(object_id: str) -> str:
+    return f"{ROOT}/latent/{_check_id(object_id, 'object_id')}"
+
+
+def replica_key(replica_id: str) -> str:
+    """Liveliness token key a service replica declares."""
+    return f"{ROOT}/replicas/{API_VERSION}/{_check_id(replica_id, 'replica_id')}"
+
+
+def object_id_from_obs_key(key: str) -> str:
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[1] != "obs" or parts[3] != "pointcloud":
+        raise ValueError(f"not an observation key: {key!r}")
+    return _check_id(parts[2], "object_id")

@@ -1,0 +1,331 @@
+"""Request and response models for every sampler-service operation.
+
+Structural checks (rank, trailing sizes, finiteness, emptiness) run in pydantic validators.
+Checks that need the served model (``d_z``) or the service's limits run in ``Request.check``,
+which raises ``ContractError`` naming the field.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from shared_schemas.dims import Limits, ModelDims
+from shared_schemas.errors import ContractError
+from shared_schemas.fields import FloatArray, Tensor
+
+SamplerName = Literal["ddpm", "ddim"]
+DOOR_CLASSIFIERS: tuple[str, ...] = ("fully_closed", "fully_open", "half_closed", "half_open")
+
+
+def _expect(arr: FloatArray, ndims: tuple[int, ...], last: int | None, what: str) -> FloatArray:
+    if arr.ndim not in ndims:
+        raise ValueError(f"expected {what}, got shape {list(arr.shape)}")
+    if arr.size == 0:
+        raise ValueError(f"must not be empty, got shape {list(arr.shape)}")
+    if last is not None and arr.shape[-1] != last:
+        raise ValueError(f"last dimension must be {last}, got shape {list(arr.shape)}")
+    return arr
+
+
+def _check_dz(arr: FloatArray, dims: ModelDims, field: str) -> None:
+    if arr.shape[-1] != dims.d_z:
+        raise ContractError(
+            f"latent size must be d_z={dims.d_z} for this model, got {arr.shape[-1]}", field
+        )
+
+
+class _Base(BaseModel):
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+
+class Request(_Base):
+    object_type: str = Field(
+        "microwave", min_length=1, max_length=64, description="object type o (model selector)"
+    )
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        """Model- and limit-dependent validation; raises ContractError naming the field."""
+
+
+class SamplingOptions(Request):
+    num_samples: int = Field(1, ge=1, description="trajectories to draw")
+    seed: int | None = Field(None, ge=0, lt=2**63, description="same seed, same samples")
+    steps: int | None = Field(
+        None, ge=1, description="denoising steps; default: the model's training steps (DDPM)"
+    )
+    sampler: SamplerName = Field("ddpm", description="ddpm (ancestral) or ddim (fast)")
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        if self.num_samples > limits.max_samples:
+            raise ContractError(
+                f"at most {limits.max_samples}, got {self.num_samples}", "num_samples"
+            )
+        if self.steps is not None and self.steps > limits.max_steps:
+            raise ContractError(f"at most {limits.max_steps}, got {self.steps}", "steps")
+
+
+# --- encoder ---------------------------------------------------------------------------------
+
+
+class EncodeRequest(Request):
+    """Partial point clouds (world frame) -> latent object states."""
+
+    points: Tensor = Field(description="[N, 3] or [B, N, 3] partial point cloud(s)")
+
+    @field_validator("points")
+    @classmethod
+    def _points(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (2, 3), 3, "[N, 3] or [B, N, 3]")
+        return v[None] if v.ndim == 2 else v
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        if self.points.shape[1] > limits.max_points:
+            raise ContractError(
+                f"at most {limits.max_points} points per cloud, got {self.points.shape[1]}",
+                "points",
+            )
+        if self.points.shape[0] > limits.max_clouds:
+            raise ContractError(
+                f"at most {limits.max_clouds} clouds, got {self.points.shape[0]}", "points"
+            )
+
+
+class EncodeResponse(_Base):
+    latents: Tensor = Field(description="[B, d_z]")
+    model_version: str
+
+
+class DecodeRequest(Request):
+    """Latents -> reconstructed complete point clouds (for visualisation)."""
+
+    latents: Tensor = Field(description="[d_z] or [B, d_z]")
+    num_points: int = Field(2048, ge=1)
+    seed: int | None = Field(None, ge=0, lt=2**63)
+
+    @field_validator("latents")
+    @classmethod
+    def _latents(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (1, 2), None, "[d_z] or [B, d_z]")
+        return v[None] if v.ndim == 1 else v
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        _check_dz(self.latents, dims, "latents")
+        if self.latents.shape[0] > limits.max_clouds:
+            raise ContractError(f"at most {limits.max_clouds} latents", "latents")
+        if self.num_points > limits.max_decode_points:
+            raise ContractError(f"at most {limits.max_decode_points}", "num_points")
+
+
+class DecodeResponse(_Base):
+    points: Tensor = Field(description="[B, K, 3]")
+    model_version: str
+
+
+# --- DiffPush --------------------------------------------------------------------------------
+
+
+class _LatentCondition(SamplingOptions):
+    @field_validator("z1", "zT", check_fields=False)
+    @classmethod
+    def _latent(cls, v: FloatArray | None) -> FloatArray | None:
+        if v is None:
+            return v
+        v = _expect(v, (1, 2), None, "[d_z]")
+        if v.ndim == 2:
+            if v.shape[0] != 1:
+                raise ValueError(f"one condition per request, got shape {list(v.shape)}")
+            v = v[0]
+        return v
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        super().check(dims, limits)
+        for name in ("z1", "zT"):
+            value = getattr(self, name, None)
+            if value is not None:
+                _check_dz(value, dims, name)
+
+
+class DiffPushForwardRequest(_LatentCondition):
+    """p(q_1, z_2, ..., q_T | o, z_1)."""
+
+    z1: Tensor = Field(description="[d_z] initial latent state")
+
+
+class DiffPushBackwardRequest(_LatentCondition):
+    """p(z_1, q_1, ..., q_T | o, z_T): the pre-image of z_T."""
+
+    zT: Tensor = Field(description="[d_z] final latent state")
+
+
+class DiffPushBidirectionalRequest(_LatentCondition):
+    """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T)."""
+
+    z1: Tensor = Field(description="[d_z] initial latent state")
+    zT: Tensor = Field(description="[d_z] final latent state")
+
+
+class GuidanceTerm(_Base):
+    classifier: str = Field(min_length=1, max_length=64, examples=["fully_closed"])
+    scale: float = Field(1.0, ge=0.0, le=1e4, description="classifier-guidance scale")
+
+
+class GuidedDiffPushRequest(_LatentCondition):
+    """p(... | o, z_1, c(z_T) = True) by classifier guidance on the final state."""
+
+    z1: Tensor = Field(description="[d_z] initial latent state")
+    guidance: list[GuidanceTerm] = Field(min_length=1, max_length=8)
+
+
+class TrajectorySamples(_Base):
+    z: Tensor = Field(description="[S, T, d_z] latent states (inpainted ones equal the inputs)")
+    q: Tensor = Field(description="[S, T, d_q] gripper waypoints")
+    model_version: str
+    sampler: SamplerName
+    steps: int
+    seed: int | None
+    final_probabilities: dict[str, list[float]] | None = Field(
+        None, description="guided only: each guiding classifier's p(c(z_T)=True) per sample"
+    )
+
+
+# --- classifiers -----------------------------------------------------------------------------
+
+
+class ClassifyRequest(Request):
+    """Door-state predicates on latent states."""
+
+    latents: Tensor = Field(description="[d_z] or [B, d_z]")
+    classifiers: list[str] | None = Field(
+        None, max_length=16, description="names to evaluate; default all"
+    )
+
+    @field_validator("latents")
+    @classmethod
+    def _latents(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (1, 2), None, "[d_z] or [B, d_z]")
+        return v[None] if v.ndim == 1 else v
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        _check_dz(self.latents, dims, "latents")
+        if self.latents.shape[0] > limits.max_latents:
+            raise ContractError(f"at most {limits.max_latents} latents", "latents")
+
+
+class ClassifyResponse(_Base):
+    probabilities: dict[str, list[float]]
+    labels: dict[str, list[bool]]
+    model_version: str
+
+
+class CollisionRequest(Request):
+    """PairwiseCollision(z, obstacle pose, obstacle box) -> probability of collision.
+
+    Obstacle poses are (x, y, z, yaw) of the box centre in the frame of the point clouds
+    that produced ``latents`` (the world frame for clouds from ``sim``).
+    """
+
+    latents: Tensor = Field(description="[B, d_z]")
+    obstacle_pose: Tensor = Field(description="[B, 4] x, y, z, yaw")
+    obstacle_size: Tensor = Field(description="[B, 3] full box extents (> 0)")
+
+    @field_validator("latents")
+    @classmethod
+    def _latents(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (1, 2), None, "[d_z] or [B, d_z]")
+        return v[None] if v.ndim == 1 else v
+
+    @field_validator("obstacle_pose")
+    @classmethod
+    def _pose(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (1, 2), 4, "[4] or [B, 4]")
+        return v[None] if v.ndim == 1 else v
+
+    @field_validator("obstacle_size")
+    @classmethod
+    def _size(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (1, 2), 3, "[3] or [B, 3]")
+        if (v <= 0).any():
+            raise ValueError("box extents must be positive")
+        return v[None] if v.ndim == 1 else v
+
+    @model_validator(mode="after")
+    def _batch(self) -> CollisionRequest:
+        sizes = [a.shape[0] for a in (self.latents, self.obstacle_pose, self.obstacle_size)]
+        if len(set(sizes)) != 1:
+            raise ValueError(
+                f"latents, obstacle_pose and obstacle_size need the same batch size, got {sizes}"
+            )
+        return self
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        _check_dz(self.latents, dims, "latents")
+        if self.latents.shape[0] > limits.max_latents:
+            raise ContractError(f"at most {limits.max_latents} queries", "latents")
+
+
+class CollisionResponse(_Base):
+    probability: list[float]
+    model_version: str
+
+
+# --- discovery -------------------------------------------------------------------------------
+
+
+class ModelInfo(_Base):
+    name: str
+    kind: str = Field(examples=["encoder", "diffpush", "door_classifier", "collision"])
+    version: str
+    checksum: str = Field(description="sha256 of the safetensors weights")
+    dims: ModelDims
+    object_types: list[str]
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+class ModelsResponse(_Base):
+    models: list[ModelInfo]
+    dims: ModelDims
+    classifiers: list[str]
+    samplers: list[SamplerName]
+    default_steps: int
+
+
+class HealthResponse(_Base):
+    status: Literal["ok", "starting", "degraded"]
+    ready: bool
+    version: str
+    device: str
+    uptime_s: float
+
+
+# --- pub/sub ---------------------------------------------------------------------------------
+
+
+class PointCloudObservation(_Base):
+    """Published on ``dimsam/obs/<object_id>/pointcloud``."""
+
+    object_id: str = Field(min_length=1, max_length=128)
+    points: Tensor = Field(description="[N, 3] partial cloud, world frame")
+    object_type: str = "microwave"
+    stamp: float = 0.0
+
+    @field_validator("points")
+    @classmethod
+    def _points(cls, v: FloatArray) -> FloatArray:
+        return _expect(v, (2,), 3, "[N, 3]")
+
+
+class LatentMessage(_Base):
+    """Published on ``dimsam/latent/<object_id>``."""
+
+    object_id: str
+    latent: Tensor = Field(description="[d_z]")
+    model_version: str
+    stamp: float = 0.0
+
+
+def as_array(x: Any) -> FloatArray:
+    """Helper for clients: any array-like to the float32 layout the contract uses."""
+    return np.ascontiguousarray(x, dtype=np.float32)
