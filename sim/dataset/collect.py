@@ -1,0 +1,445 @@
+"""Push-trajectory and collision-label dataset collection (sharded, resumable, seeded).
+
+Determinism: trajectory slot i of a split draws everything from
+`slot_seed(seed, split, i, attempt)`; shards are the unit of work and each shard runs in a
+fresh PyBullet world, so the output is identical whatever the worker count, and a resumed
+run skips finished shards whose config hash matches.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.dataset.format import (
+    FORMAT_VERSION,
+    collision_name,
+    read_npz,
+    save_npz_atomic,
+    shard_name,
+    write_manifest,
+)
+from sim.dataset.labels import box_intersects, sample_obstacle_near_door
+from sim.objects.urdf_asset import ArticulatedAsset
+from sim.perception.camera import CameraConfig, sample_viewpoint
+from sim.perception.degrade import NO_DEGRADE, DegradeConfig, sample_degrade
+from sim.perception.observe import observe_loaded
+from sim.push.execute import ExecConfig, ExecutionResult, execute_loaded
+from sim.push.scripted import PushConfig, PushPlan, plan_push, sample_angles
+from sim.scene import TABLE_TOP_Z, relative_pose_in_object, sample_object_pose
+from sim.world import World
+
+SPLIT_CODE = {"train": 1, "heldout": 2}
+
+
+@dataclass
+class CollectConfig:
+    split: str = "train"
+    trajectories: int = 1000  # trajectory slots; each retries up to max_attempts
+    seed: int = 0
+    shard_size: int = 50
+    n_points: int = 1024
+    n_full: int = 1024
+    degrade: bool = True
+    max_attempts: int = 5
+    collision_per_traj: int = 2
+    n_assets: int | None = None  # first n assets of the split (None = all)
+    workers: int = 2
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    degrade_config: DegradeConfig = field(default_factory=DegradeConfig)
+    push: PushConfig = field(default_factory=PushConfig)
+    execution: ExecConfig = field(default_factory=ExecConfig)
+    # tolerances of the validity filter
+    target_tol: float = 0.1  # rad, plus target_tol_rel * |requested change|
+    target_tol_rel: float = 0.1
+    settle_tol: float = 0.05  # rad the door may still move during retreat / settling
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def content_hash(self, assets: list[ArticulatedAsset]) -> str:
+        """Hash of everything that changes shard contents (not workers / trajectory count)."""
+        d = self.to_dict()
+        for k in ("workers", "trajectories"):
+            d.pop(k)
+        d["assets"] = [a.asset_id for a in assets]
+        d["format_version"] = FORMAT_VERSION
+        return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def slot_seed(seed: int, split: str, slot: int, attempt: int) -> int:
+    code = SPLIT_CODE.get(split, int(hashlib.sha1(split.encode()).hexdigest()[:6], 16))
+    ss = np.random.SeedSequence([int(seed), code, int(slot), int(attempt)])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def check_valid(
+    plan: PushPlan, res: ExecutionResult, horizon: int, cfg: CollectConfig
+) -> str | None:
+    """Reason a scripted trajectory is rejected, or None if it is valid."""
+    ec = cfg.execution
+    if res.start_in_collision:
+        return "start_in_collision"
+    if not res.stable:
+        return "unstable"
+    if res.max_penetration > ec.penetration_tol:
+        return "penetration"
+    if res.blocked:
+        return "blocked"
+    z = res.states[:horizon]
+    delta = z[-1] - z[0]
+    if plan.direction * delta < 0.5 * cfg.push.min_delta:
+        return "door_did_not_move"
+    want = plan.target_angle - plan.start_angle
+    if abs(z[-1] - plan.target_angle) > cfg.target_tol + cfg.target_tol_rel * abs(want):
+        return "missed_target"
+    if abs(res.final_angle - z[-1]) > cfg.settle_tol:
+        return "door_kept_moving"
+    if plan.direction * np.diff(z).min() < -0.05:
+        return "door_reversed"
+    return None
+
+
+def simulate_trajectory(
+    world: World, assets: list[ArticulatedAsset], traj_seed: int, cfg: CollectConfig
+) -> tuple[dict[str, Any] | None, str | None]:
+    """One scripted push episode from `traj_seed`: (record, None) or (None, reject reason)."""
+    rng = np.random.default_rng(traj_seed)
+    horizon = cfg.push.horizon
+    ai = int(rng.integers(len(assets)))
+    asset = assets[ai]
+    la = world.load(asset)
+    pose = sample_object_pose(la, rng)
+    direction, start, target = sample_angles(rng, cfg.push, asset.theta_max)
+    world.activate(asset, pose, start)
+    try:
+        plan = plan_push(world, la, start, target, rng, cfg.push)
+    except ValueError:
+        return None, "plan_failed"
+    res = execute_loaded(world, la, start, plan.waypoints, cfg.execution)
+    reason = check_valid(plan, res, horizon, cfg)
+    if reason is not None:
+        return None, reason
+    angles = res.states[:horizon]
+    center, front = world.center_and_front(la)
+    vp = sample_viewpoint(rng, center, front, cfg.camera)
+    dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
+    clouds, fulls = [], []
+    for a in angles:
+        world.set_angle(la, float(a))
+        try:
+            obs = observe_loaded(world, la, vp, cfg.n_points, dparams, rng)
+        except ValueError:
+            return None, "not_visible"
+        clouds.append(obs.points)
+        fulls.append(world.full_cloud(la, cfg.n_full, rng))
+    return {
+        "clouds": np.stack(clouds).astype(np.float32),
+        "full_clouds": np.stack(fulls).astype(np.float32),
+        "angles": angles.astype(np.float32),
+        "q": plan.waypoints.astype(np.float32),
+        "object_pose": pose.astype(np.float32),
+        "asset_index": np.int32(ai),
+        "traj_seed": np.int64(traj_seed),
+        "direction": np.int8(plan.direction),
+        "target_angle": np.float32(target),
+        "final_angle": np.float32(res.final_angle),
+        "camera_eye": np.asarray(vp.eye, dtype=np.float32),
+        "camera_target": np.asarray(vp.target, dtype=np.float32),
+        "push_radius": np.float32(plan.radius),
+        "push_height": np.float32(plan.height),
+    }, None
+
+
+def simulate_collision(
+    world: World, assets: list[ArticulatedAsset], sample_seed: int, cfg: CollectConfig
+) -> dict[str, Any] | None:
+    """One collision-label sample: cloud at a random angle + a box near the door sweep."""
+    rng = np.random.default_rng(sample_seed)
+    ai = int(rng.integers(len(assets)))
+    asset = assets[ai]
+    la = world.load(asset)
+    pose = sample_object_pose(la, rng)
+    angle = float(rng.uniform(0.0, min(cfg.push.max_angle, asset.theta_max)))
+    world.activate(asset, pose, angle)
+    center, yaw, size = sample_obstacle_near_door(world, la, rng, floor_z=TABLE_TOP_Z)
+    label = box_intersects(world, la, center, yaw, size)
+    c, front = world.center_and_front(la)
+    vp = sample_viewpoint(rng, c, front, cfg.camera)
+    dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
+    try:
+        obs = observe_loaded(world, la, vp, cfg.n_points, dparams, rng)
+    except ValueError:
+        return None
+    rel, dyaw = relative_pose_in_object(pose, center, yaw)
+    return {
+        "clouds": obs.points.astype(np.float32),
+        "angles": np.float32(angle),
+        "object_pose": pose.astype(np.float32),
+        "obstacle_pos": rel.astype(np.float32),
+        "obstacle_yaw": np.float32(dyaw),
+        "obstacle_size": np.asarray(size, dtype=np.float32),
+        "label": np.uint8(label),
+        "asset_index": np.int32(ai),
+    }
+
+
+def _stack(records: list[dict[str, Any]], template: dict[str, Any]) -> dict[str, np.ndarray]:
+    if records:
+        return {k: np.stack([np.asarray(r[k]) for r in records]) for k in records[0]}
+    return {k: np.zeros((0, *np.shape(v)), dtype=np.asarray(v).dtype) for k, v in template.items()}
+
+
+def _empty_traj_template(cfg: CollectConfig) -> dict[str, Any]:
+    t, n, k = cfg.push.horizon, cfg.n_points, cfg.n_full
+    f = np.float32
+    return {
+        "clouds": np.zeros((t, n, 3), f),
+        "full_clouds": np.zeros((t, k, 3), f),
+        "angles": np.zeros(t, f),
+        "q": np.zeros((t, 3), f),
+        "object_pose": np.zeros(7, f),
+        "asset_index": np.int32(0),
+        "traj_seed": np.int64(0),
+        "direction": np.int8(0),
+        "target_angle": f(0),
+        "final_angle": f(0),
+        "camera_eye": np.zeros(3, f),
+        "camera_target": np.zeros(3, f),
+        "push_radius": f(0),
+        "push_height": f(0),
+    }
+
+
+def _empty_coll_template(cfg: CollectConfig) -> dict[str, Any]:
+    f = np.float32
+    return {
+        "clouds": np.zeros((cfg.n_points, 3), f),
+        "angles": f(0),
+        "object_pose": np.zeros(7, f),
+        "obstacle_pos": np.zeros(3, f),
+        "obstacle_yaw": f(0),
+        "obstacle_size": np.zeros(3, f),
+        "label": np.uint8(0),
+        "asset_index": np.int32(0),
+    }
+
+
+_PROGRESS: Any = None
+
+
+def _init_worker(queue: Any) -> None:
+    global _PROGRESS
+    _PROGRESS = queue
+
+
+def collect_shard(
+    cfg: CollectConfig, assets: list[ArticulatedAsset], shard: int, split_dir: Path, chash: str
+) -> dict[str, Any]:
+    """Simulate and write shard `shard` (slots shard*S .. ); returns its manifest entry."""
+    t0 = time.time()
+    world = World()  # fresh per shard: output independent of what this process ran before
+    lo = shard * cfg.shard_size
+    hi = min(lo + cfg.shard_size, cfg.trajectories)
+    recs, colls = [], []
+    attempts = 0
+    reasons: dict[str, int] = {}
+    failed_slots = []
+    for slot in range(lo, hi):
+        ok = False
+        for attempt in range(cfg.max_attempts):
+            attempts += 1
+            s = slot_seed(cfg.seed, cfg.split, slot, attempt)
+            rec, why = simulate_trajectory(world, assets, s, cfg)
+            if rec is not None:
+                rec["slot"] = np.int64(slot)
+                recs.append(rec)
+                ok = True
+                break
+            reasons[str(why)] = reasons.get(str(why), 0) + 1
+        if not ok:
+            failed_slots.append(slot)
+        for j in range(cfg.collision_per_traj):
+            cs = slot_seed(cfg.seed, cfg.split + "/collision", slot * 64 + j, 0)
+            c = simulate_collision(world, assets, cs, cfg)
+            if c is not None:
+                colls.append(c)
+        if _PROGRESS is not None:
+            _PROGRESS.put(1)
+    world.client.disconnect()
+    tmpl = _empty_traj_template(cfg)
+    tmpl["slot"] = np.int64(0)
+    traj = _stack(recs, tmpl)
+    coll = _stack(colls, _empty_coll_template(cfg))
+    meta = {
+        "config_hash": chash,
+        "shard": shard,
+        "slots": [lo, hi],
+        "format_version": FORMAT_VERSION,
+    }
+    save_npz_atomic(split_dir / collision_name(shard), coll, meta)
+    save_npz_atomic(split_dir / shard_name(shard), traj, meta)  # written last = shard done
+    return {
+        "file": shard_name(shard),
+        "collision_file": collision_name(shard),
+        "shard": shard,
+        "slots": [lo, hi],
+        "n_trajectories": len(recs),
+        "n_collision": len(colls),
+        "n_collision_positive": int(sum(int(c["label"]) for c in colls)),
+        "n_open": int(sum(int(r["direction"]) > 0 for r in recs)),
+        "attempts": attempts,
+        "failed_slots": failed_slots,
+        "reject_reasons": reasons,
+        "seconds": round(time.time() - t0, 3),
+    }
+
+
+def _shard_done(split_dir: Path, shard: int, chash: str) -> bool:
+    path = split_dir / shard_name(shard)
+    if not path.is_file() or not (split_dir / collision_name(shard)).is_file():
+        return False
+    try:
+        _, meta = read_npz(path)
+    except Exception:  # a corrupt file is simply redone
+        return False
+    return bool(meta.get("config_hash") == chash)
+
+
+def _run_shard(args: tuple[Any, ...]) -> dict[str, Any]:
+    return collect_shard(*args)
+
+
+def collect(
+    out_dir: str | Path,
+    cfg: CollectConfig,
+    assets: list[ArticulatedAsset] | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Collect `cfg.trajectories` slots of `cfg.split` into `out_dir/<split>/`; resumable."""
+    from tqdm import tqdm
+
+    from sim.objects.assets import get_assets
+
+    if cfg.trajectories <= 0:
+        raise ValueError(f"trajectories must be positive, got {cfg.trajectories}")
+    if cfg.shard_size <= 0:
+        raise ValueError(f"shard_size must be positive, got {cfg.shard_size}")
+    if assets is None:
+        assets = get_assets(cfg.split, cfg.n_assets)
+    split_dir = Path(out_dir) / cfg.split
+    split_dir.mkdir(parents=True, exist_ok=True)
+    chash = cfg.content_hash(assets)
+    n_shards = (cfg.trajectories + cfg.shard_size - 1) // cfg.shard_size
+    prev_entries: dict[int, dict[str, Any]] = {}
+    mpath = split_dir / "manifest.json"
+    if mpath.is_file():
+        try:
+            old = json.loads(mpath.read_text())
+            if old.get("config_hash") == chash:
+                prev_entries = {e["shard"]: e for e in old.get("shards", [])}
+        except (json.JSONDecodeError, KeyError):
+            pass
+    todo = [
+        k for k in range(n_shards) if not (_shard_done(split_dir, k, chash) and k in prev_entries)
+    ]
+    # a shard whose last slot range changed (different --trajectories) must be redone
+    todo += [
+        k
+        for k in range(n_shards)
+        if k not in todo
+        and prev_entries[k]["slots"]
+        != [k * cfg.shard_size, min((k + 1) * cfg.shard_size, cfg.trajectories)]
+    ]
+    entries = {k: prev_entries[k] for k in range(n_shards) if k not in todo}
+    t0 = time.time()
+    done_slots = sum(e["slots"][1] - e["slots"][0] for e in entries.values())
+    bar = tqdm(
+        total=cfg.trajectories,
+        initial=done_slots,
+        desc=f"collect {cfg.split}",
+        unit="traj",
+        disable=not progress,
+    )
+
+    def manifest(final: bool) -> dict[str, Any]:
+        sh = [entries[k] for k in sorted(entries)]
+        n_traj = sum(e["n_trajectories"] for e in sh)
+        n_att = sum(e["attempts"] for e in sh)
+        n_col = sum(e["n_collision"] for e in sh)
+        n_pos = sum(e["n_collision_positive"] for e in sh)
+        reasons: dict[str, int] = {}
+        for e in sh:
+            for r, c in e["reject_reasons"].items():
+                reasons[r] = reasons.get(r, 0) + c
+        return {
+            "format_version": FORMAT_VERSION,
+            "split": cfg.split,
+            "complete": final and len(sh) == n_shards,
+            "config_hash": chash,
+            "config": cfg.to_dict(),
+            "seeds": {
+                "seed": cfg.seed,
+                "slot_seed": "SeedSequence([seed, split_code, slot, attempt])",
+                "split_code": SPLIT_CODE.get(cfg.split),
+            },
+            "assets": [{"index": i, **a.to_dict()} for i, a in enumerate(assets)],
+            "counts": {
+                "slots": sum(e["slots"][1] - e["slots"][0] for e in sh),
+                "trajectories": n_traj,
+                "attempts": n_att,
+                "valid_rate": round(n_traj / max(n_att, 1), 4),
+                "open": sum(e["n_open"] for e in sh),
+                "close": n_traj - sum(e["n_open"] for e in sh),
+                "collision": n_col,
+                "collision_positive_rate": round(n_pos / max(n_col, 1), 4),
+                "reject_reasons": reasons,
+            },
+            "shards": sh,
+            "timing": {
+                "this_run_seconds": round(time.time() - t0, 2),
+                "shard_seconds_total": round(sum(e["seconds"] for e in sh), 2),
+                "workers": cfg.workers,
+            },
+            "environment": {"python": platform.python_version(), "platform": platform.platform()},
+        }
+
+    jobs = [(cfg, assets, k, split_dir, chash) for k in todo]
+    if cfg.workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            e = collect_shard(*job)
+            entries[e["shard"]] = e
+            bar.update(e["slots"][1] - e["slots"][0])
+            write_manifest(split_dir, manifest(False))
+    else:
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        with ctx.Pool(min(cfg.workers, len(jobs)), initializer=_init_worker, initargs=(q,)) as pool:
+            pending = [pool.apply_async(_run_shard, (job,)) for job in jobs]
+            while pending:
+                while not q.empty():
+                    bar.update(q.get())
+                still = []
+                for r in pending:
+                    if r.ready():
+                        e = r.get()
+                        entries[e["shard"]] = e
+                        write_manifest(split_dir, manifest(False))
+                    else:
+                        still.append(r)
+                pending = still
+                time.sleep(0.1)
+            while not q.empty():
+                bar.update(q.get())
+    bar.close()
+    m = manifest(True)
+    write_manifest(split_dir, m)
+    return m

@@ -1,0 +1,136 @@
+"""Collection: format, determinism for a seed (any worker count), resumability, reader."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.dataset.collect import CollectConfig, collect, simulate_trajectory, slot_seed
+from sim.dataset.format import COLLISION_ARRAYS, TRAJ_ARRAYS, load_split
+from sim.world import World
+
+TINY = dict(
+    trajectories=4,
+    shard_size=2,
+    n_points=96,
+    n_full=64,
+    collision_per_traj=2,
+    n_assets=4,
+    workers=1,
+)
+
+
+def _arrays(root: Path, split: str = "train") -> dict[str, np.ndarray]:
+    d = load_split(root, split)
+    out = {k: v for k, v in d.items() if isinstance(v, np.ndarray)}
+    out.update({"collision/" + k: v for k, v in d["collision"].items()})
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ds")
+    collect(root, CollectConfig(**TINY), progress=False)
+    return root
+
+
+def test_format_and_reader(tiny: Path) -> None:
+    d = load_split(tiny, "train")
+    m = d["manifest"]
+    n = m["counts"]["trajectories"]
+    assert n == 4 and m["format_version"] == 1 and m["complete"]
+    assert len(m["assets"]) == 4 and len(m["shards"]) == 2
+    assert {"seeds", "config", "timing", "counts"} <= m.keys()
+    t = 8
+    shapes = {
+        "clouds": (n, t, 96, 3),
+        "full_clouds": (n, t, 64, 3),
+        "angles": (n, t),
+        "q": (n, t, 3),
+        "object_pose": (n, 7),
+        "asset_index": (n,),
+        "traj_seed": (n,),
+        "direction": (n,),
+    }
+    for k, (dtype, _) in TRAJ_ARRAYS.items():
+        assert d[k].dtype == np.dtype(dtype) and d[k].shape == shapes[k], k
+    c = d["collision"]
+    for k, (dtype, _) in COLLISION_ARRAYS.items():
+        assert c[k].dtype == np.dtype(dtype) and len(c[k]) == 8, k
+    assert c["clouds"].shape == (8, 96, 3)
+    # direction agrees with the recorded angles; q_1 is pre-contact (z_2 == z_1)
+    delta = d["angles"][:, -1] - d["angles"][:, 0]
+    assert np.all(np.sign(delta) == d["direction"])
+    assert np.allclose(d["angles"][:, 1], d["angles"][:, 0], atol=0.02)
+    assert np.all((d["asset_index"] >= 0) & (d["asset_index"] < 4))
+    # partial clouds lie within their full clouds' extent (world frame, same step)
+    for i in range(n):
+        for s in (0, t - 1):
+            lo, hi = d["full_clouds"][i, s].min(0) - 0.05, d["full_clouds"][i, s].max(0) + 0.05
+            assert (
+                np.mean(np.all((d["clouds"][i, s] > lo) & (d["clouds"][i, s] < hi), axis=1)) > 0.95
+            )
+    files = sorted(p.name for p in (tiny / "train").iterdir())
+    assert files == [
+        "collision_00000.npz",
+        "collision_00001.npz",
+        "manifest.json",
+        "shard_00000.npz",
+        "shard_00001.npz",
+    ]
+    json.loads((tiny / "train" / "manifest.json").read_text())
+
+
+def test_deterministic_and_resumable(tiny: Path, tmp_path: Path) -> None:
+    collect(tmp_path, CollectConfig(**TINY), progress=False)
+    a, b = _arrays(tiny), _arrays(tmp_path)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # resume: delete one shard, rerun -> only it is redone, identical arrays
+    shard = tmp_path / "train" / "shard_00001.npz"
+    other = tmp_path / "train" / "shard_00000.npz"
+    mtime = other.stat().st_mtime_ns
+    shard.unlink()
+    m = collect(tmp_path, CollectConfig(**TINY), progress=False)
+    assert m["complete"] and other.stat().st_mtime_ns == mtime
+    c = _arrays(tmp_path)
+    for k in a:
+        np.testing.assert_array_equal(a[k], c[k], err_msg=k)
+
+
+def test_slot_independent_of_history() -> None:
+    cfg = CollectConfig(**TINY)
+    from sim.objects.assets import get_assets
+
+    assets = get_assets("train", 4)
+    s = slot_seed(0, "train", 3, 0)
+    w1 = World()
+    r1, _ = simulate_trajectory(w1, assets, s, cfg)
+    w2 = World()
+    simulate_trajectory(w2, assets, slot_seed(0, "train", 9, 0), cfg)  # run another first
+    r2, _ = simulate_trajectory(w2, assets, s, cfg)
+    assert r1 is not None and r2 is not None
+    for k in r1:
+        np.testing.assert_array_equal(r1[k], r2[k], err_msg=k)
+    w1.client.disconnect()
+    w2.client.disconnect()
+
+
+def test_two_workers_match_one(tiny: Path, tmp_path: Path) -> None:
+    collect(tmp_path, CollectConfig(**{**TINY, "workers": 2}), progress=False)
+    a, b = _arrays(tiny), _arrays(tmp_path)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_heldout_split_uses_heldout_assets(tmp_path: Path) -> None:
+    m = collect(
+        tmp_path, CollectConfig(**{**TINY, "split": "heldout", "trajectories": 2}), progress=False
+    )
+    assert all(a["asset_id"].startswith("mw_heldout_") for a in m["assets"])
+    with pytest.raises(ValueError, match="no manifest"):
+        load_split(tmp_path, "train")

@@ -1,0 +1,88 @@
+"""Simulated perception: clouds on the object, world frame, degradations, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.objects.assets import get_assets
+from sim.perception.degrade import DegradeConfig, apply_degrade, sample_degrade
+from sim.perception.observe import full_cloud, observe, observe_full
+from sim.scene import sample_object_pose
+from sim.world import get_world
+
+
+@pytest.fixture(scope="module")
+def asset_pose():  # type: ignore[no-untyped-def]
+    a = get_assets("train", 3)[2]
+    return a, sample_object_pose(get_world().load(a), np.random.default_rng(11))
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.6, 1.5])
+def test_clean_cloud_lies_on_surface(asset_pose, surface, nearest, angle: float) -> None:  # type: ignore[no-untyped-def]
+    a, pose = asset_pose
+    pc = observe(a, pose, angle, viewpoint=3, n_points=1024, degrade=False)
+    assert pc.shape == (1024, 3) and pc.dtype == np.float32
+    d = nearest(pc, surface(a, pose, angle))
+    assert np.quantile(d, 0.95) < 0.008 and np.median(d) < 0.004
+
+
+def test_degraded_cloud_close_to_surface(asset_pose, surface, nearest) -> None:  # type: ignore[no-untyped-def]
+    a, pose = asset_pose
+    pc = observe(a, pose, 0.8, viewpoint=4, n_points=2048, degrade=True, seed=2)
+    assert pc.shape == (2048, 3)
+    d = nearest(pc, surface(a, pose, 0.8), cell=0.03)
+    assert np.quantile(d, 0.9) < 0.015
+
+
+def test_full_cloud_on_surface_and_moves_with_door(asset_pose, surface, nearest) -> None:  # type: ignore[no-untyped-def]
+    a, pose = asset_pose
+    f0 = full_cloud(a, pose, 0.0, 1024, seed=0)
+    f1 = full_cloud(a, pose, 1.2, 1024, seed=0)
+    assert f0.shape == (1024, 3)
+    assert nearest(f1, surface(a, pose, 1.2)).max() < 0.01
+    assert np.abs(f0 - f1).max() > 0.1  # same samples, door points moved
+
+
+def test_observe_is_deterministic_and_world_frame(asset_pose) -> None:  # type: ignore[no-untyped-def]
+    a, pose = asset_pose
+    p1 = observe(a, pose, 0.5, viewpoint=7, seed=1)
+    p2 = observe(a, pose, 0.5, viewpoint=7, seed=1)
+    np.testing.assert_array_equal(p1, p2)
+    # moving the object moves the cloud by the same offset (world frame)
+    moved = pose.copy()
+    moved[:3] += [0.05, -0.03, 0.0]
+    obs = observe_full(a, moved, 0.5, viewpoint=7, seed=1)
+    assert np.linalg.norm(obs.points.mean(0) - p1.mean(0) - [0.05, -0.03, 0.0]) < 0.03
+    # the viewpoint is in front of the object
+    world = get_world()
+    la = world.activate(a, pose, 0.5)
+    centre, front = world.center_and_front(la)
+    assert (np.asarray(obs.viewpoint.eye) - centre) @ front > 0.3
+
+
+def test_n_points_configurable(asset_pose) -> None:  # type: ignore[no-untyped-def]
+    a, pose = asset_pose
+    assert observe(a, pose, 0.5, n_points=256).shape == (256, 3)
+    with pytest.raises(ValueError, match="n_points"):
+        observe(a, pose, 0.5, n_points=0)
+    with pytest.raises(ValueError, match="object_pose"):
+        observe(a, np.zeros(5), 0.5)
+    with pytest.raises(ValueError, match="angle"):
+        observe(a, pose, float("nan"))
+
+
+def test_degradations_drop_door_returns() -> None:
+    rng = np.random.default_rng(0)
+    depth = np.full((64, 64), 1.0, dtype=np.float32)
+    door = np.zeros((64, 64), dtype=bool)
+    door[:, 32:] = True
+    cfg = DegradeConfig(door_glass_prob=1.0, door_missing=(0.6, 0.6), dropout=(0.0, 0.0))
+    params = sample_degrade(rng, cfg)
+    out = apply_degrade(depth, door, params, rng)
+    lost_door = (out[door] == 0).mean()
+    lost_rest = (out[~door] == 0).mean()
+    assert lost_door > 0.2 and lost_rest < 0.05
+    valid = out[~door] > 0
+    assert 0 < np.std(out[~door][valid] - 1.0) < 0.01  # range noise, mm-scale
+    assert sample_degrade(rng, DegradeConfig(enabled=False)).noise_base == 0.0

@@ -1,0 +1,100 @@
+"""Scripted pushes open and close doors on train and held-out assets; execution API."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.objects.assets import get_assets
+from sim.push.execute import execute_waypoints
+from sim.push.scripted import HORIZON, PushConfig, plan_push, sample_angles
+from sim.scene import sample_object_pose
+from sim.world import get_world
+
+
+def _run(split: str, n: int, seed: int) -> list[tuple[int, float, float, float, bool]]:
+    world = get_world()
+    rng = np.random.default_rng(seed)
+    cfg = PushConfig()
+    out = []
+    for i, a in enumerate(get_assets(split)[:n]):
+        la = world.load(a)
+        pose = sample_object_pose(la, rng)
+        direction = 1 if i % 2 else -1
+        while True:
+            d, s, t = sample_angles(rng, cfg, a.theta_max)
+            if d == direction:
+                break
+        world.activate(a, pose, s)
+        plan = plan_push(world, la, s, t, rng, cfg)
+        assert plan.waypoints.shape == (HORIZON, 3)
+        res = execute_waypoints(a, pose, s, plan.waypoints)
+        ok = res.stable and abs(res.states[HORIZON - 1] - t) < 0.1 + 0.1 * abs(t - s)
+        out.append((d, s, t, float(res.states[HORIZON - 1]), ok))
+    return out
+
+
+@pytest.mark.parametrize(("split", "n"), [("train", 10), ("heldout", 8)])
+def test_scripted_push_opens_and_closes(split: str, n: int) -> None:
+    out = _run(split, n, seed=5)
+    for direction in (1, -1):
+        rows = [r for r in out if r[0] == direction]
+        assert rows and np.mean([r[4] for r in rows]) >= 0.75, rows
+        # the door moved the intended way
+        assert all(direction * (r[3] - r[1]) > 0.03 for r in rows if r[4])
+
+
+def test_full_close_and_full_open() -> None:
+    a = get_assets("heldout")[0]
+    world = get_world()
+    la = world.load(a)
+    pose = sample_object_pose(la, np.random.default_rng(0))
+    for s, t in ((1.5, 0.0), (0.2, 1.57)):
+        world.activate(a, pose, s)
+        plan = plan_push(
+            world, la, s, t, np.random.default_rng(1), radius_frac=0.85, height_frac=0.5
+        )
+        res = execute_waypoints(a, pose, s, plan.waypoints)
+        assert abs(res.final_angle - t) < 0.1, (s, t, res.states)
+        assert plan.direction == (1 if t > s else -1)
+        # q_1 is a pre-contact approach: the door has not moved yet at z_2
+        assert abs(res.states[1] - s) < 0.02
+
+
+def test_execution_result_and_free_space_motion() -> None:
+    a = get_assets("train", 1)[0]
+    world = get_world()
+    pose = sample_object_pose(world.load(a), np.random.default_rng(2))
+    far = pose[:3] + np.array([0.0, -0.8, 0.2])  # in front of the microwave, well clear
+    wps = far + np.linspace(0, 0.1, 5)[:, None] * np.array([1.0, 0.0, 0.0])
+    res = execute_waypoints(a, pose, 0.7, wps)
+    assert res.angles_per_waypoint.shape == (5,) and res.states.shape == (6,)
+    assert res.reached.shape == (5, 3) and not res.contact
+    assert np.allclose(res.states, 0.7, atol=1e-3) and abs(res.final_angle - 0.7) < 1e-3
+    assert res.tracking_error.max() < 0.01 and res.stable
+
+
+def test_execute_is_repeatable() -> None:
+    a = get_assets("train", 2)[1]
+    world = get_world()
+    la = world.load(a)
+    pose = sample_object_pose(la, np.random.default_rng(4))
+    world.activate(a, pose, 1.0)
+    plan = plan_push(world, la, 1.0, 0.3, np.random.default_rng(0))
+    r1 = execute_waypoints(a, pose, 1.0, plan.waypoints)
+    execute_waypoints(
+        get_assets("train", 3)[2], pose, 0.4, plan.waypoints
+    )  # something else between
+    r2 = execute_waypoints(a, pose, 1.0, plan.waypoints)
+    np.testing.assert_array_equal(r1.states, r2.states)
+
+
+def test_bad_waypoints() -> None:
+    a = get_assets("train", 1)[0]
+    pose = np.array([0, 0.9, 0.45, 0, 0, 0, 1.0])
+    with pytest.raises(ValueError, match="waypoints must have shape"):
+        execute_waypoints(a, pose, 0.5, np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="waypoints contain NaN"):
+        execute_waypoints(a, pose, 0.5, np.full((4, 3), np.nan))
+    with pytest.raises(ValueError, match="initial_angle"):
+        execute_waypoints(a, pose, float("inf"), np.zeros((4, 3)))
