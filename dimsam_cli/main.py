@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import typer
 
-from dimsam_cli.commands import info, sim
+from dimsam_cli.commands import info, plan, sim
 
 app = typer.Typer(
     name="dimsam",
@@ -19,6 +19,7 @@ app = typer.Typer(
 )
 
 app.add_typer(info.app, name="info")
+app.add_typer(plan.app, name="plan")
 app.add_typer(sim.app, name="sim")
 app.command("collect")(sim.collect)
 # Register further command groups below, one line each, e.g.:

@@ -1,0 +1,1 @@
+"""TAMP domains built on the generic engine in `planner_client.tamp`."""

@@ -1,0 +1,126 @@
+"""PDDL parsing, typing, derived predicates and grounded operator counts."""
+
+import pytest
+
+from planner_client.tamp import (
+    BACKENDS,
+    PDDLError,
+    TampProblem,
+    ground_task,
+    parse_domain,
+    parse_problem,
+    solve_strips,
+    validate_plan,
+)
+from planner_client.tamp.ground import GOAL_ACTION, Grounder
+from planner_client.tamp.pddl import And, Atom, Exists, Not
+from tests.planner_client.tamp.toy_domains import CORRIDOR_DOMAIN, corridor_problem
+
+
+def _task(n_side: int = 1, goal: str | None = None, home: bool = True):
+    dom = parse_domain(CORRIDOR_DOMAIN)
+    text = corridor_problem(n_side)
+    if not home:
+        text = text.replace("(good home)", "")
+    if goal:
+        text = text.replace("(:goal (and (at a l3)))", f"(:goal {goal})")
+    prob = parse_problem(text)
+    objects = {**dom.constants, **prob.objects}
+    return dom, prob, objects
+
+
+def test_parse_domain_types_constants_derived():
+    dom = parse_domain(CORRIDOR_DOMAIN)
+    assert dom.types == {"block": "object", "loc": "object", "heavy": "block"}
+    assert dom.constants == {"home": "loc"}
+    assert dom.is_subtype("heavy", "block") and not dom.is_subtype("block", "heavy")
+    move = dom.actions[0]
+    assert move.parameters == (("?b", "block"), ("?from", "loc"), ("?to", "loc"))
+    assert move.delete == (Atom("at", ("?b", "?from")),)
+    assert isinstance(move.precondition, And)
+    assert Not(Atom("occupied", ("?to",))) in move.precondition.args
+    ax = dom.axioms["occupied"]
+    assert isinstance(ax.body, Exists) and ax.body.params == (("?b", "block"),)
+    assert dom.fluent_predicates() == {"at", "parked"}
+
+
+def test_parse_problem_and_case_and_comments():
+    prob = parse_problem(
+        "; c\n(define (problem P) (:domain D) (:objects A B - T C)"
+        " (:init (On A B) (= (total-cost) 0)) (:goal (and (On B A))))"
+    )
+    assert prob.objects == {"a": "t", "b": "t", "c": "object"}
+    assert prob.init == {("on", "a", "b")}
+    assert prob.goal == And((Atom("on", ("b", "a")),))
+
+
+def test_recursive_derived_rejected():
+    text = """(define (domain r) (:predicates (e ?x ?y) (p ?x ?y))
+      (:derived (p ?x ?y) (or (e ?x ?y) (exists (?z) (and (e ?x ?z) (p ?z ?y))))))"""
+    with pytest.raises(PDDLError, match="recursive"):
+        parse_domain(text)
+
+
+def test_grounded_operator_counts_respect_types():
+    dom, prob, objects = _task(n_side=1)
+    task = ground_task(dom, objects, prob.init, prob.goal)
+    moves = [op for op in task.ops if op.action == "move"]
+    # 2 blocks x 8 directed adjacencies whose source each block can reach; 'junk' never used
+    assert len(moves) == 16
+    assert all("junk" not in op.args for op in task.ops)
+    parks = [op for op in task.ops if op.action == "park"]
+    assert [op.args for op in parks] == [("b",)]  # only the heavy block
+    assert sum(op.action == GOAL_ACTION for op in task.ops) == 1
+    # not occupied(to) was compiled to complement atoms ~at(x, to)
+    op = next(o for o in moves if o.args == ("a", "l2", "s0"))
+    assert {("~at", "b", "s0"), ("~at", "a", "s0"), ("at", "a", "l2")} == set(op.pre)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_negated_derived_predicate_blocks_and_unblocks(backend):
+    dom, prob, objects = _task(n_side=0, home=False)  # no cell to get b out of the way
+    assert solve_strips(ground_task(dom, objects, prob.init, prob.goal), backend).plan is None
+    dom, prob, objects = _task(n_side=1)
+    res = solve_strips(ground_task(dom, objects, prob.init, prob.goal), backend)
+    plan = [(op.action, op.args) for op in res.plan if op.action != GOAL_ACTION]
+    assert plan == [
+        ("move", ("b", "l2", "s0")),
+        ("move", ("a", "l1", "l2")),
+        ("move", ("a", "l2", "l3")),
+    ]
+    ok, msg = validate_plan(dom, objects, prob.init, plan, prob.goal)
+    assert ok, msg
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_existential_goal_and_forall_precondition(backend):
+    goal = "(and (parked b) (exists (?l - loc) (and (at a ?l) (adj ?l l2))))"
+    dom, prob, objects = _task(n_side=1, goal=goal)
+    res = solve_strips(ground_task(dom, objects, prob.init, prob.goal), backend)
+    plan = [(op.action, op.args) for op in res.plan if op.action != GOAL_ACTION]
+    ok, msg = validate_plan(dom, objects, prob.init, plan, prob.goal)
+    assert ok, msg
+    assert plan[-1] == ("park", ("b",)) or ("park", ("b",)) in plan
+    # park needs home's neighbours free: validate rejects parking with l3 occupied
+    good = [("move", ("b", "l2", "l3")), ("move", ("b", "l3", "home")), ("park", ("b",))]
+    assert validate_plan(dom, objects, prob.init, good, prob.goal) == (True, "ok")
+    assert validate_plan(dom, objects, prob.init, good[:2], prob.goal) == (
+        False,
+        "goal not reached",
+    )
+    bad = [good[0], ("move", ("a", "l1", "l2")), good[1], ("move", ("a", "l2", "l3")), good[2]]
+    ok, msg = validate_plan(dom, objects, prob.init, bad, prob.goal)
+    assert not ok and "step 4" in msg  # park with a on home's neighbour l3
+
+
+def test_evaluation_mode_supports():
+    dom, prob, objects = _task(n_side=1)
+    g = Grounder(dom, objects, prob.init, state={("at", "a", "l1")})
+    assert g.holds(Not(Atom("occupied", ("l2",))))
+    assert not g.holds(Not(Atom("occupied", ("l1",))))
+
+
+def test_from_pddl_builds_problem():
+    tp = TampProblem.from_pddl(CORRIDOR_DOMAIN, corridor_problem(1), {"a": 1.0})
+    assert tp.objects["a"] == 1.0 and tp.objects["l1"] == "l1"
+    assert tp.object_types["b"] == "heavy" and tp.object_types["home"] == "loc"
