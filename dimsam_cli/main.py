@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import typer
 
-from dimsam_cli.commands import info, plan, sim
+from dimsam_cli.commands import bench, demo, eval, info, plan, serve, sim, train
 
 app = typer.Typer(
     name="dimsam",
@@ -22,8 +22,11 @@ app.add_typer(info.app, name="info")
 app.add_typer(plan.app, name="plan")
 app.add_typer(sim.app, name="sim")
 app.command("collect")(sim.collect)
-# Register further command groups below, one line each, e.g.:
-#   app.add_typer(sim.app, name="sim")
+app.add_typer(train.app, name="train")
+app.add_typer(eval.app, name="eval")
+app.add_typer(serve.app, name="serve")
+app.add_typer(bench.app, name="bench")
+app.add_typer(demo.app, name="demo")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -37,7 +37,9 @@ def to_float32_array(value: Any) -> FloatArray:
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"must be numeric, got dtype {arr.dtype}")
     if arr.dtype != np.float32:
-        arr = arr.astype(np.float32)
+        # values beyond float32's range become inf here and are rejected just below
+        with np.errstate(over="ignore", invalid="ignore"):
+            arr = arr.astype(np.float32)
     if not np.isfinite(arr).all():
         raise ValueError("contains NaN or Inf")
     return arr

@@ -44,3 +44,20 @@ def object_id_from_obs_key(key: str) -> str:
     if len(parts) != 4 or parts[0] != ROOT or parts[1] != "obs" or parts[3] != "pointcloud":
         raise ValueError(f"not an observation key: {key!r}")
     return _check_id(parts[2], "object_id")
+
+
+def replica_sampler_key(replica_id: str, operation: str) -> str:
+    """``dimsam/replicas/v1/<replica_id>/sampler/<operation>``: one replica's queryable.
+
+    Queryables don't load-balance; a client that discovered replicas (liveliness on
+    ``REPLICA_WILDCARD``) addresses one of them through this key.
+    """
+    return f"{replica_key(replica_id)}/sampler/{operation}"
+
+
+def replica_id_from_key(key: str) -> str:
+    """Inverse of ``replica_key`` (for liveliness replies)."""
+    prefix = f"{ROOT}/replicas/{API_VERSION}/"
+    if not key.startswith(prefix) or "/" in key[len(prefix) :]:
+        raise ValueError(f"not a replica key: {key!r}")
+    return _check_id(key[len(prefix) :], "replica_id")

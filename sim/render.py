@@ -128,9 +128,6 @@ def render_trajectory(
 ) -> tuple[Path, PushPlan, ExecutionResult]:
     """Plan + execute a scripted push and write a GIF (if `out` ends in .gif) or a PNG strip
     of frames, waypoints drawn as small spheres, and the door angle per waypoint."""
-    import pybullet as p
-    from PIL import Image, ImageDraw
-
     world = World()
     try:
         rng = np.random.default_rng(seed)
@@ -138,45 +135,86 @@ def render_trajectory(
         pose = sample_object_pose(la, rng) if object_pose is None else np.asarray(object_pose)
         world.activate(asset, pose, start)
         plan = plan_push(world, la, start, target, rng)
-        res = execute_loaded(world, la, start, plan.waypoints, record_trace=True)
-        c = world.client
-        for i, wpt in enumerate(plan.waypoints):
-            col = [0.9, 0.1, 0.1, 1] if i in (0, len(plan.waypoints) - 1) else [1.0, 0.8, 0.0, 1]
-            vis = c.createVisualShape(p.GEOM_SPHERE, radius=0.008, rgbaColor=col)
-            c.createMultiBody(0, -1, vis, basePosition=wpt.tolist())
-        center, front = world.center_and_front(la)
-        f = front / np.linalg.norm(front)
-        side = np.array([-f[1], f[0], 0.0])
-        eye = np.asarray(center) + 0.75 * f + 0.35 * side + np.array([0.0, 0.0, 0.55])
-        vp = Viewpoint(tuple(eye), tuple(center), 480, 360, 55.0)  # type: ignore[arg-type]
-        assert res.trace is not None
-        idx = np.linspace(0, len(res.trace) - 1, frames).astype(int)
-        imgs = []
-        gvis = c.createVisualShape(p.GEOM_SPHERE, radius=0.012, rgbaColor=[0.1, 0.8, 0.2, 1])
-        tip = c.createMultiBody(0, -1, gvis, basePosition=[0, 0, -5])
-        for i in idx:
-            ang, x, y, z = res.trace[i]
-            world.set_angle(la, float(ang))
-            c.resetBasePositionAndOrientation(tip, [x, y, z], [0, 0, 0, 1])
-            rgb = render(c, vp, rgb=True).rgb
-            assert rgb is not None
-            im = Image.fromarray(rgb)
-            ImageDraw.Draw(im).text(
-                (8, 8), f"door {ang:.2f} rad  (target {target:.2f})", fill=(0, 0, 0)
-            )
-            imgs.append(im)
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if out.suffix.lower() == ".gif":
-            imgs[0].save(out, save_all=True, append_images=imgs[1:], duration=80, loop=0)
-        else:
-            sel = [imgs[j] for j in np.linspace(0, len(imgs) - 1, 6).astype(int)]
-            strip = Image.new("RGB", (sum(s.width for s in sel), sel[0].height))
-            xo = 0
-            for s in sel:
-                strip.paste(s, (xo, 0))
-                xo += s.width
-            strip.save(out)
-        return out, plan, res
+        path, res = _render_execution(
+            world, asset, pose, start, plan.waypoints, out, target, frames
+        )
+        return path, plan, res
     finally:
         world.client.disconnect()
+
+
+def render_execution(
+    asset: ArticulatedAsset,
+    object_pose: np.ndarray,
+    start: float,
+    waypoints: np.ndarray,
+    out: str | Path,
+    target: float | None = None,
+    frames: int = 40,
+) -> tuple[Path, ExecutionResult]:
+    """Execute any waypoint sequence (e.g. sampled q_1..q_{T-1}) with the disembodied gripper
+    and write a GIF (`.gif`) or a PNG strip of frames, as `render_trajectory` does."""
+    world = World()
+    try:
+        return _render_execution(
+            world, asset, np.asarray(object_pose), start, waypoints, out, target, frames
+        )
+    finally:
+        world.client.disconnect()
+
+
+def _render_execution(
+    world: World,
+    asset: ArticulatedAsset,
+    pose: np.ndarray,
+    start: float,
+    waypoints: np.ndarray,
+    out: str | Path,
+    target: float | None,
+    frames: int,
+) -> tuple[Path, ExecutionResult]:
+    import pybullet as p
+    from PIL import Image, ImageDraw
+
+    la = world.load(asset)
+    world.activate(asset, pose, start)
+    waypoints = np.asarray(waypoints, dtype=float)
+    res = execute_loaded(world, la, start, waypoints, record_trace=True)
+    c = world.client
+    for i, wpt in enumerate(waypoints):
+        col = [0.9, 0.1, 0.1, 1] if i in (0, len(waypoints) - 1) else [1.0, 0.8, 0.0, 1]
+        vis = c.createVisualShape(p.GEOM_SPHERE, radius=0.008, rgbaColor=col)
+        c.createMultiBody(0, -1, vis, basePosition=wpt.tolist())
+    center, front = world.center_and_front(la)
+    f = front / np.linalg.norm(front)
+    side = np.array([-f[1], f[0], 0.0])
+    eye = np.asarray(center) + 0.75 * f + 0.35 * side + np.array([0.0, 0.0, 0.55])
+    vp = Viewpoint(tuple(eye), tuple(center), 480, 360, 55.0)  # type: ignore[arg-type]
+    assert res.trace is not None
+    idx = np.linspace(0, len(res.trace) - 1, frames).astype(int)
+    imgs = []
+    gvis = c.createVisualShape(p.GEOM_SPHERE, radius=0.012, rgbaColor=[0.1, 0.8, 0.2, 1])
+    tip = c.createMultiBody(0, -1, gvis, basePosition=[0, 0, -5])
+    label = "" if target is None else f"  (target {target:.2f})"
+    for i in idx:
+        ang, x, y, z = res.trace[i]
+        world.set_angle(la, float(ang))
+        c.resetBasePositionAndOrientation(tip, [x, y, z], [0, 0, 0, 1])
+        rgb = render(c, vp, rgb=True).rgb
+        assert rgb is not None
+        im = Image.fromarray(rgb)
+        ImageDraw.Draw(im).text((8, 8), f"door {ang:.2f} rad{label}", fill=(0, 0, 0))
+        imgs.append(im)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() == ".gif":
+        imgs[0].save(out, save_all=True, append_images=imgs[1:], duration=80, loop=0)
+    else:
+        sel = [imgs[j] for j in np.linspace(0, len(imgs) - 1, 6).astype(int)]
+        strip = Image.new("RGB", (sum(s.width for s in sel), sel[0].height))
+        xo = 0
+        for s in sel:
+            strip.paste(s, (xo, 0))
+            xo += s.width
+        strip.save(out)
+    return out, res

@@ -1,0 +1,57 @@
+"""`dimsam bench ...`: benchmarks. `dimsam bench sampler` measures the sampler service."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(
+    help="Benchmarks (sampler service; others register their own).", no_args_is_help=True
+)
+
+
+@app.command("sampler")
+def sampler(
+    steps: int = typer.Option(10, help="denoising steps per request (DDIM)"),
+    duration: float = typer.Option(3.0, help="seconds per load point"),
+    concurrency: str = typer.Option("1,4,16,64", help="comma-separated client counts"),
+    transports: str = typer.Option("http,zenoh", help="http,zenoh"),
+    modes: str = typer.Option("on,off", help="batching on,off"),
+    checkpoints: Path = typer.Option(None, help="bundle dir (default: checkpoints/ if present)"),
+    random_init: bool = typer.Option(
+        False, "--random-init", help="untrained training-size bundle instead of checkpoints"
+    ),
+    max_batch: int = typer.Option(64, help="server max_batch"),
+    max_delay_ms: float = typer.Option(10.0, help="server max_delay_ms"),
+    overhead_reps: int = typer.Option(10, help="repetitions of the 32-sample request"),
+    threads: int = typer.Option(
+        1, help="server torch threads (1: steady on shared CPUs; 0 = torch default)"
+    ),
+    as_json: bool = typer.Option(False, "--json", help="print the JSON report only"),
+    out: Path = typer.Option(None, help="also write the JSON report here"),
+) -> None:
+    """Latency/throughput at several concurrencies, HTTP vs Zenoh, batching on vs off."""
+    from experiments.bench_sampler import BenchConfig, format_report, run_bench
+
+    cfg = BenchConfig(
+        steps=steps,
+        duration_s=duration,
+        concurrency=[int(c) for c in concurrency.split(",") if c.strip()],
+        transports=[t.strip() for t in transports.split(",") if t.strip()],
+        batching=[m.strip() == "on" for m in modes.split(",") if m.strip()],
+        checkpoints=str(checkpoints) if checkpoints else None,
+        random_init=random_init,
+        max_batch=max_batch,
+        max_delay_ms=max_delay_ms,
+        overhead_reps=overhead_reps,
+        threads=threads or None,
+    )
+    report = run_bench(cfg, progress=not as_json)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2))
+    typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))
+    if not report["verdict"]["zero_errors"]:
+        raise typer.Exit(1)

@@ -1,0 +1,124 @@
+"""`dimsam eval {bidirectional,guided,bench}`: the paper's Table I / II and a sampler benchmark."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(help="Evaluate the learned samplers in simulation (paper Tables I and II).")
+
+GOALS = ["fully_closed", "fully_open", "half_closed", "half_open"]
+
+
+def _bundle(checkpoint: Path | None, threads: int):
+    import torch
+
+    torch.set_num_threads(threads)
+    from services.models.bundle import ModelBundle
+
+    return ModelBundle.from_pretrained(checkpoint)
+
+
+def _dump(res, out: Path | None, as_json: bool, text: str) -> None:
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=2, default=str))
+    if as_json:
+        typer.echo(json.dumps(res, indent=2, default=str))
+    else:
+        typer.echo(text)
+
+
+@app.command("bidirectional")
+def bidirectional(
+    episodes: int = typer.Option(100, "--episodes"),
+    seed: int = typer.Option(0, "--seed"),
+    asset: list[str] = typer.Option(
+        None, "--asset", help="URDF path (repeatable); default held-out assets"
+    ),
+    checkpoint: Path = typer.Option(
+        None, "--checkpoint", help="bundle dir (default checkpoints/microwave)"
+    ),
+    sampler: str = typer.Option("ddpm", "--sampler"),
+    steps: int = typer.Option(None, "--steps"),
+    candidates: int = typer.Option(
+        1, "--candidates", help="samples per episode; medoid is executed"
+    ),
+    plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
+    out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
+    threads: int = typer.Option(2, "--threads"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Table I: |theta_final - theta_target| for diffusion, regression and EBM."""
+    from experiments import table1_bidirectional as t1
+
+    b = _bundle(checkpoint, threads)
+    res = t1.run(b, episodes, seed, asset or None, sampler, steps, candidates, plots=plots)
+    _dump(res, out, as_json, t1.format_table(res))
+
+
+@app.command("guided")
+def guided(
+    goal: list[str] = typer.Option(
+        None, "--goal", help="classifier name (repeatable); default all four"
+    ),
+    episodes: int = typer.Option(100, "--episodes"),
+    seed: int = typer.Option(0, "--seed"),
+    scale: float = typer.Option(1.0, "--scale", help="guidance scale"),
+    asset: list[str] = typer.Option(None, "--asset"),
+    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    sampler: str = typer.Option("ddpm", "--sampler"),
+    steps: int = typer.Option(None, "--steps"),
+    candidates: int = typer.Option(
+        1, "--candidates", help="samples per episode; best by clean classifier"
+    ),
+    plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
+    out: Path = typer.Option(None, "--out"),
+    threads: int = typer.Option(2, "--threads"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Table II: success rate of classifier-guided trajectories per goal predicate."""
+    from experiments import table2_guided as t2
+
+    b = _bundle(checkpoint, threads)
+    goals = goal or GOALS
+    for g in goals:
+        if g not in GOALS:
+            raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
+    res = [
+        t2.run(b, g, episodes, seed, asset or None, scale, sampler, steps, candidates, plots=plots)
+        for g in goals
+    ]
+    _dump(res if len(res) > 1 else res[0], out, as_json, t2.format_table(res))
+
+
+@app.command("bench")
+def bench(
+    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    data: Path = typer.Option(Path("data"), "--data", help="dataset root with a heldout split"),
+    threads: int = typer.Option(2, "--threads"),
+    out: Path = typer.Option(None, "--out"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Latency / samples-per-second of DDPM-250 vs DDIM, quality, diversity, collision AUROC."""
+    from experiments import bench as bm
+
+    b = _bundle(checkpoint, threads)
+    res = bm.run(b, data if data.exists() else None)
+    lines = [f"{'sampler':8s} {'steps':>5s} {'batch':>5s} {'latency s':>10s} {'samples/s':>10s}"]
+    for r in res["latency"]:
+        lines.append(
+            f"{r['sampler']:8s} {r['steps']:5d} {r['batch']:5d} {r['latency_s']:10.3f} "
+            f"{r['samples_per_s']:10.1f}"
+        )
+    for r in res.get("quality", []):
+        lines.append(
+            f"quality {r['sampler']}/{r['steps']}: "
+            f"mean waypoint error {r['waypoint_error_m_mean']:.4f} m"
+        )
+    if "collision" in res:
+        lines.append(f"collision: {res['collision']}")
+    lines.append(f"diversity: {res['diversity']}")
+    _dump(res, out, as_json, "\n".join(lines))

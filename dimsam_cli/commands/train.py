@@ -1,0 +1,116 @@
+"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all}`: train the learned models.
+
+Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
+The encoder is trained first; its frozen latents feed every other stage.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+app = typer.Typer(help="Train encoder, DiffPush, classifiers, collision model and baselines.")
+
+STAGES = ["encoder", "diffpush", "classifiers", "collision", "baselines", "all"]
+
+
+def _run(
+    stage: str,
+    data: Path,
+    out: Path,
+    seed: int,
+    size: str,
+    d_z: int,
+    steps_scale: float,
+    threads: int,
+    synthetic: int,
+    as_json: bool,
+    stage_steps: str | None = None,
+    budget: str | None = None,
+) -> None:
+    from services.training.trainers import TrainConfig, train
+
+    if synthetic:
+        from services.training.data import write_synthetic_dataset
+
+        write_synthetic_dataset(data, "train", synthetic, seed=seed)
+        write_synthetic_dataset(data, "heldout", max(2, synthetic // 5), seed=seed + 1)
+    work = str(Path("runs") / "train_work" / out.name)
+    cfg = TrainConfig(seed=seed, size=size, d_z=d_z, threads=threads, work_dir=work)
+    for name in (
+        "encoder_steps",
+        "diffpush_steps",
+        "classifier_steps",
+        "collision_steps",
+        "baseline_steps",
+    ):
+        setattr(cfg, name, max(1, int(getattr(cfg, name) * steps_scale)))
+    for item in filter(None, (stage_steps or "").split(",")):
+        k, v = item.split("=")
+        attr = {"classifiers": "classifier_steps", "baselines": "baseline_steps"}.get(
+            k, f"{k}_steps"
+        )
+        if not hasattr(cfg, attr):
+            raise typer.BadParameter(f"unknown stage {k!r} in --stage-steps")
+        setattr(cfg, attr, int(v))
+    for item in filter(None, (budget or "").split(",")):
+        k, v = item.split("=")
+        cfg.time_budgets_s[k] = float(v)
+    res = train(stage, data, out, cfg)
+    if as_json:
+        typer.echo(json.dumps(res, indent=2, default=str))
+    else:
+        for k, v in res.get("timings_s", {}).items():
+            typer.echo(f"{k:12s} {v:8.1f} s")
+        typer.echo(f"checkpoint: {out}")
+
+
+def _make(stage: str):
+    def cmd(
+        data: Path = typer.Option(
+            Path("data"), "--data", help="dataset root (DIR/train, DIR/heldout)"
+        ),
+        out: Path = typer.Option(
+            Path("checkpoints/microwave"), "--out", help="checkpoint directory"
+        ),
+        seed: int = typer.Option(0, "--seed"),
+        size: str = typer.Option("default", "--size", help="network sizes: default | small"),
+        d_z: int = typer.Option(256, "--d-z", help="latent size"),
+        steps_scale: float = typer.Option(
+            1.0, "--steps-scale", help="multiply every stage's steps"
+        ),
+        threads: int = typer.Option(2, "--threads", help="torch CPU threads"),
+        synthetic: int = typer.Option(
+            0, "--synthetic", help="first write N synthetic trajectories to --data"
+        ),
+        stage_steps: str = typer.Option(
+            None, "--stage-steps", help="per-stage steps, e.g. encoder=400,diffpush=3000"
+        ),
+        budget: str = typer.Option(
+            None, "--budget", help="per-stage wall-clock caps in s, e.g. encoder=600,diffpush=600"
+        ),
+        as_json: bool = typer.Option(False, "--json"),
+    ) -> None:
+        _run(
+            stage,
+            data,
+            out,
+            seed,
+            size,
+            d_z,
+            steps_scale,
+            threads,
+            synthetic,
+            as_json,
+            stage_steps,
+            budget,
+        )
+
+    cmd.__doc__ = f"Train stage '{stage}'." if stage != "all" else "Train every stage in order."
+    return cmd
+
+
+for _s in STAGES:
+    app.command(_s)(_make(_s))

@@ -1,0 +1,147 @@
+"""Shared pieces of the paper-table harnesses: episodes on held-out assets, observation,
+sampling with each method, execution in PyBullet, summary statistics and plots."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from services.models.bundle import ModelBundle
+
+
+@dataclass
+class Episode:
+    index: int
+    asset: Any  # sim.objects.urdf_asset.ArticulatedAsset
+    pose: np.ndarray
+    theta1: float
+    thetaT: float
+    view1: int
+    viewT: int
+
+
+def load_assets(asset_paths: list[str] | None, n_heldout: int | None = None) -> list[Any]:
+    if asset_paths:
+        from sim.objects.urdf_asset import load_urdf_asset
+
+        return [load_urdf_asset(p) for p in asset_paths]
+    from sim.objects.assets import get_assets
+
+    return get_assets("heldout", n_heldout)
+
+
+def make_episodes(assets: list[Any], n: int, seed: int, need_target: bool = True) -> list[Episode]:
+    """Random pose, initial / target angles (the data collection's distribution) and views."""
+    from sim.push.scripted import PushConfig, sample_angles
+    from sim.scene import sample_object_pose
+    from sim.world import get_world
+
+    world = get_world()
+    cfg = PushConfig()
+    eps = []
+    for i in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i, 0xE7A]))
+        asset = assets[i % len(assets)]
+        la = world.activate(asset, np.array([0, 0, 0, 0, 0, 0, 1.0]), 0.0)
+        pose = sample_object_pose(la, rng)
+        tmax = min(asset.theta_max, cfg.max_angle)
+        if need_target:
+            _, t1, tT = sample_angles(rng, cfg, asset.theta_max)
+        else:
+            t1, tT = float(rng.uniform(0.0, tmax)), float("nan")
+        v1, vT = (int(x) for x in rng.integers(0, 2**31, 2))
+        eps.append(Episode(i, asset, pose, float(t1), float(tT), v1, vT))
+    return eps
+
+
+def observe_cloud(ep: Episode, theta: float, view: int, n_points: int) -> np.ndarray:
+    from sim.perception.observe import observe
+
+    return observe(ep.asset, ep.pose, theta, viewpoint=view, n_points=n_points, seed=view)
+
+
+def encode_episodes(
+    bundle: ModelBundle, eps: list[Episode], target: bool = True
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    n = bundle.dims.n_points
+    c1 = np.stack([observe_cloud(e, e.theta1, e.view1, n) for e in eps])
+    z1 = bundle.encode(torch.from_numpy(c1))
+    zT = None
+    if target:
+        cT = np.stack([observe_cloud(e, e.thetaT, e.viewT, n) for e in eps])
+        zT = bundle.encode(torch.from_numpy(cT))
+    return z1, zT
+
+
+def execute(ep: Episode, q: np.ndarray) -> dict[str, Any]:
+    """Execute q_1..q_{T-1} from theta1; returns final angle and diagnostics."""
+    from sim.push.execute import execute_waypoints
+
+    r = execute_waypoints(ep.asset, ep.pose, ep.theta1, np.asarray(q, dtype=np.float64))
+    return {
+        "final_angle": float(r.final_angle),
+        "states": [float(s) for s in r.states],
+        "contact": bool(r.contact),
+        "blocked": bool(r.blocked),
+        "max_penetration": float(r.max_penetration),
+    }
+
+
+def gens(seed: int, n: int, offset: int = 0) -> list[torch.Generator]:
+    return [torch.Generator().manual_seed(seed * 1_000_003 + offset + i) for i in range(n)]
+
+
+def mean_se(x: list[float] | np.ndarray) -> tuple[float, float]:
+    a = np.asarray(x, dtype=float)
+    if len(a) == 0:
+        return float("nan"), float("nan")
+    return float(a.mean()), float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else 0.0
+
+
+def batched(fn, n: int, batch: int):
+    outs = [fn(i, min(n, i + batch)) for i in range(0, n, batch)]
+    return [torch.cat([o[k] for o in outs]) for k in range(len(outs[0]))]
+
+
+def plot_trajectory(
+    bundle: ModelBundle,
+    z: torch.Tensor,
+    q: torch.Tensor,
+    path: Path,
+    title: str,
+    executed: list[float] | None = None,
+) -> None:
+    """Decoded clouds of z_1..z_T (top and side views, colour = step) and the waypoints."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    T = z.shape[0]
+    pts = bundle.decode(z, 512, [torch.Generator().manual_seed(t) for t in range(T)]).cpu().numpy()
+    qq = q.cpu().numpy()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
+    cmap = plt.get_cmap("viridis")
+    for ax, (a, b), lab in zip(axes, ((0, 1), (0, 2)), ("top (x-y)", "side (x-z)"), strict=True):
+        for t in range(T):
+            ax.scatter(pts[t, :, a], pts[t, :, b], s=1, color=cmap(t / max(T - 1, 1)), alpha=0.35)
+        ax.plot(qq[: T - 1, a], qq[: T - 1, b], "-s", color="tab:green", ms=6, label="q_1..q_{T-1}")
+        ax.plot(qq[T - 1, a], qq[T - 1, b], "x", color="tab:red", ms=8, label="q_T (retreat)")
+        ax.set_aspect("equal")
+        ax.set_title(lab)
+    axes[0].legend(loc="best", fontsize=7)
+    sub = f"  executed angles: {', '.join(f'{s:.2f}' for s in executed)}" if executed else ""
+    fig.suptitle(title + "\n" + sub, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def load_bundle(checkpoint: str | None, device: str = "cpu") -> ModelBundle:
+    return ModelBundle.from_pretrained(checkpoint, device)

@@ -1,0 +1,229 @@
+"""`dimsam demo`: the end-to-end loop on the committed checkpoints, across process boundaries.
+
+1. Starts the sampler service (`dimsam serve`, HTTP + Zenoh on loopback) as its own process.
+2. Planner side (this process, no torch): on held-out microwaves it has never seen, observes a
+   partial point cloud from a random viewpoint, encodes it through the service, asks for
+   trajectories that close the door (classifier-guided DiffPush, `fully_closed`) and for
+   trajectories that reach a second observed state (bidirectional DiffPush), executes the
+   sampled waypoints q_1..q_{T-1} with the disembodied gripper in PyBullet, and scores them.
+3. Writes a summary (JSON), a GIF/PNG of executed sampled pushes and the service log.
+
+Nothing here is scripted by ground truth: the waypoints come from the learned samplers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner_client.clients import HttpSamplerClient, ZenohSamplerClient
+from sim.dataset.labels import door_classes
+from sim.objects.assets import get_assets
+from sim.push.execute import execute_waypoints, observe
+from sim.scene import sample_object_pose
+from sim.world import get_world
+
+GOAL = "fully_closed"
+
+
+@dataclass
+class DemoConfig:
+    episodes: int = 4
+    seed: int = 0
+    num_samples: int = 8
+    sampler: str = "ddim"
+    steps: int | None = 50
+    guidance_scale: float = 10.0
+    out: Path = Path("outputs/demo")
+    checkpoints: Path | None = None
+    startup_timeout_s: float = 180.0
+
+
+@dataclass
+class Episode:
+    kind: str
+    asset_id: str
+    initial_angle: float
+    target: str | float
+    final_angle: float
+    success: bool
+    error: float | None = None
+    sample_ms: float = 0.0
+    chosen_prob: float | None = None
+
+
+@dataclass
+class DemoResult:
+    episodes: list[Episode] = field(default_factory=list)
+    transport_check: dict[str, Any] = field(default_factory=dict)
+    renders: list[str] = field(default_factory=list)
+    service_log: str = ""
+
+    def summary(self) -> dict[str, Any]:
+        guided = [e for e in self.episodes if e.kind == "guided"]
+        bidir = [e for e in self.episodes if e.kind == "bidirectional"]
+        errs = [e.error for e in bidir if e.error is not None]
+        return {
+            "guided_success_rate": float(np.mean([e.success for e in guided])) if guided else None,
+            "bidirectional_mean_abs_error_rad": float(np.mean(errs)) if errs else None,
+            "episodes": [asdict(e) for e in self.episodes],
+            "transport_check": self.transport_check,
+            "renders": self.renders,
+            "service_log": self.service_log,
+        }
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_service(
+    cfg: DemoConfig, http_port: int, zenoh_port: int, log_path: Path
+) -> subprocess.Popen[bytes]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "dimsam_cli.main",
+        "serve",
+        "--port",
+        str(http_port),
+        "--zenoh-listen",
+        f"tcp/127.0.0.1:{zenoh_port}",
+        "--log-level",
+        "warning",
+    ]
+    if cfg.checkpoints is not None:
+        cmd += ["--checkpoints", str(cfg.checkpoints)]
+    log = log_path.open("wb")
+    env = {k: v for k, v in os.environ.items() if k != "DIMSAM_API_TOKEN"}
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+
+
+def _execute(asset: Any, pose: np.ndarray, theta0: float, q: np.ndarray) -> float:
+    # q_1..q_{T-1} drive the state from z_1 to z_T (docs/CONVENTIONS.md).
+    return float(execute_waypoints(asset, pose, theta0, q[:-1]).final_angle)
+
+
+def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    http_port, zenoh_port = _free_port(), _free_port()
+    log_path = cfg.out / "service.log"
+    proc = start_service(cfg, http_port, zenoh_port, log_path)
+    result = DemoResult(service_log=str(log_path))
+    rng = np.random.default_rng(cfg.seed)
+    assets = get_assets("heldout")
+    try:
+        http = HttpSamplerClient(f"http://127.0.0.1:{http_port}", timeout=300.0)
+        deadline = time.monotonic() + cfg.startup_timeout_s
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                http.wait_ready(timeout=2.0)
+                break
+            except Exception:  # noqa: BLE001 - not up yet; the loop bounds the wait
+                continue
+        if proc.poll() is not None:
+            raise RuntimeError(
+                f"sampler service exited with {proc.returncode}; see {log_path}:\n"
+                + log_path.read_text()[-2000:]
+            )
+        http.wait_ready(timeout=5.0)
+        info = http.models()
+        zc = ZenohSamplerClient(f"tcp/127.0.0.1:{zenoh_port}", timeout=300.0)
+        try:
+            for ep in range(cfg.episodes):
+                if progress is not None:
+                    progress(ep, cfg.episodes)
+                asset = assets[ep % len(assets)]
+                pose = sample_object_pose(get_world().load(asset), rng)
+                theta0 = float(rng.uniform(0.5, 1.5))
+                cloud = observe(asset, pose, theta0, viewpoint=int(rng.integers(1 << 30)))
+                z1 = http.encode(cloud).latents[0]
+                if ep == 0:
+                    zz = zc.encode(cloud).latents[0]
+                    result.transport_check = {
+                        "http_vs_zenoh_max_abs_diff": float(np.max(np.abs(zz - z1))),
+                        "replicas": zc.replicas(),
+                        "dims": info.dims.model_dump(),
+                    }
+                # Guided: close the door from wherever it is.
+                t0 = time.perf_counter()
+                s = http.guided(
+                    z1,
+                    [(GOAL, cfg.guidance_scale)],
+                    num_samples=cfg.num_samples,
+                    seed=cfg.seed * 1000 + ep,
+                    steps=cfg.steps,
+                    sampler=cfg.sampler,
+                )
+                ms = 1e3 * (time.perf_counter() - t0)
+                probs = np.asarray((s.final_probabilities or {}).get(GOAL, [0.0] * len(s.q)))
+                best = int(np.argmax(probs))
+                final = _execute(asset, pose, theta0, s.q[best])
+                result.episodes.append(
+                    Episode(
+                        "guided",
+                        asset.asset_id,
+                        theta0,
+                        GOAL,
+                        final,
+                        bool(door_classes(final)[GOAL]),
+                        sample_ms=ms,
+                        chosen_prob=float(probs[best]),
+                    )
+                )
+                if ep == 0:
+                    gif = cfg.out / "guided_close.gif"
+                    from sim.render import render_execution
+
+                    render_execution(asset, pose, theta0, s.q[best][:-1], gif, target=0.0)
+                    result.renders.append(str(gif))
+                # Bidirectional: reach a second observed state.
+                target = float(rng.uniform(0.15, 1.5))
+                cloud_t = observe(asset, pose, target, viewpoint=int(rng.integers(1 << 30)))
+                zt = http.encode(cloud_t).latents[0]
+                t0 = time.perf_counter()
+                s = http.bidirectional(
+                    z1,
+                    zt,
+                    num_samples=1,
+                    seed=cfg.seed * 1000 + ep,
+                    steps=cfg.steps,
+                    sampler=cfg.sampler,
+                )
+                ms = 1e3 * (time.perf_counter() - t0)
+                final = _execute(asset, pose, theta0, s.q[0])
+                err = abs(final - target)
+                result.episodes.append(
+                    Episode(
+                        "bidirectional",
+                        asset.asset_id,
+                        theta0,
+                        target,
+                        final,
+                        err < 0.1,
+                        error=err,
+                        sample_ms=ms,
+                    )
+                )
+        finally:
+            zc.close()
+            http.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    (cfg.out / "summary.json").write_text(json.dumps(result.summary(), indent=2))
+    return result

@@ -1,0 +1,216 @@
+"""Request building shared by the HTTP and Zenoh sampler clients (same methods on both)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any, TypeVar
+
+import numpy.typing as npt
+from pydantic import BaseModel, ValidationError
+
+from planner_client.clients.errors import SamplerError
+from shared_schemas import (
+    ClassifyRequest,
+    ClassifyResponse,
+    CollisionRequest,
+    CollisionResponse,
+    DecodeRequest,
+    DecodeResponse,
+    DiffPushBackwardRequest,
+    DiffPushBidirectionalRequest,
+    DiffPushForwardRequest,
+    EncodeRequest,
+    EncodeResponse,
+    GuidanceTerm,
+    GuidedDiffPushRequest,
+    HealthResponse,
+    ModelsResponse,
+    Operation,
+    TrajectorySamples,
+)
+
+M = TypeVar("M", bound=BaseModel)
+ArrayLike = npt.ArrayLike
+GuidanceLike = GuidanceTerm | tuple[str, float] | dict[str, Any] | str
+
+
+def _build(cls: type[M], **fields: Any) -> M:
+    try:
+        return cls.model_validate({k: v for k, v in fields.items() if v is not None})
+    except ValidationError as exc:
+        raise SamplerError.from_validation(exc) from exc
+
+
+def _guidance(terms: Iterable[GuidanceLike]) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for t in terms:
+        if isinstance(t, GuidanceTerm):
+            out.append(t.model_dump())
+        elif isinstance(t, str):
+            out.append({"classifier": t, "scale": 1.0})
+        elif isinstance(t, tuple):
+            out.append({"classifier": t[0], "scale": float(t[1])})
+        else:
+            out.append(dict(t))
+    return out
+
+
+class SamplerClientBase:
+    """Subclasses implement ``call(op, request, response_cls)``."""
+
+    object_type: str = "microwave"
+
+    def call(self, op: Operation, request: BaseModel | None, response: type[M]) -> M:
+        raise NotImplementedError
+
+    def encode(self, points: ArrayLike, object_type: str | None = None) -> EncodeResponse:
+        req = _build(EncodeRequest, points=points, object_type=object_type or self.object_type)
+        return self.call(Operation.ENCODE, req, EncodeResponse)
+
+    def decode(
+        self,
+        latents: ArrayLike,
+        num_points: int = 2048,
+        seed: int | None = None,
+        object_type: str | None = None,
+    ) -> DecodeResponse:
+        req = _build(
+            DecodeRequest,
+            latents=latents,
+            num_points=num_points,
+            seed=seed,
+            object_type=object_type or self.object_type,
+        )
+        return self.call(Operation.DECODE, req, DecodeResponse)
+
+    def _sampling(self, **kw: Any) -> dict[str, Any]:
+        kw["object_type"] = kw.get("object_type") or self.object_type
+        return kw
+
+    def forward(
+        self,
+        z1: ArrayLike,
+        num_samples: int = 1,
+        seed: int | None = None,
+        steps: int | None = None,
+        sampler: str = "ddpm",
+        object_type: str | None = None,
+    ) -> TrajectorySamples:
+        req = _build(
+            DiffPushForwardRequest,
+            **self._sampling(
+                z1=z1,
+                num_samples=num_samples,
+                seed=seed,
+                steps=steps,
+                sampler=sampler,
+                object_type=object_type,
+            ),
+        )
+        return self.call(Operation.DIFFPUSH_FORWARD, req, TrajectorySamples)
+
+    def backward(
+        self,
+        zT: ArrayLike,
+        num_samples: int = 1,
+        seed: int | None = None,
+        steps: int | None = None,
+        sampler: str = "ddpm",
+        object_type: str | None = None,
+    ) -> TrajectorySamples:
+        req = _build(
+            DiffPushBackwardRequest,
+            **self._sampling(
+                zT=zT,
+                num_samples=num_samples,
+                seed=seed,
+                steps=steps,
+                sampler=sampler,
+                object_type=object_type,
+            ),
+        )
+        return self.call(Operation.DIFFPUSH_BACKWARD, req, TrajectorySamples)
+
+    def bidirectional(
+        self,
+        z1: ArrayLike,
+        zT: ArrayLike,
+        num_samples: int = 1,
+        seed: int | None = None,
+        steps: int | None = None,
+        sampler: str = "ddpm",
+        object_type: str | None = None,
+    ) -> TrajectorySamples:
+        req = _build(
+            DiffPushBidirectionalRequest,
+            **self._sampling(
+                z1=z1,
+                zT=zT,
+                num_samples=num_samples,
+                seed=seed,
+                steps=steps,
+                sampler=sampler,
+                object_type=object_type,
+            ),
+        )
+        return self.call(Operation.DIFFPUSH_BIDIRECTIONAL, req, TrajectorySamples)
+
+    def guided(
+        self,
+        z1: ArrayLike,
+        guidance: Sequence[GuidanceLike],
+        num_samples: int = 1,
+        seed: int | None = None,
+        steps: int | None = None,
+        sampler: str = "ddpm",
+        object_type: str | None = None,
+    ) -> TrajectorySamples:
+        req = _build(
+            GuidedDiffPushRequest,
+            **self._sampling(
+                z1=z1,
+                guidance=_guidance(guidance),
+                num_samples=num_samples,
+                seed=seed,
+                steps=steps,
+                sampler=sampler,
+                object_type=object_type,
+            ),
+        )
+        return self.call(Operation.DIFFPUSH_GUIDED, req, TrajectorySamples)
+
+    def classify(
+        self,
+        latents: ArrayLike,
+        classifiers: Sequence[str] | None = None,
+        object_type: str | None = None,
+    ) -> ClassifyResponse:
+        req = _build(
+            ClassifyRequest,
+            latents=latents,
+            classifiers=list(classifiers) if classifiers is not None else None,
+            object_type=object_type or self.object_type,
+        )
+        return self.call(Operation.CLASSIFY, req, ClassifyResponse)
+
+    def collision(
+        self,
+        latents: ArrayLike,
+        obstacle_pose: ArrayLike,
+        obstacle_size: ArrayLike,
+        object_type: str | None = None,
+    ) -> CollisionResponse:
+        req = _build(
+            CollisionRequest,
+            latents=latents,
+            obstacle_pose=obstacle_pose,
+            obstacle_size=obstacle_size,
+            object_type=object_type or self.object_type,
+        )
+        return self.call(Operation.COLLISION, req, CollisionResponse)
+
+    def models(self) -> ModelsResponse:
+        return self.call(Operation.MODELS, None, ModelsResponse)
+
+    def health(self) -> HealthResponse:
+        return self.call(Operation.HEALTH, None, HealthResponse)

@@ -1,0 +1,462 @@
+"""The engine: executes every shared_schemas operation on the served ModelBundle(s).
+
+It is transport-agnostic and synchronous. ``validate`` runs the model- and limit-dependent
+checks (raising ``ContractError`` naming the field); ``batch_key`` / ``rows`` tell the dynamic
+batcher which requests may share one forward pass; ``execute`` runs such a group as one
+batch and splits the outputs back per request.
+
+Determinism: sample ``i`` of a request with seed ``s`` draws ALL of its randomness from
+``torch.Generator().manual_seed(s + i)`` (see docs/MODEL_API.md), so a seeded request gives
+the same samples alone or merged with others. Unseeded requests get a fresh random seed,
+which is reported back in the response so any result can be reproduced.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+from collections.abc import Hashable, Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+
+from shared_schemas import (
+    ClassifyRequest,
+    ClassifyResponse,
+    CollisionRequest,
+    CollisionResponse,
+    ContractError,
+    DecodeRequest,
+    DecodeResponse,
+    DiffPushBackwardRequest,
+    DiffPushBidirectionalRequest,
+    DiffPushForwardRequest,
+    EncodeRequest,
+    EncodeResponse,
+    ErrorCode,
+    GuidedDiffPushRequest,
+    Limits,
+    ModelDims,
+    ModelInfo,
+    ModelsResponse,
+    Operation,
+    TrajectorySamples,
+)
+
+log = logging.getLogger("dimsam.engine")
+
+DEFAULT_TRAINING_STEPS = 250
+SAMPLERS: list[Any] = ["ddpm", "ddim"]
+# Operations that run through the batcher (models / health are answered directly).
+COMPUTE_OPS: frozenset[Operation] = frozenset(
+    {
+        Operation.ENCODE,
+        Operation.DECODE,
+        Operation.DIFFPUSH_FORWARD,
+        Operation.DIFFPUSH_BACKWARD,
+        Operation.DIFFPUSH_BIDIRECTIONAL,
+        Operation.DIFFPUSH_GUIDED,
+        Operation.CLASSIFY,
+        Operation.COLLISION,
+    }
+)
+_MODES: dict[Operation, str] = {
+    Operation.DIFFPUSH_FORWARD: "forward",
+    Operation.DIFFPUSH_BACKWARD: "backward",
+    Operation.DIFFPUSH_BIDIRECTIONAL: "bidirectional",
+    Operation.DIFFPUSH_GUIDED: "guided",
+}
+
+
+class Bundle(Protocol):
+    """What the engine needs from services.models.bundle.ModelBundle (docs/MODEL_API.md)."""
+
+    dims: ModelDims
+    version: str
+
+    @property
+    def classifier_names(self) -> list[str]: ...
+
+    def model_infos(self) -> list[ModelInfo]: ...
+
+    def encode(self, points: torch.Tensor) -> torch.Tensor: ...
+
+    def decode(
+        self, latents: torch.Tensor, num_points: int, generators: list[torch.Generator]
+    ) -> torch.Tensor: ...
+
+    def sample_trajectories(
+        self,
+        mode: Any,
+        z1: torch.Tensor | None,
+        zT: torch.Tensor | None,
+        generators: list[torch.Generator],
+        steps: int | None = None,
+        sampler: Any = "ddpm",
+        guidance: Any = (),
+    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    def classify(self, latents: torch.Tensor, names: list[str]) -> dict[str, torch.Tensor]: ...
+
+    def collision(
+        self, latents: torch.Tensor, obstacle_pose: torch.Tensor, obstacle_size: torch.Tensor
+    ) -> torch.Tensor: ...
+
+
+def _numpy(t: torch.Tensor) -> np.ndarray[Any, Any]:
+    return np.ascontiguousarray(t.detach().to("cpu", torch.float32).numpy())
+
+
+def _generators(seed: int, n: int) -> list[torch.Generator]:
+    return [torch.Generator().manual_seed(seed + i) for i in range(n)]
+
+
+def _fresh_seed() -> int:
+    # Leaves headroom so seed + i stays below 2**63 for every row.
+    return secrets.randbits(62)
+
+
+class SamplerEngine:
+    """Holds the bundles and turns batches of validated requests into responses."""
+
+    def __init__(
+        self,
+        bundles: Mapping[str, Bundle],
+        limits: Limits | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if not bundles:
+            raise ValueError("the engine needs at least one bundle")
+        self.bundles: dict[str, Bundle] = dict(bundles)
+        self.limits = limits or Limits()
+        self.device = torch.device(device)
+        first = next(iter(self.bundles.values()))
+        self.dims: ModelDims = first.dims
+        self.version: str = str(first.version)
+
+    # --- lookups ----------------------------------------------------------------------------
+
+    @property
+    def object_types(self) -> list[str]:
+        return list(self.bundles)
+
+    def bundle_for(self, object_type: str) -> Bundle:
+        try:
+            return self.bundles[object_type]
+        except KeyError:
+            raise ContractError(
+                f"no model for object type {object_type!r}; served: {self.object_types}",
+                "object_type",
+                ErrorCode.NOT_FOUND,
+            ) from None
+
+    def default_steps(self, bundle: Bundle) -> int:
+        value = getattr(bundle, "default_steps", None)
+        if value is None:  # ModelBundle: the DiffPush config's training steps
+            cfg = getattr(getattr(bundle, "diffpush", None), "cfg", None)
+            value = getattr(cfg, "n_steps", DEFAULT_TRAINING_STEPS)
+        return int(value)
+
+    def models(self) -> ModelsResponse:
+        infos: list[ModelInfo] = []
+        for bundle in self.bundles.values():
+            infos.extend(bundle.model_infos())
+        first = next(iter(self.bundles.values()))
+        return ModelsResponse(
+            models=infos,
+            dims=self.dims,
+            classifiers=list(first.classifier_names),
+            samplers=SAMPLERS,
+            default_steps=self.default_steps(first),
+        )
+
+    # --- validation and grouping ------------------------------------------------------------
+
+    def validate(self, op: Operation, req: BaseModel) -> None:
+        """Model- and limit-dependent checks; raises ContractError naming the field."""
+        object_type = str(getattr(req, "object_type", "microwave"))
+        bundle = self.bundle_for(object_type)
+        check = getattr(req, "check", None)
+        if callable(check):
+            check(bundle.dims, self.limits)
+        names = set(bundle.classifier_names)
+        if isinstance(req, ClassifyRequest) and req.classifiers is not None:
+            for i, name in enumerate(req.classifiers):
+                if name not in names:
+                    raise ContractError(
+                        f"unknown classifier {name!r}; available: {sorted(names)}",
+                        f"classifiers.{i}",
+                    )
+        if isinstance(req, GuidedDiffPushRequest):
+            for i, term in enumerate(req.guidance):
+                if term.classifier not in names:
+                    raise ContractError(
+                        f"unknown classifier {term.classifier!r}; available: {sorted(names)}",
+                        f"guidance.{i}.classifier",
+                    )
+        if isinstance(req, EncodeRequest) and req.points.shape[1] < 1:
+            raise ContractError("empty point cloud", "points")
+
+    def batch_key(self, op: Operation, req: Any) -> Hashable:
+        """Requests with equal keys may be merged into one forward pass."""
+        if op is Operation.ENCODE:
+            return (op, req.object_type, int(req.points.shape[1]))
+        if op is Operation.DECODE:
+            return (op, req.object_type, int(req.num_points))
+        if op in _MODES:
+            bundle = self.bundle_for(req.object_type)
+            steps = req.steps if req.steps is not None else self.default_steps(bundle)
+            guidance = (
+                tuple((g.classifier, float(g.scale)) for g in req.guidance)
+                if isinstance(req, GuidedDiffPushRequest)
+                else ()
+            )
+            return (op, req.object_type, int(steps), req.sampler, guidance)
+        if op is Operation.CLASSIFY:
+            names = req.classifiers
+            return (op, req.object_type, tuple(names) if names is not None else None)
+        if op is Operation.COLLISION:
+            return (op, req.object_type)
+        raise ContractError(f"operation {op.value} is not batched", None, ErrorCode.NOT_FOUND)
+
+    def rows(self, op: Operation, req: Any) -> int:
+        if op is Operation.ENCODE:
+            return int(req.points.shape[0])
+        if op in (Operation.DECODE, Operation.CLASSIFY, Operation.COLLISION):
+            return int(req.latents.shape[0])
+        if op in _MODES:
+            return int(req.num_samples)
+        return 1
+
+    # --- execution --------------------------------------------------------------------------
+
+    def run(self, op: Operation, req: BaseModel) -> BaseModel:
+        """Validate and execute one request on its own (no batching)."""
+        self.validate(op, req)
+        return self.execute(op, [req])[0]
+
+    def execute(self, op: Operation, reqs: Sequence[Any]) -> list[BaseModel]:
+        """Run requests that share one ``batch_key`` as a single forward pass."""
+        if not reqs:
+            return []
+        bundle = self.bundle_for(reqs[0].object_type)
+        if op is Operation.ENCODE:
+            return self._encode(bundle, reqs)
+        if op is Operation.DECODE:
+            return self._decode(bundle, reqs)
+        if op in _MODES:
+            return self._diffpush(bundle, op, reqs)
+        if op is Operation.CLASSIFY:
+            return self._classify(bundle, reqs)
+        if op is Operation.COLLISION:
+            return self._collision(bundle, reqs)
+        raise ContractError(f"operation {op.value} is not executable", None, ErrorCode.NOT_FOUND)
+
+    def _tensor(self, arrays: list[np.ndarray[Any, Any]]) -> torch.Tensor:
+        # concatenate copies, so read-only zero-copy wire buffers are fine here.
+        return torch.from_numpy(np.concatenate(arrays, axis=0).astype(np.float32, copy=False)).to(
+            self.device
+        )
+
+    @staticmethod
+    def _splits(sizes: list[int]) -> list[tuple[int, int]]:
+        out, start = [], 0
+        for n in sizes:
+            out.append((start, start + n))
+            start += n
+        return out
+
+    def _encode(self, bundle: Bundle, reqs: Sequence[EncodeRequest]) -> list[BaseModel]:
+        with torch.no_grad():
+            z = _numpy(bundle.encode(self._tensor([r.points for r in reqs])))
+        sizes = [int(r.points.shape[0]) for r in reqs]
+        return [
+            EncodeResponse(latents=z[a:b], model_version=bundle.version)
+            for a, b in self._splits(sizes)
+        ]
+
+    def _decode(self, bundle: Bundle, reqs: Sequence[DecodeRequest]) -> list[BaseModel]:
+        gens: list[torch.Generator] = []
+        for r in reqs:
+            gens.extend(
+                _generators(r.seed if r.seed is not None else _fresh_seed(), len(r.latents))
+            )
+        with torch.no_grad():
+            pts = _numpy(
+                bundle.decode(self._tensor([r.latents for r in reqs]), reqs[0].num_points, gens)
+            )
+        sizes = [int(r.latents.shape[0]) for r in reqs]
+        return [
+            DecodeResponse(points=pts[a:b], model_version=bundle.version)
+            for a, b in self._splits(sizes)
+        ]
+
+    def _diffpush(self, bundle: Bundle, op: Operation, reqs: Sequence[Any]) -> list[BaseModel]:
+        mode = _MODES[op]
+        first = reqs[0]
+        steps = first.steps if first.steps is not None else self.default_steps(bundle)
+        seeds = [r.seed if r.seed is not None else _fresh_seed() for r in reqs]
+        gens: list[torch.Generator] = []
+        for r, s in zip(reqs, seeds, strict=True):
+            gens.extend(_generators(s, r.num_samples))
+
+        def cond(name: str) -> torch.Tensor | None:
+            values = [getattr(r, name, None) for r in reqs]
+            if values[0] is None:
+                return None
+            rep = [
+                np.broadcast_to(v[None], (r.num_samples, v.shape[-1]))
+                for v, r in zip(values, reqs, strict=True)
+            ]
+            return self._tensor(rep)
+
+        guidance: list[tuple[str, float]] = []
+        if isinstance(first, GuidedDiffPushRequest):
+            guidance = [(g.classifier, float(g.scale)) for g in first.guidance]
+        z1, zT = cond("z1"), cond("zT")
+        if mode == "guided":
+            # classifier guidance differentiates through the classifiers: autograd stays on.
+            z, q = bundle.sample_trajectories(
+                mode, z1, None, gens, steps=steps, sampler=first.sampler, guidance=guidance
+            )
+            z = z.detach()
+            with torch.no_grad():
+                names = [name for name, _ in guidance]
+                final = {k: _numpy(v) for k, v in bundle.classify(z[:, -1], names).items()}
+        else:
+            with torch.no_grad():
+                z, q = bundle.sample_trajectories(
+                    mode, z1, zT, gens, steps=steps, sampler=first.sampler
+                )
+            final = {}
+        zn, qn = _numpy(z), _numpy(q)
+        out: list[BaseModel] = []
+        for (a, b), r, s in zip(
+            self._splits([r.num_samples for r in reqs]), reqs, seeds, strict=True
+        ):
+            out.append(
+                TrajectorySamples(
+                    z=zn[a:b],
+                    q=qn[a:b],
+                    model_version=bundle.version,
+                    sampler=r.sampler,
+                    steps=int(steps),
+                    seed=s,
+                    final_probabilities=(
+                        {k: [float(x) for x in v[a:b]] for k, v in final.items()} if final else None
+                    ),
+                )
+            )
+        return out
+
+    def _classify(self, bundle: Bundle, reqs: Sequence[ClassifyRequest]) -> list[BaseModel]:
+        names = (
+            list(reqs[0].classifiers)
+            if reqs[0].classifiers is not None
+            else list(bundle.classifier_names)
+        )
+        with torch.no_grad():
+            probs = {
+                k: _numpy(v).reshape(-1)
+                for k, v in bundle.classify(self._tensor([r.latents for r in reqs]), names).items()
+            }
+        out: list[BaseModel] = []
+        for a, b in self._splits([int(r.latents.shape[0]) for r in reqs]):
+            p = {k: [float(x) for x in v[a:b]] for k, v in probs.items()}
+            out.append(
+                ClassifyResponse(
+                    probabilities=p,
+                    labels={k: [x > 0.5 for x in v] for k, v in p.items()},
+                    model_version=bundle.version,
+                )
+            )
+        return out
+
+    def _collision(self, bundle: Bundle, reqs: Sequence[CollisionRequest]) -> list[BaseModel]:
+        with torch.no_grad():
+            p = _numpy(
+                bundle.collision(
+                    self._tensor([r.latents for r in reqs]),
+                    self._tensor([r.obstacle_pose for r in reqs]),
+                    self._tensor([r.obstacle_size for r in reqs]),
+                )
+            ).reshape(-1)
+        return [
+            CollisionResponse(probability=[float(x) for x in p[a:b]], model_version=bundle.version)
+            for a, b in self._splits([int(r.latents.shape[0]) for r in reqs])
+        ]
+
+    # --- warm-up ----------------------------------------------------------------------------
+
+    def warmup(self, steps: int = 2, batch_sizes: Sequence[int] = (1,)) -> None:
+        """Run every operation once on tiny inputs (allocations, kernels, lazy init), and
+        DiffPush at each of ``batch_sizes`` rows: oneDNN builds its kernels per input shape,
+        and the first request of a new shape would otherwise pay for it."""
+        for object_type, bundle in self.bundles.items():
+            d = bundle.dims
+            z = np.zeros((d.d_z,), np.float32)
+            names = list(bundle.classifier_names)
+            reqs: list[tuple[Operation, BaseModel]] = [
+                (
+                    Operation.ENCODE,
+                    EncodeRequest(
+                        object_type=object_type,
+                        points=np.zeros((min(d.n_points, 256), 3), np.float32),
+                    ),
+                ),
+                (
+                    Operation.DECODE,
+                    DecodeRequest(object_type=object_type, latents=z, num_points=16, seed=0),
+                ),
+                (
+                    Operation.DIFFPUSH_FORWARD,
+                    DiffPushForwardRequest(object_type=object_type, z1=z, steps=steps, seed=0),
+                ),
+                (
+                    Operation.DIFFPUSH_BACKWARD,
+                    DiffPushBackwardRequest(object_type=object_type, zT=z, steps=steps, seed=0),
+                ),
+                (
+                    Operation.DIFFPUSH_BIDIRECTIONAL,
+                    DiffPushBidirectionalRequest(
+                        object_type=object_type, z1=z, zT=z, steps=steps, seed=0
+                    ),
+                ),
+                (Operation.CLASSIFY, ClassifyRequest(object_type=object_type, latents=z)),
+                (
+                    Operation.COLLISION,
+                    CollisionRequest(
+                        object_type=object_type,
+                        latents=z,
+                        obstacle_pose=np.zeros(4, np.float32),
+                        obstacle_size=np.ones(3, np.float32),
+                    ),
+                ),
+            ]
+            if names:
+                reqs.append(
+                    (
+                        Operation.DIFFPUSH_GUIDED,
+                        GuidedDiffPushRequest.model_validate(
+                            {
+                                "object_type": object_type,
+                                "z1": z,
+                                "steps": steps,
+                                "seed": 0,
+                                "guidance": [{"classifier": names[0], "scale": 1.0}],
+                            }
+                        ),
+                    )
+                )
+            for op, req in reqs:
+                self.run(op, req)
+            for rows in sorted(set(batch_sizes) - {1}):
+                self.run(
+                    Operation.DIFFPUSH_BIDIRECTIONAL,
+                    DiffPushBidirectionalRequest(
+                        object_type=object_type, z1=z, zT=z, steps=1, seed=0, num_samples=rows
+                    ),
+                )
+            log.info("warmed up %s", object_type)

@@ -1,0 +1,332 @@
+"""ModelBundle: every learned model of one object type, loaded together (docs/MODEL_API.md)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torch import Tensor, nn
+
+from services.models.baselines import EBMConfig, EnergyModel, RegressionConfig, RegressionModel
+from services.models.checkpoint import ChecksumError, state_sha256
+from services.models.classifiers import DoorClassifierConfig, DoorClassifiers
+from services.models.collision import CollisionConfig, PairwiseCollision
+from services.models.decoder import DecoderConfig, FoldingDecoder
+from services.models.diffpush import DiffPush, DiffPushConfig
+from services.models.encoder import EncoderConfig, PointNet2Encoder
+from shared_schemas import ModelDims, ModelInfo
+
+MANIFEST = "manifest.json"
+BUNDLE_FORMAT = 1
+
+# component name -> class; the directory under the bundle is the component name
+COMPONENTS: dict[str, type] = {
+    "encoder": PointNet2Encoder,
+    "decoder": FoldingDecoder,
+    "diffpush": DiffPush,
+    "door_classifiers": DoorClassifiers,
+    "collision": PairwiseCollision,
+    "regression": RegressionModel,
+    "ebm": EnergyModel,
+}
+REQUIRED = ("encoder", "decoder", "diffpush", "door_classifiers", "collision")
+
+
+def bundle_version(object_type: str, checksums: dict[str, str]) -> str:
+    """Version string derived from the components' weight checksums."""
+    joined = "".join(f"{n}:{checksums[n]};" for n in sorted(checksums))
+    return f"{object_type}-{hashlib.sha256(joined.encode()).hexdigest()[:12]}"
+
+
+def default_repo_checkpoint(object_type: str = "microwave") -> Path:
+    return Path(__file__).resolve().parents[2] / "checkpoints" / object_type
+
+
+def small_configs(dims: ModelDims) -> dict[str, Any]:
+    """Small but complete networks (tests, service development)."""
+    return {
+        "encoder": EncoderConfig(
+            d_z=dims.d_z,
+            n_points=min(dims.n_points, 256),
+            sa1_centers=32,
+            sa1_k=8,
+            sa1_mlp=(16, 32),
+            sa2_centers=8,
+            sa2_k=8,
+            sa2_mlp=(32, 64),
+            global_mlp=(64, 64),
+        ),
+        "decoder": DecoderConfig(d_z=dims.d_z, hidden=64),
+        "diffpush": DiffPushConfig(
+            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, dim=16, dim_mults=(1, 2)
+        ),
+        "door_classifiers": DoorClassifierConfig(d_z=dims.d_z, hidden=32),
+        "collision": CollisionConfig(d_z=dims.d_z, hidden=32),
+        "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
+        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
+    }
+
+
+def default_configs(dims: ModelDims) -> dict[str, Any]:
+    """The configuration `dimsam train` uses by default."""
+    return {
+        "encoder": EncoderConfig(d_z=dims.d_z),
+        "decoder": DecoderConfig(d_z=dims.d_z),
+        "diffpush": DiffPushConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "door_classifiers": DoorClassifierConfig(d_z=dims.d_z),
+        "collision": CollisionConfig(d_z=dims.d_z),
+        "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+    }
+
+
+class ModelBundle:
+    def __init__(
+        self,
+        dims: ModelDims,
+        models: dict[str, nn.Module],
+        object_type: str = "microwave",
+        checksums: dict[str, str] | None = None,
+        metrics: dict[str, Any] | None = None,
+        data_manifest_sha256: str | None = None,
+        commit: str | None = None,
+    ) -> None:
+        missing = [n for n in REQUIRED if n not in models]
+        if missing:
+            raise ValueError(f"bundle is missing components {missing}")
+        self.dims = dims
+        self.models = models
+        self.object_type = object_type
+        self.checksums = checksums or {n: state_sha256(m) for n, m in models.items()}
+        self.metrics = metrics or {}
+        self.data_manifest_sha256 = data_manifest_sha256
+        self.commit = commit
+        self.version = bundle_version(object_type, self.checksums)
+        for m in models.values():
+            m.eval()
+
+    # --- components ------------------------------------------------------------------------
+    @property
+    def encoder(self) -> PointNet2Encoder:
+        return self.models["encoder"]  # type: ignore[return-value]
+
+    @property
+    def decoder(self) -> FoldingDecoder:
+        return self.models["decoder"]  # type: ignore[return-value]
+
+    @property
+    def diffpush(self) -> DiffPush:
+        return self.models["diffpush"]  # type: ignore[return-value]
+
+    @property
+    def door(self) -> DoorClassifiers:
+        return self.models["door_classifiers"]  # type: ignore[return-value]
+
+    @property
+    def collision_model(self) -> PairwiseCollision:
+        return self.models["collision"]  # type: ignore[return-value]
+
+    @property
+    def device(self) -> torch.device:
+        return self.diffpush.z_mean.device
+
+    @property
+    def classifier_names(self) -> list[str]:
+        return list(self.door.cfg.names)
+
+    # --- construction / persistence --------------------------------------------------------
+    @classmethod
+    def random_init(
+        cls,
+        dims: ModelDims | None = None,
+        seed: int = 0,
+        object_type: str = "microwave",
+        size: Literal["small", "default"] = "small",
+        device: str | torch.device = "cpu",
+    ) -> ModelBundle:
+        """An untrained but complete bundle (deterministic in ``seed``)."""
+        dims = dims or ModelDims()
+        cfgs = small_configs(dims) if size == "small" else default_configs(dims)
+        torch.manual_seed(seed)  # module init uses the global generator
+        g_state = torch.random.get_rng_state()
+        try:
+            models = {n: COMPONENTS[n](cfg) for n, cfg in cfgs.items()}
+        finally:
+            torch.random.set_rng_state(g_state)
+        for m in models.values():
+            m.to(device)
+        return cls(dims, models, object_type=object_type, metrics={"trained": False})
+
+    def save_pretrained(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        entries = {}
+        for name, m in self.models.items():
+            digest = m.save_pretrained(path / name)  # type: ignore[operator]
+            self.checksums[name] = digest
+            entries[name] = {"kind": m.kind, "path": name, "sha256": digest}  # type: ignore[attr-defined]
+        manifest = {
+            "format": BUNDLE_FORMAT,
+            "object_type": self.object_type,
+            "version": self.version,
+            "dims": self.dims.model_dump(),
+            "models": entries,
+            "data_manifest_sha256": self.data_manifest_sha256,
+            "commit": self.commit,
+            "metrics": self.metrics,
+        }
+        (path / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True))
+        return path
+
+    @classmethod
+    def from_pretrained(
+        cls, path: str | Path | None = None, device: str | torch.device = "cpu"
+    ) -> ModelBundle:
+        """Load every component listed in manifest.json, verifying each sha256."""
+        path = Path(path) if path is not None else default_repo_checkpoint()
+        manifest = json.loads((path / MANIFEST).read_text())
+        dims = ModelDims(**manifest["dims"])
+        models: dict[str, nn.Module] = {}
+        checksums: dict[str, str] = {}
+        for name, entry in manifest["models"].items():
+            klass = COMPONENTS.get(name)
+            if klass is None:
+                raise ValueError(f"{path}: unknown component {name!r}")
+            try:
+                models[name] = klass.from_pretrained(path / entry["path"], device, entry["sha256"])
+            except ChecksumError as e:
+                raise ChecksumError(f"component {name!r}: {e}") from e
+            checksums[name] = entry["sha256"]
+        b = cls(
+            dims,
+            models,
+            object_type=manifest.get("object_type", "microwave"),
+            checksums=checksums,
+            metrics=manifest.get("metrics", {}),
+            data_manifest_sha256=manifest.get("data_manifest_sha256"),
+            commit=manifest.get("commit"),
+        )
+        if manifest.get("version") and manifest["version"] != b.version:
+            raise ChecksumError(f"{path}: version {manifest['version']} != computed {b.version}")
+        return b
+
+    def to(self, device: str | torch.device) -> ModelBundle:
+        for m in self.models.values():
+            m.to(device)
+        return self
+
+    def model_infos(self) -> list[ModelInfo]:
+        infos = []
+        for name, m in self.models.items():
+            extra: dict[str, Any] = {
+                "parameters": sum(p.numel() for p in m.parameters()),
+                "config": _jsonable(m.cfg),  # type: ignore[attr-defined]
+            }
+            if name == "door_classifiers":
+                extra["classifiers"] = self.classifier_names
+            if name in self.metrics.get("components", {}):
+                extra["metrics"] = self.metrics["components"][name]
+            infos.append(
+                ModelInfo(
+                    name=name,
+                    kind=m.kind,  # type: ignore[attr-defined]
+                    version=self.version,
+                    checksum=self.checksums[name],
+                    dims=self.dims,
+                    object_types=[self.object_type],
+                    extra=extra,
+                )
+            )
+        return infos
+
+    # --- calls (docs/MODEL_API.md) ---------------------------------------------------------
+    @torch.no_grad()
+    def encode(self, points: Tensor) -> Tensor:
+        if points.dim() != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
+        return self.encoder(points.to(self.device).float())
+
+    @torch.no_grad()
+    def decode(
+        self, latents: Tensor, num_points: int, generators: list[torch.Generator] | None = None
+    ) -> Tensor:
+        self._check_latents(latents, "latents")
+        return self.decoder.decode(latents.to(self.device).float(), num_points, generators)
+
+    def guidance_fn(self, guidance: Sequence[tuple[str, float]], use_noisy: bool | None = None):
+        """Gradient of sum_k s_k log p_k(c_k(z_T) = True) w.r.t. x_t (see services.diffusion)."""
+        terms = [(self.door.index(n), float(s)) for n, s in guidance]  # KeyError on unknown
+        if not terms:
+            return None
+        dp, door = self.diffpush, self.door
+        noisy = door.cfg.noise_aware if use_noisy is None else use_noisy
+        d = dp.cfg.d_z
+
+        def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
+            x = x.detach().requires_grad_(True)
+            if noisy:
+                logits = door.noisy_logits(x[:, -1, :d], t)
+            else:
+                # clean classifier on the predicted clean z_T (eps treated as constant)
+                a = dp.schedule.abar(t).to(x).view(-1, 1)
+                x0 = (x[:, -1, :d] - (1 - a).sqrt() * eps[:, -1, :d]) / a.sqrt()
+                logits = door.logits(x0 * dp.z_std + dp.z_mean)
+            obj = sum(s * nn.functional.logsigmoid(logits[:, i]) for i, s in terms)
+            (g,) = torch.autograd.grad(obj.sum(), x)  # type: ignore[union-attr]
+            return g
+
+        return fn
+
+    def sample_trajectories(
+        self,
+        mode: Literal["forward", "backward", "bidirectional", "guided"],
+        z1: Tensor | None,
+        zT: Tensor | None,
+        generators: list[torch.Generator],
+        steps: int | None = None,
+        sampler: Literal["ddpm", "ddim"] = "ddpm",
+        guidance: Sequence[tuple[str, float]] = (),
+        use_noisy_classifiers: bool | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        if mode == "guided" and not guidance:
+            raise ValueError("mode 'guided' needs at least one (classifier, scale) term")
+        if z1 is not None:
+            self._check_latents(z1, "z1", len(generators))
+        if zT is not None:
+            self._check_latents(zT, "zT", len(generators))
+        gfn = self.guidance_fn(guidance, use_noisy_classifiers)
+        return self.diffpush.sample(
+            mode, z1, zT, generators, steps=steps, sampler=sampler, guidance=gfn
+        )
+
+    @torch.no_grad()
+    def classify(self, latents: Tensor, names: Sequence[str] | None = None) -> dict[str, Tensor]:
+        self._check_latents(latents, "latents")
+        names = list(names) if names is not None else self.classifier_names
+        idx = [self.door.index(n) for n in names]  # KeyError(name) on unknown
+        p = self.door(latents.to(self.device).float())
+        return {n: p[:, i] for n, i in zip(names, idx, strict=True)}
+
+    @torch.no_grad()
+    def collision(self, latents: Tensor, obstacle_pose: Tensor, obstacle_size: Tensor) -> Tensor:
+        self._check_latents(latents, "latents")
+        dev = self.device
+        return self.collision_model(
+            latents.to(dev).float(), obstacle_pose.to(dev).float(), obstacle_size.to(dev).float()
+        )
+
+    def _check_latents(self, z: Tensor, what: str, rows: int | None = None) -> None:
+        if z.dim() != 2 or z.shape[-1] != self.dims.d_z:
+            raise ValueError(f"{what} must be [B, {self.dims.d_z}], got {list(z.shape)}")
+        if rows is not None and z.shape[0] != rows:
+            raise ValueError(f"{what} has {z.shape[0]} rows but {rows} generators were given")
+
+
+def _jsonable(cfg: Any) -> dict[str, Any]:
+    import dataclasses
+
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))

@@ -1,0 +1,135 @@
+"""PointNet++-style point cloud encoder in pure PyTorch (no custom CUDA ops).
+
+Partial cloud [B, N, 3] (world frame) -> latent z [B, d_z]. Set abstraction = farthest point
+sampling + kNN grouping + shared MLP + max pooling, twice, then a global PointNet layer.
+No batch norm anywhere, so a row's latent never depends on the other rows of the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from services.models.checkpoint import PretrainedMixin
+
+
+@dataclass
+class EncoderConfig:
+    d_z: int = 256
+    n_points: int = 256  # clouds are randomly subsampled (fixed seed per row) to this many points
+    sa1_centers: int = 64
+    sa1_k: int = 16
+    sa1_mlp: tuple[int, ...] = (32, 64)
+    sa2_centers: int = 16
+    sa2_k: int = 16
+    sa2_mlp: tuple[int, ...] = (64, 128)
+    global_mlp: tuple[int, ...] = (256, 256)
+    aux_angle: bool = True  # auxiliary door-angle head used only as a training signal
+
+
+def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
+    """Indices [B, m] of a farthest-point subset; starts at the point farthest from the centroid
+    so the result does not depend on the order of the input points' first element."""
+    b, n, _ = xyz.shape
+    m = min(m, n)
+    idx = torch.empty(b, m, dtype=torch.long, device=xyz.device)
+    centroid = xyz.mean(dim=1, keepdim=True)
+    far = ((xyz - centroid) ** 2).sum(-1).argmax(-1)
+    dist = torch.full((b, n), float("inf"), device=xyz.device, dtype=xyz.dtype)
+    ar = torch.arange(b, device=xyz.device)
+    for i in range(m):
+        idx[:, i] = far
+        c = xyz[ar, far].unsqueeze(1)
+        dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))
+        far = dist.argmax(-1)
+    return idx
+
+
+def gather(x: Tensor, idx: Tensor) -> Tensor:
+    """x [B, N, C], idx [B, ...] -> [B, ..., C]."""
+    b = x.shape[0]
+    flat = idx.reshape(b, -1)
+    out = torch.gather(x, 1, flat.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+    return out.reshape(*idx.shape, x.shape[-1])
+
+
+def knn(query: Tensor, xyz: Tensor, k: int) -> Tensor:
+    k = min(k, xyz.shape[1])
+    d = torch.cdist(query, xyz)
+    return d.topk(k, dim=-1, largest=False).indices
+
+
+def mlp(sizes: list[int], last_act: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or last_act:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class SetAbstraction(nn.Module):
+    def __init__(self, centers: int, k: int, in_ch: int, widths: tuple[int, ...]) -> None:
+        super().__init__()
+        self.centers, self.k = centers, k
+        self.mlp = mlp([in_ch + 3, *widths])
+
+    def forward(self, xyz: Tensor, feat: Tensor | None) -> tuple[Tensor, Tensor]:
+        cidx = farthest_point_sample(xyz, self.centers)
+        new_xyz = gather(xyz, cidx)
+        nidx = knn(new_xyz, xyz, self.k)
+        rel = gather(xyz, nidx) - new_xyz.unsqueeze(2)  # [B, m, k, 3]
+        # scale-free neighbourhoods: divide by the group's radius
+        rad = rel.norm(dim=-1).amax(dim=-1, keepdim=True).clamp_min(1e-6).unsqueeze(-1)
+        parts = [rel / rad]
+        if feat is not None:
+            parts.append(gather(feat, nidx))
+        h = self.mlp(torch.cat(parts, dim=-1)).amax(dim=2)
+        return new_xyz, h
+
+
+class PointNet2Encoder(nn.Module, PretrainedMixin):
+    config_class = EncoderConfig
+    kind = "encoder"
+
+    def __init__(self, cfg: EncoderConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or EncoderConfig()
+        # world-frame normalisation, fitted on training clouds and saved with the model
+        self.register_buffer("center", torch.zeros(3))
+        self.register_buffer("scale", torch.ones(()))
+        self.sa1 = SetAbstraction(cfg.sa1_centers, cfg.sa1_k, 0, cfg.sa1_mlp)
+        self.sa2 = SetAbstraction(cfg.sa2_centers, cfg.sa2_k, cfg.sa1_mlp[-1], cfg.sa2_mlp)
+        self.glob = mlp([cfg.sa2_mlp[-1] + 3, *cfg.global_mlp])
+        self.head = nn.Sequential(
+            nn.Linear(cfg.global_mlp[-1], cfg.global_mlp[-1]),
+            nn.ReLU(),
+            nn.Linear(cfg.global_mlp[-1], cfg.d_z),
+        )
+        self.angle_head = mlp([cfg.d_z, 64, 1], last_act=False) if cfg.aux_angle else None
+
+    def normalize(self, points: Tensor) -> Tensor:
+        return (points - self.center) / self.scale
+
+    def resample(self, points: Tensor) -> Tensor:
+        """Deterministic down-sampling to cfg.n_points (no-op when already smaller).
+
+        The same random subset as in training (uniform without replacement), drawn from a
+        fixed-seed generator per row: deterministic and independent of the batch.
+        """
+        b, n, _ = points.shape
+        if n <= self.cfg.n_points:
+            return points
+        idx = torch.randperm(n, generator=torch.Generator().manual_seed(0))[: self.cfg.n_points]
+        return points[:, idx.to(points.device)]
+
+    def forward(self, points: Tensor, resample: bool = True) -> Tensor:
+        x = self.normalize(points)
+        if resample:
+            x = self.resample(x)
+        xyz, f = self.sa1(x, None)
+        xyz, f = self.sa2(xyz, f)
+        g = self.glob(torch.cat([xyz, f], dim=-1)).amax(dim=1)
+        return self.head(g)

@@ -1,0 +1,1 @@
+"""Datasets and trainers for the dimsam learned models (`dimsam train ...`)."""

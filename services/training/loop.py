@@ -1,0 +1,132 @@
+"""A small resumable training loop: AdamW, warmup + cosine LR, progress bar, seeded batches.
+
+Resume state (weights, optimiser moments, step, RNG) is written as safetensors + JSON under
+``state_dir`` every ``save_every`` steps; re-running the same command continues from there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import Tensor, nn
+from tqdm import tqdm
+
+
+def pick_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _save_state(
+    d: Path,
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    step: int,
+    gen: torch.Generator,
+    extra: dict,
+) -> None:
+    d.mkdir(parents=True, exist_ok=True)
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    osd = opt.state_dict()
+    for pid, st in osd["state"].items():
+        for k, v in st.items():
+            t = v if isinstance(v, Tensor) else torch.tensor(v)
+            tensors[f"opt.{pid}.{k}"] = t.detach().cpu().contiguous()
+    tensors["rng"] = gen.get_state()
+    tmp = d / "state.safetensors.tmp"
+    save_file(tensors, str(tmp))
+    tmp.replace(d / "state.safetensors")
+    meta = {"step": step, "param_groups": osd["param_groups"], "extra": extra}
+    (d / "state.json").write_text(json.dumps(meta))
+
+
+def _load_state(
+    d: Path, model: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator
+) -> tuple[int, dict]:
+    meta = json.loads((d / "state.json").read_text())
+    t = load_file(str(d / "state.safetensors"))
+    model.load_state_dict({k[6:]: v for k, v in t.items() if k.startswith("model.")})
+    state: dict[int, dict[str, Tensor]] = {}
+    for k, v in t.items():
+        if k.startswith("opt."):
+            _, pid, name = k.split(".", 2)
+            state.setdefault(int(pid), {})[name] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    gen.set_state(t["rng"])
+    return int(meta["step"]), meta.get("extra", {})
+
+
+def fit(
+    model: nn.Module,
+    loss_fn: Callable[[torch.Generator], Tensor],
+    steps: int,
+    lr: float = 1e-3,
+    seed: int = 0,
+    state_dir: str | Path | None = None,
+    desc: str = "train",
+    save_every: int = 500,
+    weight_decay: float = 0.0,
+    warmup: int = 100,
+    time_budget_s: float | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Minimise ``loss_fn(generator)`` for ``steps`` steps; returns training metrics."""
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+
+    def lr_at(s: int) -> float:
+        if s < warmup:
+            return lr * (s + 1) / warmup
+        return lr * (
+            0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * (s - warmup) / max(1, steps - warmup)))
+        )
+
+    start, extra = 0, {"losses": []}
+    sd = Path(state_dir) if state_dir else None
+    if sd and (sd / "state.json").exists():
+        start, extra = _load_state(sd, model, opt, gen)
+    model.train()
+    t0 = time.time()
+    ema = None
+    bar = tqdm(
+        range(start, steps),
+        desc=desc,
+        initial=start,
+        total=steps,
+        disable=not progress,
+        mininterval=2.0,
+    )
+    step = start
+    for step in bar:
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        loss = loss_fn(gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        v = float(loss.detach())
+        ema = v if ema is None else 0.98 * ema + 0.02 * v
+        if step % 50 == 0:
+            bar.set_postfix(loss=f"{ema:.4f}")
+            extra["losses"].append([step, ema])
+        if sd and (step + 1) % save_every == 0:
+            _save_state(sd, model, opt, step + 1, gen, extra)
+        if time_budget_s is not None and time.time() - t0 > time_budget_s:
+            break
+    done = step + 1
+    if sd:
+        _save_state(sd, model, opt, done, gen, extra)
+    model.eval()
+    return {
+        "steps": done,
+        "final_loss_ema": ema,
+        "train_seconds": round(time.time() - t0, 1),
+        "loss_curve": extra["losses"][-20:],
+    }

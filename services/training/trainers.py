@@ -1,0 +1,576 @@
+"""Training stages: encoder(+decoder) -> frozen latents -> diffpush, classifiers, collision,
+baselines.
+
+Every stage writes its component directory under ``out`` (safetensors + config.json whose
+``extra`` holds the stage's metrics) and refreshes ``out/manifest.json``, so a partially
+trained directory is still inspectable and every stage can be re-run alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from services.models.baselines import EnergyModel, RegressionModel
+from services.models.bundle import (
+    COMPONENTS,
+    MANIFEST,
+    REQUIRED,
+    bundle_version,
+    default_configs,
+    small_configs,
+)
+from services.models.checkpoint import CONFIG_NAME, sha256_file
+from services.models.classifiers import DoorClassifiers, door_labels
+from services.models.collision import PairwiseCollision
+from services.models.decoder import FoldingDecoder, chamfer
+from services.models.diffpush import DiffPush
+from services.models.encoder import PointNet2Encoder
+from services.training.data import (
+    TrajectoryData,
+    data_manifest_sha256,
+    load_collision,
+    load_trajectories,
+)
+from services.training.loop import fit, pick_device
+from shared_schemas import ModelDims
+
+STAGES = ("encoder", "diffpush", "classifiers", "collision", "baselines")
+
+
+@dataclass
+class TrainConfig:
+    d_z: int = 256
+    size: str = "default"  # "default" or "small" network configurations
+    seed: int = 0
+    encoder_steps: int = 2500
+    encoder_batch: int = 32
+    encoder_lr: float = 1e-3
+    aux_angle_weight: float = 1.0
+    decoder_points: int = 256
+    diffpush_steps: int = 6000
+    diffpush_batch: int = 32
+    diffpush_lr: float = 2e-4
+    classifier_steps: int = 2000
+    collision_steps: int = 2000
+    baseline_steps: int = 2000
+    batch: int = 128
+    threads: int = 2
+    work_dir: str | None = None  # resume state + latent cache; default <out>/_work
+    progress: bool = True
+    # wall-clock caps per stage so `all` stays within ~60 min on 2 CPU cores
+    time_budgets_s: dict[str, float] = field(
+        default_factory=lambda: {"encoder": 1200.0, "diffpush": 1200.0}
+    )
+
+    def configs(self, dims: ModelDims) -> dict[str, Any]:
+        return small_configs(dims) if self.size == "small" else default_configs(dims)
+
+
+def git_commit() -> str | None:
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        return r.stdout.strip() or None if r.returncode == 0 else None
+    except Exception:
+        return None
+
+
+def _dims(cfg: TrainConfig, data: TrajectoryData) -> ModelDims:
+    return ModelDims(
+        d_z=cfg.d_z,
+        horizon=int(data.q.shape[1]),
+        d_q=int(data.q.shape[2]),
+        n_points=int(data.clouds.shape[2]),
+    )
+
+
+def _read_extra(d: Path) -> dict[str, Any]:
+    return json.loads((d / CONFIG_NAME).read_text()).get("extra", {})
+
+
+def write_manifest(
+    out: Path, dims: ModelDims, data_sha: str | None, object_type: str = "microwave"
+) -> dict:
+    entries, checksums, metrics = {}, {}, {"components": {}}
+    for name, klass in COMPONENTS.items():
+        d = out / name
+        if not (d / CONFIG_NAME).exists():
+            continue
+        digest = sha256_file(d / "model.safetensors")
+        entries[name] = {"kind": klass.kind, "path": name, "sha256": digest}
+        checksums[name] = digest
+        metrics["components"][name] = _read_extra(d).get("metrics", {})
+    manifest = {
+        "format": 1,
+        "object_type": object_type,
+        "version": bundle_version(object_type, checksums),
+        "dims": dims.model_dump(),
+        "models": entries,
+        "data_manifest_sha256": data_sha,
+        "commit": git_commit(),
+        "metrics": metrics,
+        "complete": all(n in entries for n in REQUIRED),
+    }
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True))
+    return manifest
+
+
+def work(out: Path, cfg: TrainConfig) -> Path:
+    """Resume state and caches: kept out of the checkpoint directory that gets committed."""
+    return Path(cfg.work_dir) if cfg.work_dir else out / "_work"
+
+
+def _t(x: np.ndarray, dev: torch.device) -> Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x)).to(dev)
+
+
+# --- encoder ---------------------------------------------------------------------------------
+
+
+def train_encoder(
+    data: TrajectoryData, out: Path, cfg: TrainConfig, val: TrajectoryData | None = None
+) -> dict:
+    dev = pick_device()
+    dims = _dims(cfg, data)
+    cfgs = cfg.configs(dims)
+    torch.manual_seed(cfg.seed)
+    enc = PointNet2Encoder(cfgs["encoder"]).to(dev)
+    dec = FoldingDecoder(cfgs["decoder"]).to(dev)
+    clouds = _t(data.clouds.reshape(-1, *data.clouds.shape[2:]), dev)
+    full = _t(data.full_clouds.reshape(-1, *data.full_clouds.shape[2:]), dev)
+    angles = _t(data.angles.reshape(-1), dev)
+    center = full.reshape(-1, 3).mean(0)
+    scale = (full.reshape(-1, 3) - center).std()
+    for m in (enc, dec):
+        m.center.copy_(center)
+        m.scale.copy_(scale)
+    n_in = min(clouds.shape[1], enc.cfg.n_points)
+    k_out = min(cfg.decoder_points, full.shape[1])
+
+    class AE(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.enc, self.dec = enc, dec
+
+    ae = AE()
+    n = clouds.shape[0]
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = torch.randint(0, n, (cfg.encoder_batch,), generator=g).to(dev)
+        # random subset of the partial cloud (augmentation), then the encoder's own FPS
+        sub = (
+            torch.rand(cfg.encoder_batch, clouds.shape[1], generator=g).argsort(1)[:, :n_in].to(dev)
+        )
+        x = torch.gather(clouds[idx], 1, sub.unsqueeze(-1).expand(-1, -1, 3))
+        tsub = (
+            torch.rand(cfg.encoder_batch, full.shape[1], generator=g).argsort(1)[:, :k_out].to(dev)
+        )
+        target = enc.normalize(torch.gather(full[idx], 1, tsub.unsqueeze(-1).expand(-1, -1, 3)))
+        z = enc(x, resample=False)
+        seeds = torch.rand(cfg.encoder_batch, k_out, dec.cfg.seed_dim, generator=g).to(dev)
+        loss = chamfer(dec(z, seeds), target).mean()
+        if enc.angle_head is not None and cfg.aux_angle_weight > 0:
+            a = enc.angle_head(z).squeeze(-1)
+            loss = loss + cfg.aux_angle_weight * ((a - angles[idx]) ** 2).mean()
+        return loss
+
+    m = fit(
+        ae,
+        loss_fn,
+        cfg.encoder_steps,
+        lr=cfg.encoder_lr,
+        seed=cfg.seed,
+        state_dir=work(out, cfg) / "state" / "encoder",
+        desc="encoder",
+        time_budget_s=cfg.time_budgets_s.get("encoder"),
+        progress=cfg.progress,
+    )
+    m["aux_angle_weight"] = cfg.aux_angle_weight
+    if val is not None:
+        m["val"] = evaluate_encoder(enc, dec, val, k_out)
+    enc.save_pretrained(out / "encoder", extra={"metrics": m})
+    dec.save_pretrained(
+        out / "decoder", extra={"metrics": {"chamfer_val": m.get("val", {}).get("chamfer")}}
+    )
+    return m
+
+
+@torch.no_grad()
+def encode_clouds(
+    enc: PointNet2Encoder, clouds: np.ndarray, batch: int = 128, progress: bool = False
+) -> np.ndarray:
+    dev = next(enc.parameters()).device
+    flat = clouds.reshape(-1, *clouds.shape[-2:])
+    outs = []
+    from tqdm import tqdm
+
+    for i in tqdm(range(0, len(flat), batch), desc="encode", disable=not progress):
+        outs.append(enc(_t(flat[i : i + batch], dev)).cpu().numpy())
+    z = np.concatenate(outs) if outs else np.zeros((0, enc.cfg.d_z), np.float32)
+    return z.reshape(*clouds.shape[:-2], enc.cfg.d_z).astype(np.float32)
+
+
+@torch.no_grad()
+def evaluate_encoder(
+    enc: PointNet2Encoder, dec: FoldingDecoder, val: TrajectoryData, k: int = 512, n: int = 256
+) -> dict:
+    """Held-out Chamfer and latent distances (same state, two subsets vs ~0.1 rad apart)."""
+    rng = np.random.default_rng(0)
+    enc.eval()
+    dec.eval()
+    dev = next(enc.parameters()).device
+    M, T = val.angles.shape
+    pick = rng.choice(M * T, size=min(n, M * T), replace=False)
+    clouds = val.clouds.reshape(M * T, *val.clouds.shape[2:])[pick]
+    full = val.full_clouds.reshape(M * T, *val.full_clouds.shape[2:])[pick]
+    z = _t(encode_clouds(enc, clouds), dev)
+    seeds = torch.rand(
+        len(pick), k, dec.cfg.seed_dim, generator=torch.Generator().manual_seed(0)
+    ).to(dev)
+    pred = dec(z, seeds) * dec.scale + dec.center
+    ks = rng.choice(full.shape[1], size=min(k, full.shape[1]), replace=False)
+    cd = chamfer(pred, _t(full[:, ks], dev))
+    res: dict[str, Any] = {
+        "chamfer": float(cd.mean()),
+        "chamfer_unit": "m^2 (mean squared NN distance, both ways)",
+    }
+    if enc.angle_head is not None:
+        a = enc.angle_head(z).squeeze(-1).cpu().numpy()
+        res["angle_head_mae"] = float(np.abs(a - val.angles.reshape(-1)[pick]).mean())
+    res.update(latent_view_stats(enc, val))
+    return res
+
+
+@torch.no_grad()
+def latent_view_stats(enc: PointNet2Encoder, val: TrajectoryData, n: int = 200) -> dict:
+    """Two partial views of one state = two random halves of the observed cloud, vs consecutive
+    states of a trajectory whose angles differ by about 0.1 rad (per-pair normalised by the
+    typical latent norm)."""
+    rng = np.random.default_rng(1)
+    M, T = val.angles.shape
+    dev = next(enc.parameters()).device
+    same, diff = [], []
+    for _ in range(n):
+        m, t = int(rng.integers(M)), int(rng.integers(T - 1))
+        c = val.clouds[m, t]
+        perm = rng.permutation(len(c))
+        half = len(c) // 2
+        za, zb = enc(_t(np.stack([c[perm[:half]], c[perm[half:]]]), dev))
+        same.append(float((za - zb).norm()))
+        da = abs(val.angles[m, t + 1] - val.angles[m, t])
+        if 0.05 <= da <= 0.15:
+            z1, z2 = enc(_t(np.stack([val.clouds[m, t], val.clouds[m, t + 1]]), dev))
+            diff.append(float((z1 - z2).norm()))
+    return {
+        "latent_dist_same_state_two_subsets": float(np.mean(same)),
+        "latent_dist_angle_0.05_to_0.15rad": float(np.mean(diff)) if diff else None,
+        "n_angle_pairs": len(diff),
+    }
+
+
+def load_latents(
+    out: Path, data_dir: Path, split: str, cfg: TrainConfig
+) -> tuple[TrajectoryData, np.ndarray]:
+    """Frozen-encoder latents of a split, cached under out/_cache keyed by the encoder sha256."""
+    data = load_trajectories(data_dir, split)
+    enc_sha = sha256_file(out / "encoder" / "model.safetensors")
+    cache = (
+        out
+        / "_cache"
+        / f"latents_{split}_{enc_sha[:12]}_{data_manifest_sha256(data_dir, split)[:12]}.npz"
+    )
+    if cache.exists():
+        with np.load(cache) as f:
+            return data, f["z"]
+    enc = PointNet2Encoder.from_pretrained(out / "encoder", pick_device())
+    z = encode_clouds(enc, data.clouds, progress=cfg.progress)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(cache, z=z)
+    return data, z
+
+
+# --- diffpush --------------------------------------------------------------------------------
+
+
+def train_diffpush(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainConfig) -> dict:
+    dev = pick_device()
+    dims = _dims(cfg, data)
+    torch.manual_seed(cfg.seed + 1)
+    model = DiffPush(cfg.configs(dims)["diffpush"]).to(dev)
+    Z, Q = _t(z, dev), _t(data.q, dev)
+    model.set_normalizer(Z, Q)
+    n = Z.shape[0]
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = torch.randint(0, n, (cfg.diffpush_batch,), generator=g).to(dev)
+        return model.loss(Z[idx], Q[idx], generator=g)
+
+    m = fit(
+        model,
+        loss_fn,
+        cfg.diffpush_steps,
+        lr=cfg.diffpush_lr,
+        seed=cfg.seed + 1,
+        state_dir=work(out, cfg) / "state" / "diffpush",
+        desc="diffpush",
+        time_budget_s=cfg.time_budgets_s.get("diffpush"),
+        progress=cfg.progress,
+    )
+    m["parameters"] = model.num_parameters()
+    model.save_pretrained(out / "diffpush", extra={"metrics": m})
+    return m
+
+
+# --- classifiers -----------------------------------------------------------------------------
+
+
+def _bce_metrics(logits: Tensor, labels: Tensor) -> dict[str, float]:
+    acc = ((logits > 0).float() == labels).float().mean(0)
+    return {"accuracy": float(acc.mean()), "per_class": [round(float(a), 4) for a in acc]}
+
+
+def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Rank-based AUROC (Mann-Whitney U), ties averaged."""
+    scores, labels = np.asarray(scores, float), np.asarray(labels).astype(bool)
+    npos, nneg = labels.sum(), (~labels).sum()
+    if npos == 0 or nneg == 0:
+        return float("nan")
+    order = scores.argsort()
+    ranks = np.empty(len(scores))
+    s = scores[order]
+    i = 0
+    while i < len(s):
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    return float((ranks[labels].sum() - npos * (npos + 1) / 2) / (npos * nneg))
+
+
+def train_classifiers(
+    data: TrajectoryData,
+    z: np.ndarray,
+    out: Path,
+    cfg: TrainConfig,
+    val: tuple[TrajectoryData, np.ndarray] | None = None,
+) -> dict:
+    dev = pick_device()
+    dims = _dims(cfg, data)
+    torch.manual_seed(cfg.seed + 2)
+    model = DoorClassifiers(cfg.configs(dims)["door_classifiers"]).to(dev)
+    dp = DiffPush.from_pretrained(out / "diffpush", dev)
+    Z = _t(z.reshape(-1, z.shape[-1]), dev)
+    Y = door_labels(_t(data.angles.reshape(-1), dev), model.cfg.names)
+    # same per-dimension statistics as DiffPush, so noisy heads see DiffPush's x_t space
+    model.z_mean.copy_(dp.z_mean)
+    model.z_std.copy_(dp.z_std)
+    n = Z.shape[0]
+    bce = nn.functional.binary_cross_entropy_with_logits
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = torch.randint(0, n, (cfg.batch,), generator=g).to(dev)
+        zb, yb = Z[idx], Y[idx]
+        loss = bce(model.logits(zb), yb)
+        if model.cfg.noise_aware:
+            t = torch.randint(0, dp.cfg.n_steps, (cfg.batch,), generator=g).to(dev)
+            noise = torch.randn(zb.shape, generator=g).to(dev)
+            zt = dp.schedule.q_sample(dp.normalize_z(zb), t, noise)
+            loss = loss + bce(model.noisy_logits(zt, t), yb)
+        return loss
+
+    m = fit(
+        model,
+        loss_fn,
+        cfg.classifier_steps,
+        lr=1e-3,
+        seed=cfg.seed + 2,
+        state_dir=work(out, cfg) / "state" / "classifiers",
+        desc="classifiers",
+        time_budget_s=cfg.time_budgets_s.get("classifiers"),
+        progress=cfg.progress,
+    )
+    if val is not None:
+        vd, vz = val
+        with torch.no_grad():
+            vZ = _t(vz.reshape(-1, vz.shape[-1]), dev)
+            vY = door_labels(_t(vd.angles.reshape(-1), dev), model.cfg.names)
+            m["val"] = _bce_metrics(model.logits(vZ), vY)
+            if model.cfg.noise_aware:
+                t = torch.full((vZ.shape[0],), 50, dtype=torch.long, device=dev)
+                zt = dp.schedule.q_sample(
+                    dp.normalize_z(vZ),
+                    t,
+                    torch.randn(vZ.shape, generator=torch.Generator().manual_seed(0)).to(dev),
+                )
+                m["val_noisy_t50"] = _bce_metrics(model.noisy_logits(zt, t), vY)
+    m["names"] = list(model.cfg.names)
+    model.save_pretrained(out / "door_classifiers", extra={"metrics": m})
+    return m
+
+
+# --- collision -------------------------------------------------------------------------------
+
+
+def train_collision(data_dir: Path, out: Path, cfg: TrainConfig, dims: ModelDims) -> dict:
+    dev = pick_device()
+    torch.manual_seed(cfg.seed + 3)
+    model = PairwiseCollision(cfg.configs(dims)["collision"]).to(dev)
+    cd = load_collision(data_dir, "train")
+    if cd is None:
+        raise FileNotFoundError(f"no collision_*.npz under {data_dir / 'train'}")
+    enc = PointNet2Encoder.from_pretrained(out / "encoder", dev)
+    Z = _t(encode_clouds(enc, cd.clouds, progress=cfg.progress), dev)
+    P = _t(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1), dev)
+    S, Y = _t(cd.obstacle_size, dev), _t(cd.label, dev)
+    rng = np.random.default_rng(cfg.seed)
+    perm = rng.permutation(len(cd))
+    nval = max(1, len(cd) // 5)
+    va, tr = _t(perm[:nval], dev), _t(perm[nval:], dev)
+    model.z_mean.copy_(Z[tr].mean(0))
+    model.z_std.copy_(Z[tr].std(0).clamp_min(1e-3))
+    model.pos_mean.copy_(P[tr, :3].mean(0))
+    model.pos_std.copy_(P[tr, :3].std(0).clamp_min(1e-3))
+    model.size_mean.copy_(S[tr].mean(0))
+    model.size_std.copy_(S[tr].std(0).clamp_min(1e-3))
+    pos_w = (Y[tr] == 0).sum() / (Y[tr] == 1).sum().clamp_min(1)
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = tr[torch.randint(0, len(tr), (cfg.batch,), generator=g).to(dev)]
+        lg = model.logits(Z[idx], P[idx], S[idx])
+        return nn.functional.binary_cross_entropy_with_logits(
+            lg, Y[idx], pos_weight=pos_w.clamp(0.2, 5.0)
+        )
+
+    m = fit(
+        model,
+        loss_fn,
+        cfg.collision_steps,
+        lr=1e-3,
+        seed=cfg.seed + 3,
+        state_dir=work(out, cfg) / "state" / "collision",
+        desc="collision",
+        time_budget_s=cfg.time_budgets_s.get("collision"),
+        progress=cfg.progress,
+        weight_decay=1e-4,
+    )
+    with torch.no_grad():
+        p = model(Z[va], P[va], S[va]).cpu().numpy()
+    y = cd.label[perm[:nval]]
+    m["val"] = {
+        "accuracy": float(((p > 0.5) == (y > 0.5)).mean()),
+        "auroc": auroc(p, y),
+        "n": int(nval),
+        "positive_rate": float(y.mean()),
+    }
+    model.save_pretrained(out / "collision", extra={"metrics": m})
+    return m
+
+
+# --- baselines -------------------------------------------------------------------------------
+
+
+def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainConfig) -> dict:
+    dev = pick_device()
+    dims = _dims(cfg, data)
+    cfgs = cfg.configs(dims)
+    Z, Q = _t(z, dev), _t(data.q, dev)
+    n = Z.shape[0]
+    res = {}
+    for name, klass in (("regression", RegressionModel), ("ebm", EnergyModel)):
+        torch.manual_seed(cfg.seed + 4)
+        model = klass(cfgs[name]).to(dev)
+        model.z_mean.copy_(Z.reshape(-1, Z.shape[-1]).mean(0))
+        model.z_std.copy_(Z.reshape(-1, Z.shape[-1]).std(0).clamp_min(1e-3))
+        model.q_mean.copy_(Q.reshape(-1, Q.shape[-1]).mean(0))
+        model.q_std.copy_(Q.reshape(-1, Q.shape[-1]).std(0).clamp_min(1e-3))
+
+        def loss_fn(g: torch.Generator, model=model, name=name) -> Tensor:
+            idx = torch.randint(0, n, (cfg.batch,), generator=g).to(dev)
+            if name == "ebm":
+                return model.loss(Z[idx, 0], Z[idx, -1], Q[idx], generator=g)
+            return model.loss(Z[idx, 0], Z[idx, -1], Q[idx])
+
+        m = fit(
+            model,
+            loss_fn,
+            cfg.baseline_steps,
+            lr=1e-3,
+            seed=cfg.seed + 4,
+            state_dir=work(out, cfg) / "state" / name,
+            desc=name,
+            time_budget_s=cfg.time_budgets_s.get(name),
+            progress=cfg.progress,
+            weight_decay=1e-4,
+        )
+        model.save_pretrained(out / name, extra={"metrics": m})
+        res[name] = m
+    return res
+
+
+# --- orchestration ---------------------------------------------------------------------------
+
+
+def train(
+    stage: str, data_dir: str | Path, out: str | Path, cfg: TrainConfig | None = None
+) -> dict:
+    """Run one stage (or "all") and refresh the manifest; returns the stages' metrics."""
+    cfg = cfg or TrainConfig()
+    torch.set_num_threads(cfg.threads)
+    data_dir, out = Path(data_dir), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = STAGES if stage == "all" else (stage,)
+    if any(s not in STAGES for s in stages):
+        raise ValueError(f"unknown stage {stage!r}; expected one of {STAGES + ('all',)}")
+    has_val = (data_dir / "heldout").exists()
+    results: dict[str, Any] = {}
+    timings: dict[str, float] = {}
+    data = load_trajectories(data_dir, "train")
+    dims = _dims(cfg, data)
+    for s in stages:
+        t0 = time.time()
+        if s == "encoder":
+            val = load_trajectories(data_dir, "heldout") if has_val else None
+            results[s] = train_encoder(data, out, cfg, val)
+        else:
+            data, z = load_latents(out, data_dir, "train", cfg)
+            if s == "diffpush":
+                results[s] = train_diffpush(data, z, out, cfg)
+            elif s == "classifiers":
+                val = load_latents(out, data_dir, "heldout", cfg) if has_val else None
+                results[s] = train_classifiers(data, z, out, cfg, val)
+            elif s == "collision":
+                results[s] = train_collision(data_dir, out, cfg, dims)
+            elif s == "baselines":
+                results[s] = train_baselines(data, z, out, cfg)
+        timings[s] = round(time.time() - t0, 1)
+        write_manifest(out, dims, data_manifest_sha256(data_dir, "train"))
+    log = out / "train_log.json"
+    prev = json.loads(log.read_text()) if log.exists() else []
+    prev.append(
+        {
+            "stage": stage,
+            "config": dataclasses.asdict(cfg),
+            "timings_s": timings,
+            "time": time.time(),
+        }
+    )
+    log.write_text(json.dumps(prev, indent=2))
+    results["timings_s"] = timings
+    return results
+
+
+def config_hash(cfg: TrainConfig) -> str:
+    return hashlib.sha256(json.dumps(dataclasses.asdict(cfg), sort_keys=True).encode()).hexdigest()[
+        :12
+    ]

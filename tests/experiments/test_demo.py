@@ -1,0 +1,33 @@
+"""The demo's whole loop: a real service process on the committed checkpoints, a planner-side
+client over HTTP and Zenoh, sampled waypoints executed in PyBullet."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.demo import DemoConfig, run_demo
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.skipif(
+    not (ROOT / "checkpoints" / "microwave" / "manifest.json").exists(),
+    reason="no committed checkpoints",
+)
+def test_demo_runs_end_to_end(tmp_path: Path) -> None:
+    cfg = DemoConfig(episodes=1, num_samples=2, steps=4, out=tmp_path, seed=3)
+    result = run_demo(cfg)
+    kinds = [e.kind for e in result.episodes]
+    assert kinds == ["guided", "bidirectional"]
+    for e in result.episodes:
+        assert np.isfinite(e.final_angle) and -0.2 < e.final_angle < 2.0
+    assert result.transport_check["http_vs_zenoh_max_abs_diff"] < 1e-5
+    assert len(result.transport_check["replicas"]) == 1
+    gif = Path(result.renders[0])
+    assert gif.exists() and gif.stat().st_size > 10_000
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["bidirectional_mean_abs_error_rad"] == pytest.approx(result.episodes[1].error)

@@ -1,0 +1,41 @@
+"""The paper-table harnesses run end to end (PyBullet + a small untrained bundle)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+pytest.importorskip("pybullet")
+
+from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
+from services.models.bundle import ModelBundle  # noqa: E402
+from shared_schemas import ModelDims  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def bundle() -> ModelBundle:
+    torch.set_num_threads(1)
+    return ModelBundle.random_init(ModelDims(d_z=16, n_points=256), seed=0)
+
+
+@pytest.mark.slow
+def test_table1_runs(bundle: ModelBundle, tmp_path) -> None:
+    res = table1_bidirectional.run(
+        bundle, episodes=2, seed=0, steps=3, candidates=2, plots=tmp_path, n_plots=1
+    )
+    assert set(res["results"]) == {"diffusion", "regression", "ebm"}
+    assert all(v["mean_error"] >= 0 for v in res["results"].values())
+    assert list(tmp_path.glob("*.png"))
+    assert "Table I" in table1_bidirectional.format_table(res)
+
+
+@pytest.mark.slow
+def test_table2_runs(bundle: ModelBundle) -> None:
+    res = table2_guided.run(bundle, "fully_closed", episodes=2, seed=0, steps=3, sampler="ddim")
+    assert 0.0 <= res["success_rate"] <= 1.0 and len(res["per_episode"]) == 2
+    assert "fully_closed" in table2_guided.format_table([res])
+
+
+def test_bench_latency(bundle: ModelBundle) -> None:
+    r = bench.latency(bundle, "ddim", 3, 2, repeats=1)
+    assert r["samples_per_s"] > 0 and r["batch"] == 2

@@ -1,0 +1,246 @@
+"""The engine on a random-init bundle: every operation, seeds, batching equivalence, loading."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.config import ServiceSettings
+from services.engine.engine import SamplerEngine
+from services.engine.loading import CheckpointNotFound, find_bundle_dirs, load_bundles
+from services.models.bundle import ModelBundle
+from shared_schemas import (
+    ClassifyRequest,
+    CollisionRequest,
+    ContractError,
+    DecodeRequest,
+    DiffPushBackwardRequest,
+    DiffPushBidirectionalRequest,
+    DiffPushForwardRequest,
+    EncodeRequest,
+    ErrorCode,
+    GuidedDiffPushRequest,
+    ModelDims,
+    Operation,
+)
+
+DIMS = ModelDims(d_z=32, n_points=128)
+# Batched vs alone is NOT bitwise on CPU: one U-Net pass differs by <= ~1.2e-6 between batch
+# sizes (oneDNN/BLAS kernels), and the untrained net amplifies that through a few large
+# denoising steps to ~1e-3 (measured: 5 steps 1.2e-3..2.6e-3, 20 steps 8e-5..1.6e-4).
+ATOL = 5e-3
+
+
+@pytest.fixture(scope="module")
+def engine() -> SamplerEngine:
+    return SamplerEngine({"microwave": ModelBundle.random_init(DIMS, 0)})
+
+
+@pytest.fixture(scope="module")
+def z() -> np.ndarray:
+    return np.random.default_rng(0).normal(size=DIMS.d_z).astype(np.float32)
+
+
+def test_every_operation_shapes(engine: SamplerEngine, z: np.ndarray) -> None:
+    d = DIMS
+    enc = engine.run(
+        Operation.ENCODE, EncodeRequest(points=np.random.default_rng(0).random((3, 64, 3)))
+    )
+    assert enc.latents.shape == (3, d.d_z)
+    dec = engine.run(Operation.DECODE, DecodeRequest(latents=z, num_points=20, seed=1))
+    assert dec.points.shape == (1, 20, 3)
+    for op, req in [
+        (Operation.DIFFPUSH_FORWARD, DiffPushForwardRequest(z1=z, num_samples=3, steps=3)),
+        (Operation.DIFFPUSH_BACKWARD, DiffPushBackwardRequest(zT=z, num_samples=3, steps=3)),
+        (
+            Operation.DIFFPUSH_BIDIRECTIONAL,
+            DiffPushBidirectionalRequest(z1=z, zT=z, num_samples=3, steps=3, sampler="ddim"),
+        ),
+    ]:
+        out = engine.run(op, req)
+        assert out.z.shape == (3, d.horizon, d.d_z) and out.q.shape == (3, d.horizon, d.d_q)
+        assert out.steps == 3 and out.seed is not None  # unseeded: the drawn seed is reported
+    guided = engine.run(
+        Operation.DIFFPUSH_GUIDED,
+        GuidedDiffPushRequest.model_validate(
+            {
+                "z1": z,
+                "guidance": [{"classifier": "fully_open", "scale": 2.0}],
+                "steps": 3,
+                "num_samples": 2,
+                "seed": 4,
+            }
+        ),
+    )
+    assert guided.final_probabilities is not None
+    assert len(guided.final_probabilities["fully_open"]) == 2
+    cls = engine.run(Operation.CLASSIFY, ClassifyRequest(latents=np.stack([z, z])))
+    assert set(cls.probabilities) == {"fully_closed", "fully_open", "half_closed", "half_open"}
+    assert all(len(v) == 2 for v in cls.labels.values())
+    col = engine.run(
+        Operation.COLLISION,
+        CollisionRequest(latents=z, obstacle_pose=[0.5, 0, 0.3, 0], obstacle_size=[0.1, 0.1, 0.1]),
+    )
+    assert len(col.probability) == 1 and 0 <= col.probability[0] <= 1
+    models = engine.models()
+    assert models.dims == DIMS and models.default_steps == 250
+    assert {m.name for m in models.models} >= {"encoder", "diffpush", "door_classifiers"}
+
+
+def test_inpainted_conditions_are_exact(engine: SamplerEngine, z: np.ndarray) -> None:
+    zt = -z
+    out = engine.run(
+        Operation.DIFFPUSH_BIDIRECTIONAL,
+        DiffPushBidirectionalRequest(z1=z, zT=zt, num_samples=2, steps=3, seed=0),
+    )
+    np.testing.assert_array_equal(out.z[:, 0], np.broadcast_to(z, (2, DIMS.d_z)))
+    np.testing.assert_array_equal(out.z[:, -1], np.broadcast_to(zt, (2, DIMS.d_z)))
+
+
+def test_same_seed_same_samples_alone_or_batched(engine: SamplerEngine, z: np.ndarray) -> None:
+    op = Operation.DIFFPUSH_BIDIRECTIONAL
+    a = DiffPushBidirectionalRequest(z1=z, zT=z, num_samples=3, steps=6, seed=11)
+    b = DiffPushBidirectionalRequest(z1=0.5 * z, zT=z, num_samples=5, steps=6, seed=99)
+    alone_a, alone_b = engine.run(op, a), engine.run(op, b)
+    again = engine.run(op, a)
+    np.testing.assert_array_equal(alone_a.z, again.z)  # same batch: bitwise
+    merged_b, merged_a = engine.execute(op, [b, a])
+    np.testing.assert_allclose(merged_a.z, alone_a.z, atol=ATOL, rtol=1e-4)
+    np.testing.assert_allclose(merged_a.q, alone_a.q, atol=ATOL, rtol=1e-4)
+    np.testing.assert_allclose(merged_b.z, alone_b.z, atol=ATOL, rtol=1e-4)
+    other = engine.run(
+        op, DiffPushBidirectionalRequest(z1=z, zT=z, num_samples=3, steps=6, seed=12)
+    )
+    assert np.abs(other.z - alone_a.z).max() > 1e-3  # the seed matters
+
+
+def test_decode_is_seeded_per_row(engine: SamplerEngine, z: np.ndarray) -> None:
+    one = engine.run(
+        Operation.DECODE, DecodeRequest(latents=np.stack([z, -z]), num_points=16, seed=3)
+    )
+    two = engine.run(
+        Operation.DECODE, DecodeRequest(latents=np.stack([z, -z]), num_points=16, seed=3)
+    )
+    np.testing.assert_array_equal(one.points, two.points)
+
+
+@pytest.mark.parametrize(
+    ("op", "req", "field", "code"),
+    [
+        (
+            Operation.CLASSIFY,
+            ClassifyRequest(latents=np.zeros(5)),
+            "latents",
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+        (
+            Operation.CLASSIFY,
+            ClassifyRequest(latents=np.zeros(32), classifiers=["fully_open", "ajar"]),
+            "classifiers.1",
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+        (
+            Operation.DIFFPUSH_FORWARD,
+            DiffPushForwardRequest(z1=np.zeros(32), object_type="fridge"),
+            "object_type",
+            ErrorCode.NOT_FOUND,
+        ),
+        (
+            Operation.DIFFPUSH_FORWARD,
+            DiffPushForwardRequest(z1=np.zeros(32), num_samples=10_000),
+            "num_samples",
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+        (
+            Operation.DIFFPUSH_GUIDED,
+            GuidedDiffPushRequest.model_validate(
+                {"z1": np.zeros(32), "guidance": [{"classifier": "nope"}]}
+            ),
+            "guidance.0.classifier",
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+        (
+            Operation.ENCODE,
+            EncodeRequest(points=np.zeros((1, 20_000, 3))),
+            "points",
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+    ],
+)
+def test_validation_names_the_field(
+    engine: SamplerEngine, op: Operation, req: object, field: str, code: ErrorCode
+) -> None:
+    with pytest.raises(ContractError) as info:
+        engine.validate(op, req)  # type: ignore[arg-type]
+    assert info.value.field == field and info.value.code == code
+
+
+def test_batch_keys_separate_incompatible_requests(engine: SamplerEngine, z: np.ndarray) -> None:
+    op = Operation.DIFFPUSH_FORWARD
+    k = engine.batch_key
+    base = DiffPushForwardRequest(z1=z, steps=5)
+    assert k(op, base) == k(op, DiffPushForwardRequest(z1=-z, steps=5, num_samples=4, seed=1))
+    assert k(op, base) != k(op, DiffPushForwardRequest(z1=z, steps=6))
+    assert k(op, base) != k(op, DiffPushForwardRequest(z1=z, steps=5, sampler="ddim"))
+    assert engine.rows(op, DiffPushForwardRequest(z1=z, num_samples=7)) == 7
+
+
+def test_warmup_runs(engine: SamplerEngine) -> None:
+    engine.warmup(steps=1)
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointNotFound, match="--random-init"):
+        find_bundle_dirs(tmp_path / "nothing")
+    with pytest.raises(CheckpointNotFound):
+        load_bundles(ServiceSettings(checkpoints=tmp_path, device="cpu"))
+
+
+def test_loads_saved_checkpoints_and_rejects_tampering(tmp_path: Path) -> None:
+    src = ModelBundle.random_init(DIMS, 3)
+    src.save_pretrained(tmp_path / "microwave")
+    bundles, device = load_bundles(ServiceSettings(checkpoints=tmp_path, device="cpu"))
+    assert list(bundles) == ["microwave"] and device.type == "cpu"
+    assert bundles["microwave"].version == src.version
+    # a single bundle directory works too
+    bundles, _ = load_bundles(ServiceSettings(checkpoints=tmp_path / "microwave", device="cpu"))
+    weights = tmp_path / "microwave" / "collision" / "model.safetensors"
+    raw = bytearray(weights.read_bytes())
+    raw[-1] ^= 0xFF
+    weights.write_bytes(bytes(raw))
+    with pytest.raises(Exception, match="sha256"):
+        load_bundles(ServiceSettings(checkpoints=tmp_path, device="cpu"))
+    manifest = json.loads((tmp_path / "microwave" / "manifest.json").read_text())
+    assert manifest["object_type"] == "microwave"
+
+
+def test_settings_from_env() -> None:
+    s = ServiceSettings.from_env(
+        {
+            "DIMSAM_HTTP_PORT": "9000",
+            "DIMSAM_API_TOKEN": "s3cret",
+            "DIMSAM_MAX_BATCH": "8",
+            "DIMSAM_MAX_DELAY_MS": "2.5",
+            "DIMSAM_ZENOH_LISTEN": "tcp/127.0.0.1:1,tcp/127.0.0.1:2",
+            "DIMSAM_BATCHING": "false",
+            "DIMSAM_RANDOM_DIMS": '{"d_z": 16}',
+        },
+        max_batch=4,
+    )
+    assert s.http_port == 9000 and s.token == "s3cret" and s.max_batch == 4
+    assert s.max_delay_ms == 2.5 and s.zenoh_listen == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]
+    assert s.batching is False and s.random_dims.d_z == 16 and s.host == "127.0.0.1"
+    assert "s3cret" not in repr(s)
+
+
+def test_incomplete_checkpoint_is_refused(tmp_path: Path) -> None:
+    ModelBundle.random_init(DIMS, 3).save_pretrained(tmp_path / "microwave")
+    manifest_path = tmp_path / "microwave" / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["complete"] = False
+    manifest_path.write_text(json.dumps(manifest))
+    with pytest.raises(CheckpointNotFound, match="incomplete"):
+        load_bundles(ServiceSettings(checkpoints=tmp_path, device="cpu"))

@@ -1,0 +1,89 @@
+"""Tiny train-then-evaluate run on synthetic data in the agreed shard format."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from services.models.bundle import ModelBundle
+from services.training.data import load_collision, load_trajectories, write_synthetic_dataset
+from services.training.loop import fit
+from services.training.trainers import TrainConfig, auroc, train
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("data")
+    write_synthetic_dataset(root, "train", 24, seed=0, n_points=96, k_full=96, n_collision=48)
+    write_synthetic_dataset(root, "heldout", 6, seed=1, n_points=96, k_full=96, n_collision=16)
+    out = tmp_path_factory.mktemp("ckpt")
+    cfg = TrainConfig(
+        d_z=16, size="small", encoder_steps=40, diffpush_steps=60, classifier_steps=150,
+        collision_steps=20, baseline_steps=20, batch=64, progress=False, threads=1,
+    )  # fmt: skip
+    res = train("all", root, out, cfg)
+    return root, out, res
+
+
+def test_format_roundtrip(trained) -> None:
+    root, _, _ = trained
+    d = load_trajectories(root, "train")
+    assert d.clouds.shape == (24, 8, 96, 3) and d.q.shape == (24, 8, 3)
+    c = load_collision(root, "train")
+    assert c is not None and c.obstacle_pos.shape == (48, 3)
+
+
+def test_all_stages_and_bundle(trained) -> None:
+    root, out, res = trained
+    assert set(res["timings_s"]) == {"encoder", "diffpush", "classifiers", "collision", "baselines"}
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["data_manifest_sha256"]
+    b = ModelBundle.from_pretrained(out)
+    assert b.version == manifest["version"]
+    d = load_trajectories(root, "heldout")
+    z = b.encode(torch.from_numpy(d.clouds[:, 0]))
+    gens = [torch.Generator().manual_seed(i) for i in range(len(z))]
+    zz, q = b.sample_trajectories("bidirectional", z, z, gens, steps=10, sampler="ddim")
+    assert torch.equal(zz[:, 0], z) and torch.isfinite(q).all()
+    assert {"regression", "ebm"} <= set(b.models)
+    with torch.no_grad():
+        assert b.models["regression"](z, z).shape == (len(z), 7, 3)
+    assert b.models["ebm"].sample(z, z, gens, n_candidates=32, iters=2).shape == (len(z), 7, 3)
+
+
+def test_guidance_raises_classifier_probability(trained) -> None:
+    _, out, _ = trained
+    b = ModelBundle.from_pretrained(out)
+    z1 = b.diffpush.z_mean.repeat(16, 1)
+    g = lambda: [torch.Generator().manual_seed(100 + i) for i in range(16)]  # noqa: E731
+    name = "fully_open"
+    zs0, _ = b.sample_trajectories("forward", z1, None, g(), steps=10, sampler="ddim")
+    zs1, _ = b.sample_trajectories(
+        "guided", z1, None, g(), steps=10, sampler="ddim", guidance=[(name, 20.0)]
+    )
+    p0 = b.classify(zs0[:, -1], [name])[name].mean()
+    p1 = b.classify(zs1[:, -1], [name])[name].mean()
+    assert p1 > p0
+
+
+def test_resume_continues(tmp_path) -> None:
+    torch.manual_seed(0)
+    m = torch.nn.Linear(3, 1)
+    x = torch.randn(32, 3)
+
+    def loss(g):
+        return (m(x) ** 2).mean()
+
+    r1 = fit(m, loss, 10, state_dir=tmp_path / "s", progress=False, save_every=5)
+    r2 = fit(m, loss, 20, state_dir=tmp_path / "s", progress=False)
+    assert r1["steps"] == 10 and r2["steps"] == 20
+    assert not list(tmp_path.rglob("*.pt"))
+
+
+def test_auroc() -> None:
+    assert auroc(np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1])) == 1.0
+    assert auroc(np.array([0.5, 0.5]), np.array([0, 1])) == 0.5

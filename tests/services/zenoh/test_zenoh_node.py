@@ -1,0 +1,257 @@
+"""The Zenoh front over real sessions on tcp/127.0.0.1 (ephemeral ports, scouting off)."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from planner_client.clients import SamplerError, ZenohSamplerClient
+from planner_client.clients.zenoh_client import client_config
+from services.server import SamplerServer
+from shared_schemas import (
+    OPERATIONS,
+    EncodeRequest,
+    LatentMessage,
+    ModelsResponse,
+    Operation,
+    PointCloudObservation,
+    from_wire,
+    keys,
+    pack_message,
+    to_wire,
+)
+
+from .conftest import DIMS, TOKEN
+
+Z = np.full(DIMS.d_z, 0.1, np.float32)
+
+
+def endpoint(srv: SamplerServer) -> str:
+    return srv.settings.zenoh_listen[0]
+
+
+@pytest.fixture(scope="module")
+def session(server: SamplerServer) -> zenoh.Session:
+    s = zenoh.open(client_config(endpoint(server)))
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def client(server: SamplerServer, session: zenoh.Session) -> ZenohSamplerClient:
+    c = ZenohSamplerClient(endpoint(server), timeout=30, session=session)
+    c.wait_ready(10)
+    return c
+
+
+def raw_get(
+    session: zenoh.Session,
+    key: str,
+    payload: bytes | None,
+    attachment: bytes | None = None,
+    timeout: float = 10,
+) -> list[Any]:
+    return list(session.get(key, payload=payload, attachment=attachment, timeout=timeout))
+
+
+def err_of(replies: list[Any]) -> dict:
+    assert len(replies) == 1, replies
+    assert replies[0].err is not None, "expected an error reply"
+    env = json.loads(replies[0].err.payload.to_bytes())
+    assert set(env) == {"error"} and set(env["error"]) == {"code", "message", "field"}
+    return env["error"]
+
+
+def test_every_operation(client: ZenohSamplerClient) -> None:
+    assert client.encode(np.random.default_rng(0).random((2, 40, 3))).latents.shape == (2, DIMS.d_z)
+    assert client.decode(Z, num_points=12, seed=0).points.shape == (1, 12, 3)
+    for out in (
+        client.forward(Z, 2, seed=0, steps=3),
+        client.backward(Z, 2, seed=0, steps=3),
+        client.bidirectional(Z, Z, 2, seed=0, steps=3, sampler="ddim"),
+        client.guided(Z, [("fully_open", 1.0)], 2, seed=0, steps=3),
+    ):
+        assert out.z.shape == (2, DIMS.horizon, DIMS.d_z)
+    assert len(client.classify(np.stack([Z, Z])).labels["fully_open"]) == 2
+    assert len(client.collision(Z, [0.5, 0, 0.3, 0], [0.1, 0.1, 0.1]).probability) == 1
+    assert client.last_reply_meta["batch_rows"] == 1 and client.last_reply_meta["model_ms"] > 0
+    assert client.models().dims == DIMS
+    assert client.health().ready
+
+
+def test_shared_key_and_replica_key_both_answer(
+    server: SamplerServer, session: zenoh.Session
+) -> None:
+    for key in (
+        keys.sampler_key("models"),
+        keys.replica_sampler_key(server.settings.replica_id, "models"),
+    ):
+        (reply,) = raw_get(session, key, None)
+        assert from_wire(ModelsResponse, reply.ok.payload.to_bytes()).dims == DIMS
+
+
+def test_liveliness_token_announces_the_replica(
+    server: SamplerServer, session: zenoh.Session
+) -> None:
+    found = [str(r.ok.key_expr) for r in session.liveliness().get(keys.REPLICA_WILDCARD, timeout=2)]
+    assert keys.replica_key(server.settings.replica_id) in found
+
+
+def test_bad_payloads_get_error_replies(session: zenoh.Session) -> None:
+    key = keys.sampler_key("encode")
+    good = to_wire(EncodeRequest(points=np.random.default_rng(0).random((10, 3))))
+    cases = [
+        (None, "malformed_payload"),
+        (b"garbage", "malformed_payload"),
+        (good[:25], "malformed_payload"),
+        (good[:-16], "malformed_payload"),
+        (pack_message({}, {"points": np.zeros((4, 2), np.float32)}), "invalid_argument"),
+        (pack_message({}, {"points": np.full((4, 3), np.nan, np.float32)}), "invalid_argument"),
+        (
+            pack_message({"object_type": "fridge"}, {"points": np.zeros((4, 3), np.float32)}),
+            "not_found",
+        ),
+        (b"x" * (2 << 20), "payload_too_large"),
+    ]
+    for payload, code in cases:
+        assert err_of(raw_get(session, key, payload))["code"] == code
+    e = err_of(
+        raw_get(
+            session,
+            keys.sampler_key("classify"),
+            pack_message({"classifiers": ["ajar"]}, {"latents": Z}),
+        )
+    )
+    assert (e["code"], e["field"]) == ("invalid_argument", "classifiers.0")
+    e = err_of(raw_get(session, key, good, attachment=b"not json"))
+    assert e["code"] == "malformed_payload" and e["field"] == "attachment"
+    (ok,) = raw_get(session, key, good)  # the node still serves
+    assert ok.ok is not None
+
+
+def test_client_raises_typed_errors(client: ZenohSamplerClient) -> None:
+    with pytest.raises(SamplerError) as info:
+        client.classify(Z[:5])
+    assert info.value.code == "invalid_argument" and info.value.field == "latents"
+    with pytest.raises(SamplerError) as info:
+        client.guided(Z, ["ajar"])
+    assert info.value.field == "guidance.0.classifier"
+
+
+def test_zero_replies_is_an_error_not_silence(server: SamplerServer) -> None:
+    with ZenohSamplerClient(endpoint(server), timeout=2, balance=False) as c:
+        with pytest.raises(SamplerError) as info:
+            c.query("dimsam/sampler/v1/no-such-op", b"")
+        assert info.value.code == "not_ready" and "zero replies" in info.value.message
+
+
+def test_token_in_the_attachment(server_factory: Any) -> None:
+    srv = server_factory(api_token=TOKEN, http_enabled=False)
+    with ZenohSamplerClient(endpoint(srv), timeout=10) as anon:
+        anon.wait_ready(10)
+        with pytest.raises(SamplerError) as info:
+            anon.classify(Z)
+        assert info.value.code == "unauthenticated"
+    with ZenohSamplerClient(endpoint(srv), token="wrong", timeout=10) as bad:
+        with pytest.raises(SamplerError):
+            bad.models()
+    with ZenohSamplerClient(endpoint(srv), token=TOKEN, timeout=10) as good:
+        assert len(good.classify(Z).probabilities) == 4
+
+
+def test_overload_is_an_error_reply(server_factory: Any) -> None:
+    srv = server_factory(max_queue=1, batching=False, http_enabled=False)
+    errors: list[SamplerError] = []
+    oks: list[Any] = []
+
+    def fire() -> None:
+        with ZenohSamplerClient(endpoint(srv), timeout=60, balance=False) as c:
+            try:
+                oks.append(c.bidirectional(Z, Z, num_samples=64, steps=50, seed=0))
+            except SamplerError as e:
+                errors.append(e)
+
+    threads = [threading.Thread(target=fire) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert oks and errors and all(e.code == "overloaded" for e in errors), errors
+
+
+def test_pointcloud_in_latent_out(
+    server: SamplerServer, session: zenoh.Session, client: ZenohSamplerClient
+) -> None:
+    got: list[LatentMessage] = []
+    done = threading.Event()
+
+    def on_latent(msg: LatentMessage) -> None:
+        got.append(msg)
+        done.set()
+
+    client.subscribe_latents(on_latent, object_id="mw-1")
+    time.sleep(0.2)
+    pts = np.random.default_rng(1).random((64, 3)).astype(np.float32)
+    client.publish_observation(PointCloudObservation(object_id="mw-1", points=pts, stamp=1.5))
+    assert done.wait(10), "no latent published"
+    msg = got[0]
+    assert msg.object_id == "mw-1" and msg.stamp == 1.5 and msg.latent.shape == (DIMS.d_z,)
+    direct = client.encode(pts).latents[0]
+    np.testing.assert_allclose(msg.latent, direct, atol=1e-5)
+    # a broken observation is dropped (counted), the node keeps going
+    session.put(keys.obs_key("mw-2"), b"junk")
+    time.sleep(0.2)
+    assert OPERATIONS[Operation.ENCODE]
+    assert server.service.metrics.observations.labels("malformed_payload")._value.get() >= 1
+
+
+def test_replicas_behind_a_router_share_the_load(server_factory: Any) -> None:
+    """Two client-mode replicas behind a router-mode session; the client spreads calls."""
+    from services.server import free_port
+    from services.zenoh.node import zenoh_config
+
+    port = free_port()
+    router = zenoh.open(zenoh_config("router", [f"tcp/127.0.0.1:{port}"], []))
+    try:
+        ep = [f"tcp/127.0.0.1:{port}"]
+        reps = [
+            server_factory(
+                http_enabled=False,
+                zenoh_mode="client",
+                zenoh_listen=[],
+                zenoh_connect=ep,
+                replica_id=f"rep-{i}",
+            )
+            for i in range(2)
+        ]
+        with ZenohSamplerClient(ep[0], timeout=30) as c:
+            deadline = time.monotonic() + 10
+            while len(c.replicas(refresh=True)) < 2 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert c.replicas() == ["rep-0", "rep-1"]
+            outs = [c.forward(Z, seed=5, steps=2) for _ in range(6)]
+            for out in outs[1:]:
+                np.testing.assert_array_equal(out.z, outs[0].z)  # same model, same seed
+        served = [
+            srv.service.metrics.requests.labels("diffpush/forward", "zenoh", "ok")._value.get()
+            for srv in reps
+        ]
+        assert sum(served) == 6 and min(served) >= 2, served  # round robin (3/3 when steady)
+    finally:
+        router.close()
+
+
+def test_replica_key_helpers() -> None:
+    assert keys.replica_sampler_key("r-1", "diffpush/forward") == (
+        "dimsam/replicas/v1/r-1/sampler/diffpush/forward"
+    )
+    assert keys.replica_id_from_key(keys.replica_key("r-1")) == "r-1"
+    for bad in ("dimsam/replicas/v1/r-1/sampler/encode", "other/r-1", "dimsam/replicas/v1/a*b"):
+        with pytest.raises(ValueError):
+            keys.replica_id_from_key(bad)
