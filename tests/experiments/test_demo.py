@@ -11,13 +11,7 @@ import pytest
 
 from experiments.demo import DemoConfig, run_demo
 
-ROOT = Path(__file__).resolve().parents[2]
 
-
-@pytest.mark.skipif(
-    not (ROOT / "checkpoints" / "microwave" / "manifest.json").exists(),
-    reason="no committed checkpoints",
-)
 def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     cfg = DemoConfig(episodes=1, num_samples=2, steps=4, out=tmp_path, seed=3)
     result = run_demo(cfg)
