@@ -39,5 +39,11 @@ test: $(STAMP) lint typecheck
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow $(PYTEST_ARGS)
 
+# Regenerates the dataset and the default checkpoints from scratch (see README for timings).
+models: $(STAMP)
+	$(BIN)/dimsam collect --out data --split train --trajectories 1000 --seed 0
+	$(BIN)/dimsam collect --out data --split heldout --trajectories 200 --seed 1
+	$(BIN)/dimsam train all --data data --out checkpoints/microwave
+
 clean-venv:
 	rm -rf $(VENV)
