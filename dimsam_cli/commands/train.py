@@ -45,6 +45,7 @@ def _run(
         "classifier_steps",
         "collision_steps",
         "baseline_steps",
+        "ebm_steps",
     ):
         setattr(cfg, name, max(1, int(getattr(cfg, name) * steps_scale)))
     for item in filter(None, (stage_steps or "").split(",")):

@@ -62,7 +62,14 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
         ),
         "decoder": DecoderConfig(d_z=dims.d_z, hidden=64),
         "diffpush": DiffPushConfig(
-            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, dim=16, dim_mults=(1, 2)
+            d_z=dims.d_z,
+            d_q=dims.d_q,
+            horizon=dims.horizon,
+            dim=16,
+            dim_mults=(1, 2),
+            global_cond=True,
+            z_pca_dims=min(8, dims.d_z),
+            prediction="v",
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z, hidden=32),
         "collision": CollisionConfig(d_z=dims.d_z, hidden=32),
@@ -76,7 +83,15 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
     return {
         "encoder": EncoderConfig(d_z=dims.d_z),
         "decoder": DecoderConfig(d_z=dims.d_z),
-        "diffpush": DiffPushConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "diffpush": DiffPushConfig(
+            d_z=dims.d_z,
+            d_q=dims.d_q,
+            horizon=dims.horizon,
+            global_cond=True,
+            z_pca_dims=32,
+            prediction="v",
+            q_loss_weight=10.0,  # 3 q channels x 10 ~ 32 z channels x 1: balanced groups
+        ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z),
         "collision": CollisionConfig(d_z=dims.d_z),
         "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
@@ -264,17 +279,17 @@ class ModelBundle:
             return None
         dp, door = self.diffpush, self.door
         noisy = door.cfg.noise_aware if use_noisy is None else use_noisy
-        d = dp.cfg.d_z
+        d = dp.x_dz  # z channels of DiffPush's x
 
         def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
             x = x.detach().requires_grad_(True)
             if noisy:
-                logits = door.noisy_logits(x[:, -1, :d], t)
+                logits = door.noisy_logits(dp.x_to_nz(x[:, -1, :d]), t)
             else:
                 # clean classifier on the predicted clean z_T (eps treated as constant)
                 a = dp.schedule.abar(t).to(x).view(-1, 1)
                 x0 = (x[:, -1, :d] - (1 - a).sqrt() * eps[:, -1, :d]) / a.sqrt()
-                logits = door.logits(x0 * dp.z_std + dp.z_mean)
+                logits = door.logits(dp.unnormalize_z(x0))
             obj = sum(s * nn.functional.logsigmoid(logits[:, i]) for i, s in terms)
             (g,) = torch.autograd.grad(obj.sum(), x)  # type: ignore[union-attr]
             return g

@@ -36,6 +36,23 @@ class DiffPushConfig:
     z_loss_weight: float = 1.0
     # q has 3 of 259 channels: without up-weighting the loss is all z and q is barely learned
     q_loss_weight: float = 30.0
+    # also feed the given (clean, normalised) z_1 / z_T to every U-Net block through the time
+    # embedding: with inpainting alone the q channels only see the given states through the
+    # horizon convolutions, and q was barely conditioned on them (0.3 m waypoint error).
+    # False keeps checkpoints written before this option loadable.
+    global_cond: bool = False
+    # Diffuse z in its first k principal components (whitened) instead of all d_z dimensions.
+    # Encoder latents are low-rank (99% of the variance in ~23 of 256 normalised dims); with
+    # the U-Net's 48-channel first layer the noise in the ~230 empty directions can never be
+    # predicted (z eps-MSE stayed at 1.0), so sampled z carried unit noise off the data
+    # manifold and the q channels, which read it, went 0.25-0.3 m wrong. 0 = off (old layout).
+    z_pca_dims: int = 0
+    # network output: "eps" (noise) or "v" (Salimans & Ho: v = sqrt(abar) eps - sqrt(1-abar) x0,
+    # eps = sqrt(1-abar) x_t + sqrt(abar) v). With "eps" the z channels stayed at eps-MSE 1.0
+    # even at t ~ T (where eps ~ x_t), so x0 = x_t / sqrt(abar) exploded to the clip value
+    # and sampled z (and the q that read it) left the data; "v" starts from the best linear
+    # predictor. The samplers always receive eps.
+    prediction: str = "eps"
 
 
 class DiffPush(nn.Module, PretrainedMixin):
@@ -45,33 +62,71 @@ class DiffPush(nn.Module, PretrainedMixin):
     def __init__(self, cfg: DiffPushConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or DiffPushConfig()
-        c = cfg.d_z + cfg.d_q
-        self.net = TemporalUnet(c + 1, c, cfg.dim, cfg.dim_mults, cfg.n_object_types)
+        k = self.x_dz
+        c = k + cfg.d_q
+        cond_dim = 2 * k + 2 if cfg.global_cond else 0
+        self.net = TemporalUnet(
+            c + 1, c, cfg.dim, cfg.dim_mults, cfg.n_object_types, cond_dim=cond_dim
+        )
         self.register_buffer("z_mean", torch.zeros(cfg.d_z))
         self.register_buffer("z_std", torch.ones(cfg.d_z))
         self.register_buffer("q_mean", torch.zeros(cfg.d_q))
         self.register_buffer("q_std", torch.ones(cfg.d_q))
+        if cfg.z_pca_dims:
+            # orthonormal basis (columns) of the normalised-z principal subspace and the
+            # standard deviation along each axis (whitening)
+            self.register_buffer("z_basis", torch.eye(cfg.d_z)[:, :k].clone())
+            self.register_buffer("z_pc_std", torch.ones(k))
         self.schedule = make_schedule(cfg.schedule, cfg.n_steps)
 
     # --- normalisation ------------------------------------------------------------------
+    @property
+    def x_dz(self) -> int:
+        """Number of z channels in the diffused x (k principal components, or d_z)."""
+        return min(self.cfg.z_pca_dims, self.cfg.d_z) if self.cfg.z_pca_dims else self.cfg.d_z
+
     def set_normalizer(self, z: Tensor, q: Tensor, min_std: float = 1e-3) -> None:
-        """Fit per-dimension statistics on latents z [..., d_z] and configs q [..., d_q]."""
+        """Fit per-dimension statistics on latents z [..., d_z] and configs q [..., d_q]
+        (and the principal subspace of the normalised latents when z_pca_dims > 0)."""
         z = z.reshape(-1, self.cfg.d_z).float()
         q = q.reshape(-1, self.cfg.d_q).float()
         self.z_mean.copy_(z.mean(0))
         self.z_std.copy_(z.std(0).clamp_min(min_std))
         self.q_mean.copy_(q.mean(0))
         self.q_std.copy_(q.std(0).clamp_min(min_std))
+        if self.cfg.z_pca_dims:
+            nz = ((z - self.z_mean) / self.z_std).double()
+            _, s, vh = torch.linalg.svd(nz - nz.mean(0), full_matrices=False)
+            k = self.x_dz
+            v = vh[:k].T
+            # deterministic sign: largest-magnitude entry of each axis positive
+            sign = torch.sign(v.gather(0, v.abs().argmax(0, keepdim=True)))
+            self.z_basis.copy_((v * sign).float())
+            std = (s[:k] / max(len(nz) - 1, 1) ** 0.5).float()
+            self.z_pc_std.copy_(std.clamp_min(min_std))
 
-    def normalize(self, z: Tensor, q: Tensor) -> Tensor:
-        return torch.cat([(z - self.z_mean) / self.z_std, (q - self.q_mean) / self.q_std], dim=-1)
+    def x_to_nz(self, xz: Tensor) -> Tensor:
+        """z channels of x [..., x_dz] -> per-dimension normalised latents [..., d_z]."""
+        if not self.cfg.z_pca_dims:
+            return xz
+        return (xz * self.z_pc_std) @ self.z_basis.T
 
     def normalize_z(self, z: Tensor) -> Tensor:
-        return (z - self.z_mean) / self.z_std
+        """Latents (data units) [..., d_z] -> z channels of x [..., x_dz]."""
+        nz = (z - self.z_mean) / self.z_std
+        if not self.cfg.z_pca_dims:
+            return nz
+        return (nz @ self.z_basis) / self.z_pc_std
+
+    def unnormalize_z(self, xz: Tensor) -> Tensor:
+        return self.x_to_nz(xz) * self.z_std + self.z_mean
+
+    def normalize(self, z: Tensor, q: Tensor) -> Tensor:
+        return torch.cat([self.normalize_z(z), (q - self.q_mean) / self.q_std], dim=-1)
 
     def unnormalize(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        d = self.cfg.d_z
-        return x[..., :d] * self.z_std + self.z_mean, x[..., d:] * self.q_std + self.q_mean
+        d = self.x_dz
+        return self.unnormalize_z(x[..., :d]), x[..., d:] * self.q_std + self.q_mean
 
     # --- network ----------------------------------------------------------------------
     def z_mask(self, b: int, z1: bool | Tensor, zT: bool | Tensor, device) -> Tensor:
@@ -81,10 +136,43 @@ class DiffPush(nn.Module, PretrainedMixin):
         m[:, -1, 0] = torch.as_tensor(zT, dtype=torch.float32, device=device)
         return m
 
-    def eps(self, x: Tensor, t: Tensor, cond_mask: Tensor, obj: Tensor | None = None) -> Tensor:
+    def global_condition(self, x_known: Tensor, cond_mask: Tensor) -> Tensor:
+        """[z_1 * m_1, z_T * m_T, m_1, m_T] from normalised given values x_known [B, T, C]."""
+        d = self.x_dz
+        m1, mT = cond_mask[:, 0], cond_mask[:, -1]
+        return torch.cat([x_known[:, 0, :d] * m1, x_known[:, -1, :d] * mT, m1, mT], dim=-1)
+
+    def eps(
+        self,
+        x: Tensor,
+        t: Tensor,
+        cond_mask: Tensor,
+        obj: Tensor | None = None,
+        cond: Tensor | None = None,
+    ) -> Tensor:
+        out = self.net_out(x, t, cond_mask, obj, cond)
+        if self.cfg.prediction == "v":
+            a = self.schedule.abar(t.cpu()).to(x).view(-1, 1, 1)
+            return (1 - a).sqrt() * x + a.sqrt() * out
+        return out
+
+    def net_out(
+        self,
+        x: Tensor,
+        t: Tensor,
+        cond_mask: Tensor,
+        obj: Tensor | None = None,
+        cond: Tensor | None = None,
+    ) -> Tensor:
+        """Raw network output (eps or v, see DiffPushConfig.prediction)."""
+        if self.cfg.prediction not in ("eps", "v"):
+            raise ValueError(f"unknown prediction {self.cfg.prediction!r} (eps, v)")
         if obj is None:
             obj = torch.zeros(x.shape[0], dtype=torch.long, device=x.device)
-        return self.net(torch.cat([x, cond_mask], dim=-1), t, obj)
+        if self.cfg.global_cond and cond is None:
+            # inpainted entries of x hold the given values exactly
+            cond = self.global_condition(x, cond_mask)
+        return self.net(torch.cat([x, cond_mask], dim=-1), t, obj, cond)
 
     def loss(
         self,
@@ -105,14 +193,19 @@ class DiffPush(nn.Module, PretrainedMixin):
         g1, gT = (pat % 2 == 1), (pat >= 2)
         cm = self.z_mask(b, g1, gT, dev)
         known = torch.zeros_like(x0, dtype=torch.bool)
-        known[:, 0, : self.cfg.d_z] = g1[:, None]
-        known[:, -1, : self.cfg.d_z] = gT[:, None]
+        k = self.x_dz
+        known[:, 0, :k] = g1[:, None]
+        known[:, -1, :k] = gT[:, None]
         xt = torch.where(known, x0, xt)
-        pred = self.eps(xt, t, cm, obj)
+        pred = self.net_out(xt, t, cm, obj)
+        target = noise
+        if self.cfg.prediction == "v":
+            a = self.schedule.abar(t.cpu()).to(x0).view(-1, 1, 1)
+            target = a.sqrt() * noise - (1 - a).sqrt() * x0
         w = torch.ones(c, device=dev)
-        w[: self.cfg.d_z] = self.cfg.z_loss_weight
-        w[self.cfg.d_z :] = self.cfg.q_loss_weight
-        err = ((pred - noise) ** 2) * w * (~known)
+        w[:k] = self.cfg.z_loss_weight
+        w[k:] = self.cfg.q_loss_weight
+        err = ((pred - target) ** 2) * w * (~known)
         return err.sum() / ((~known).float() * w).sum().clamp_min(1)
 
     # --- sampling ---------------------------------------------------------------------
@@ -138,8 +231,8 @@ class DiffPush(nn.Module, PretrainedMixin):
             raise ValueError(f"mode {mode!r} needs zT")
         b = len(generators)
         dev = self.z_mean.device
-        T, d = self.cfg.horizon, self.cfg.d_z
-        shape = (b, T, d + self.cfg.d_q)
+        T, d, k = self.cfg.horizon, self.cfg.d_z, self.x_dz
+        shape = (b, T, k + self.cfg.d_q)
         mask = torch.zeros(shape, dtype=torch.bool, device=dev)
         values = torch.zeros(shape, device=dev)
         for given, idx, z in ((need1, 0, z1), (needT, -1, zT)):
@@ -147,8 +240,8 @@ class DiffPush(nn.Module, PretrainedMixin):
                 assert z is not None
                 if z.shape != (b, d):
                     raise ValueError(f"condition must be [{b}, {d}], got {list(z.shape)}")
-                mask[:, idx, :d] = True
-                values[:, idx, :d] = self.normalize_z(z.to(dev).float())
+                mask[:, idx, :k] = True
+                values[:, idx, :k] = self.normalize_z(z.to(dev).float())
         cm = self.z_mask(b, need1, needT, dev)
         inpaint = Inpainting(mask, values)
 

@@ -64,6 +64,7 @@ class TemporalUnet(nn.Module):
         dim_mults: tuple[int, ...] = (1, 2, 4),
         n_object_types: int = 1,
         kernel: int = 5,
+        cond_dim: int = 0,
     ) -> None:
         super().__init__()
         dims = [in_dim, *[dim * m for m in dim_mults]]
@@ -73,6 +74,12 @@ class TemporalUnet(nn.Module):
             SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, ed)
         )
         self.obj_emb = nn.Embedding(n_object_types, ed)
+        # optional global conditioning vector (e.g. the given states), added to the time embedding
+        self.cond_mlp = (
+            nn.Sequential(nn.Linear(cond_dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, ed))
+            if cond_dim > 0
+            else None
+        )
         self.downs = nn.ModuleList()
         for i, (a, b) in enumerate(pairs):
             last = i == len(pairs) - 1
@@ -102,10 +109,14 @@ class TemporalUnet(nn.Module):
         self.final = nn.Sequential(Conv1dBlock(dim, dim, kernel), nn.Conv1d(dim, out_dim, 1))
         self.n_down = len(pairs) - 1
 
-    def forward(self, x: Tensor, t: Tensor, obj: Tensor) -> Tensor:
-        """x [B, T, in_dim], t [B], obj [B] -> [B, T, out_dim]."""
+    def forward(self, x: Tensor, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
+        """x [B, T, in_dim], t [B], obj [B], cond [B, cond_dim] -> [B, T, out_dim]."""
         h = x.transpose(1, 2)
         e = self.time_mlp(t) + self.obj_emb(obj)
+        if self.cond_mlp is not None:
+            if cond is None:
+                raise ValueError("this network needs a global conditioning vector")
+            e = e + self.cond_mlp(cond)
         skips = []
         for r1, r2, down in self.downs:
             h = r2(r1(h, e), e)

@@ -6,6 +6,7 @@ Resume state (weights, optimiser moments, step, RNG) is written as safetensors +
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -30,9 +31,12 @@ def _save_state(
     step: int,
     gen: torch.Generator,
     extra: dict,
+    ema: dict[str, Tensor] | None = None,
 ) -> None:
     d.mkdir(parents=True, exist_ok=True)
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    for k, v in (ema or {}).items():
+        tensors[f"ema.{k}"] = v.detach().cpu().contiguous()
     osd = opt.state_dict()
     for pid, st in osd["state"].items():
         for k, v in st.items():
@@ -42,16 +46,37 @@ def _save_state(
     tmp = d / "state.safetensors.tmp"
     save_file(tensors, str(tmp))
     tmp.replace(d / "state.safetensors")
-    meta = {"step": step, "param_groups": osd["param_groups"], "extra": extra}
+    meta = {
+        "step": step,
+        "param_groups": osd["param_groups"],
+        "extra": extra,
+        "signature": state_signature(model),
+    }
     (d / "state.json").write_text(json.dumps(meta))
 
 
+def state_signature(model: nn.Module) -> str:
+    """Names and shapes of a model's state: a resume state of another architecture is stale."""
+    items = sorted((k, list(v.shape)) for k, v in model.state_dict().items())
+    return hashlib.sha256(json.dumps(items).encode()).hexdigest()[:16]
+
+
 def _load_state(
-    d: Path, model: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator
+    d: Path,
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    gen: torch.Generator,
+    ema: dict[str, Tensor] | None = None,
 ) -> tuple[int, dict]:
     meta = json.loads((d / "state.json").read_text())
     t = load_file(str(d / "state.safetensors"))
     model.load_state_dict({k[6:]: v for k, v in t.items() if k.startswith("model.")})
+    if ema is not None:
+        for k in ema:
+            # a state saved without EMA restarts the average from the current weights
+            src = t.get(f"ema.{k}", t.get(f"model.{k}"))
+            if src is not None:
+                ema[k].copy_(src)
     state: dict[int, dict[str, Tensor]] = {}
     for k, v in t.items():
         if k.startswith("opt."):
@@ -75,10 +100,18 @@ def fit(
     warmup: int = 100,
     time_budget_s: float | None = None,
     progress: bool = True,
+    ema_decay: float | None = None,
 ) -> dict[str, Any]:
-    """Minimise ``loss_fn(generator)`` for ``steps`` steps; returns training metrics."""
+    """Minimise ``loss_fn(generator)`` for ``steps`` steps; returns training metrics.
+
+    With ``ema_decay`` an exponential moving average of the parameters is kept (warmed up as
+    min(decay, (1 + s) / (10 + s))) and copied into the model at the end, as Diffuser samples
+    with its EMA weights.
+    """
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    named = dict(model.named_parameters())
+    ema_w = {k: p.detach().clone() for k, p in named.items()} if ema_decay else None
 
     def lr_at(s: int) -> float:
         if s < warmup:
@@ -90,7 +123,12 @@ def fit(
     start, extra = 0, {"losses": []}
     sd = Path(state_dir) if state_dir else None
     if sd and (sd / "state.json").exists():
-        start, extra = _load_state(sd, model, opt, gen)
+        sig = json.loads((sd / "state.json").read_text()).get("signature")
+        if sig == state_signature(model):
+            start, extra = _load_state(sd, model, opt, gen, ema_w)
+        else:
+            # e.g. left over from a run with other network sizes: start over, never crash
+            tqdm.write(f"{desc}: ignoring resume state of another architecture in {sd}")
     model.train()
     t0 = time.time()
     ema = None
@@ -111,20 +149,30 @@ def fit(
         loss.backward()
         nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
+        if ema_w is not None and ema_decay:
+            dec = min(ema_decay, (1 + step) / (10 + step))
+            with torch.no_grad():
+                for k, p in named.items():
+                    ema_w[k].lerp_(p.detach(), 1 - dec)
         v = float(loss.detach())
         ema = v if ema is None else 0.98 * ema + 0.02 * v
         if step % 50 == 0:
             bar.set_postfix(loss=f"{ema:.4f}")
             extra["losses"].append([step, ema])
         if sd and (step + 1) % save_every == 0:
-            _save_state(sd, model, opt, step + 1, gen, extra)
+            _save_state(sd, model, opt, step + 1, gen, extra, ema_w)
         if time_budget_s is not None and time.time() - t0 > time_budget_s:
             break
-    done = step + 1
+    done = step + 1 if start < steps else start
     if sd:
-        _save_state(sd, model, opt, done, gen, extra)
+        _save_state(sd, model, opt, done, gen, extra, ema_w)
+    if ema_w is not None:
+        with torch.no_grad():
+            for k, p in named.items():
+                p.copy_(ema_w[k])
     model.eval()
     return {
+        "ema_decay": ema_decay,
         "steps": done,
         "final_loss_ema": ema,
         "train_seconds": round(time.time() - t0, 1),

@@ -58,20 +58,21 @@ class TrainConfig:
     encoder_lr: float = 1e-3
     aux_angle_weight: float = 1.0
     decoder_points: int = 256
-    diffpush_steps: int = 6000
-    diffpush_batch: int = 32
-    diffpush_lr: float = 2e-4
+    diffpush_steps: int = 8000
+    diffpush_batch: int = 128
+    diffpush_lr: float = 3e-4
+    diffpush_ema: float = 0.999  # sample with an EMA of the weights (Diffuser)
     classifier_steps: int = 2000
     collision_steps: int = 2000
     baseline_steps: int = 2000
+    ebm_steps: int = 300  # ~0.75 s / step on 2 CPU cores (negative sampling)
     batch: int = 128
     threads: int = 2
     work_dir: str | None = None  # resume state + latent cache; default <out>/_work
     progress: bool = True
-    # wall-clock caps per stage so `all` stays within ~60 min on 2 CPU cores
-    time_budgets_s: dict[str, float] = field(
-        default_factory=lambda: {"encoder": 1200.0, "diffpush": 1200.0}
-    )
+    # optional wall-clock caps per stage (s); none by default, so a run is reproducible and
+    # every cosine LR schedule completes (`all` takes ~30 min on 2 free CPU cores)
+    time_budgets_s: dict[str, float] = field(default_factory=dict)
 
     def configs(self, dims: ModelDims) -> dict[str, Any]:
         return small_configs(dims) if self.size == "small" else default_configs(dims)
@@ -281,12 +282,13 @@ def latent_view_stats(enc: PointNet2Encoder, val: TrajectoryData, n: int = 200) 
 def load_latents(
     out: Path, data_dir: Path, split: str, cfg: TrainConfig
 ) -> tuple[TrajectoryData, np.ndarray]:
-    """Frozen-encoder latents of a split, cached under out/_cache keyed by the encoder sha256."""
+    """Frozen-encoder latents of a split, cached in the work dir (not the committed checkpoint
+    directory) keyed by the encoder and data sha256."""
     data = load_trajectories(data_dir, split)
     enc_sha = sha256_file(out / "encoder" / "model.safetensors")
     cache = (
-        out
-        / "_cache"
+        work(out, cfg)
+        / "cache"
         / f"latents_{split}_{enc_sha[:12]}_{data_manifest_sha256(data_dir, split)[:12]}.npz"
     )
     if cache.exists():
@@ -325,6 +327,7 @@ def train_diffpush(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCon
         desc="diffpush",
         time_budget_s=cfg.time_budgets_s.get("diffpush"),
         progress=cfg.progress,
+        ema_decay=cfg.diffpush_ema or None,
     )
     m["parameters"] = model.num_parameters()
     model.save_pretrained(out / "diffpush", extra={"metrics": m})
@@ -384,8 +387,9 @@ def train_classifiers(
         loss = bce(model.logits(zb), yb)
         if model.cfg.noise_aware:
             t = torch.randint(0, dp.cfg.n_steps, (cfg.batch,), generator=g).to(dev)
-            noise = torch.randn(zb.shape, generator=g).to(dev)
-            zt = dp.schedule.q_sample(dp.normalize_z(zb), t, noise)
+            noise = torch.randn((zb.shape[0], dp.x_dz), generator=g).to(dev)
+            # the noisy heads read DiffPush's noisy x_t z channels, mapped to d_z
+            zt = dp.x_to_nz(dp.schedule.q_sample(dp.normalize_z(zb), t, noise))
             loss = loss + bce(model.noisy_logits(zt, t), yb)
         return loss
 
@@ -408,11 +412,10 @@ def train_classifiers(
             m["val"] = _bce_metrics(model.logits(vZ), vY)
             if model.cfg.noise_aware:
                 t = torch.full((vZ.shape[0],), 50, dtype=torch.long, device=dev)
-                zt = dp.schedule.q_sample(
-                    dp.normalize_z(vZ),
-                    t,
-                    torch.randn(vZ.shape, generator=torch.Generator().manual_seed(0)).to(dev),
+                noise = torch.randn(
+                    (vZ.shape[0], dp.x_dz), generator=torch.Generator().manual_seed(0)
                 )
+                zt = dp.x_to_nz(dp.schedule.q_sample(dp.normalize_z(vZ), t, noise.to(dev)))
                 m["val_noisy_t50"] = _bce_metrics(model.noisy_logits(zt, t), vY)
     m["names"] = list(model.cfg.names)
     model.save_pretrained(out / "door_classifiers", extra={"metrics": m})
@@ -504,7 +507,7 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
         m = fit(
             model,
             loss_fn,
-            cfg.baseline_steps,
+            cfg.ebm_steps if name == "ebm" else cfg.baseline_steps,
             lr=1e-3,
             seed=cfg.seed + 4,
             state_dir=work(out, cfg) / "state" / name,

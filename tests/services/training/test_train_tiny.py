@@ -23,7 +23,8 @@ def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("ckpt")
     cfg = TrainConfig(
         d_z=16, size="small", encoder_steps=40, diffpush_steps=60, classifier_steps=150,
-        collision_steps=20, baseline_steps=20, batch=64, progress=False, threads=1,
+        collision_steps=20, baseline_steps=20, ebm_steps=20, batch=64, progress=False,
+        threads=1,
     )  # fmt: skip
     res = train("all", root, out, cfg)
     return root, out, res
@@ -87,3 +88,31 @@ def test_resume_continues(tmp_path) -> None:
 def test_auroc() -> None:
     assert auroc(np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1])) == 1.0
     assert auroc(np.array([0.5, 0.5]), np.array([0, 1])) == 0.5
+
+
+def test_fit_ema_weights_are_the_average(tmp_path) -> None:
+    torch.manual_seed(0)
+    m = torch.nn.Linear(3, 1)
+    x, y = torch.randn(64, 3), torch.randn(64, 1)
+
+    def loss(g: torch.Generator) -> torch.Tensor:
+        return ((m(x) - y) ** 2).mean()
+
+    r = fit(m, loss, 30, lr=0.1, progress=False, ema_decay=0.9, state_dir=tmp_path / "s")
+    assert r["ema_decay"] == 0.9
+    ema_w = m.weight.detach().clone()
+    # resuming a finished run reloads the same EMA weights
+    m2 = torch.nn.Linear(3, 1)
+    fit(m2, loss, 30, lr=0.1, progress=False, ema_decay=0.9, state_dir=tmp_path / "s")
+    assert torch.equal(m2.weight.detach(), ema_w)
+
+
+def test_fit_ignores_resume_state_of_other_architecture(tmp_path) -> None:
+    x = torch.randn(16, 3)
+
+    def run(width: int) -> dict:
+        m = torch.nn.Sequential(torch.nn.Linear(3, width), torch.nn.Linear(width, 1))
+        return fit(m, lambda g: m(x).pow(2).mean(), 6, progress=False, state_dir=tmp_path / "s")
+
+    assert run(4)["steps"] == 6
+    assert run(5)["steps"] == 6  # fresh start instead of a shape-mismatch crash
