@@ -66,7 +66,7 @@ def guided(
     ),
     episodes: int = typer.Option(100, "--episodes"),
     seed: int = typer.Option(0, "--seed"),
-    scale: float = typer.Option(1.0, "--scale", help="guidance scale"),
+    scale: float = typer.Option(30.0, "--scale", help="guidance scale (as in docs/RESULTS.md)"),
     asset: list[str] = typer.Option(None, "--asset"),
     checkpoint: Path = typer.Option(None, "--checkpoint"),
     sampler: str = typer.Option("ddpm", "--sampler"),
