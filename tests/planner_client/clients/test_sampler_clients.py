@@ -14,8 +14,7 @@ import pytest
 from planner_client.clients import HttpSamplerClient, SamplerError, ZenohSamplerClient
 from services.server import SamplerServer, free_port
 from shared_schemas import TrajectorySamples
-
-from .conftest import DIMS
+from tests.service_fixtures import DIMS
 
 Z1 = np.random.default_rng(0).normal(size=DIMS.d_z).astype(np.float32)
 ZT = np.random.default_rng(1).normal(size=DIMS.d_z).astype(np.float32)

@@ -24,8 +24,7 @@ from shared_schemas import (
     pack_message,
     to_wire,
 )
-
-from .conftest import DIMS, TOKEN
+from tests.service_fixtures import DIMS, TOKEN
 
 Z = [0.1] * DIMS.d_z
 BODIES: dict[Operation, dict[str, Any]] = {
@@ -134,8 +133,7 @@ def test_probes_models_and_metrics(http: httpx.Client) -> None:
 def test_not_ready_until_warm(server_factory: Any) -> None:
     from services.config import ServiceSettings  # noqa: F401 - settings come from the factory
     from services.server import SamplerServer as S
-
-    from .conftest import make_settings
+    from tests.service_fixtures import make_settings
 
     srv = S(make_settings(zenoh_enabled=False))
     gate = threading.Event()

@@ -26,8 +26,7 @@ from shared_schemas import (
     pack_message,
     to_wire,
 )
-
-from .conftest import DIMS, TOKEN
+from tests.service_fixtures import DIMS, TOKEN
 
 Z = np.full(DIMS.d_z, 0.1, np.float32)
 

@@ -1,12 +1,11 @@
+"""Settings for real sampler servers started by tests (random-init bundle, small dims)."""
+
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
 from typing import Any
 
-import pytest
-
 from services.config import ServiceSettings
-from services.server import SamplerServer, free_port
+from services.server import free_port
 from shared_schemas import Limits, ModelDims
 
 DIMS = ModelDims(d_z=32, n_points=128)
@@ -34,22 +33,3 @@ def make_settings(**kw: Any) -> ServiceSettings:
     )
     base.update(kw)
     return ServiceSettings(**base)
-
-
-@pytest.fixture(scope="session")
-def server_factory() -> Iterator[Callable[..., SamplerServer]]:
-    started: list[SamplerServer] = []
-
-    def make(**kw: Any) -> SamplerServer:
-        srv = SamplerServer(make_settings(**kw)).start()
-        started.append(srv)
-        return srv
-
-    yield make
-    for srv in started:
-        srv.stop()
-
-
-@pytest.fixture(scope="session")
-def server(server_factory: Callable[..., SamplerServer]) -> SamplerServer:
-    return server_factory()
