@@ -41,7 +41,7 @@ test-slow: $(STAMP)
 
 # Regenerates the dataset and the default checkpoints from scratch (see README for timings).
 models: $(STAMP)
-	$(BIN)/dimsam collect --out data --split train --trajectories 1000 --seed 0
+	$(BIN)/dimsam collect --out data --split train --trajectories 5000 --seed 0
 	$(BIN)/dimsam collect --out data --split heldout --trajectories 200 --seed 0
 	rm -rf runs/train_work  # resume state of earlier runs would otherwise be picked up
 	$(BIN)/dimsam train all --data data --out checkpoints/microwave

@@ -14,6 +14,7 @@ import numpy as np
 import pybullet as p
 from pybullet_utils import bullet_client
 
+from sim.client import direct_client
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.world import LoadedAsset, World, get_world, quat_to_matrix, yaw_quat
 
@@ -157,7 +158,7 @@ def build_scene(
     spec: SceneSpec, with_robot: bool = False, client: bullet_client.BulletClient | None = None
 ) -> BuiltScene:
     """Instantiate `spec` in its own DIRECT client (table, microwave, boxes, optional Panda)."""
-    c = client or bullet_client.BulletClient(connection_mode=p.DIRECT)
+    c = client or direct_client()
     c.setGravity(0, 0, -9.81)
     h = TABLE_TOP_Z
     tcol = c.createCollisionShape(

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as p
-from pybullet_utils import bullet_client
 
+from sim.client import direct_client
 from sim.objects.geometry import parse_link_geometry, sample_links
 from sim.objects.urdf_asset import ArticulatedAsset, descendants, parse_joints
 
@@ -82,7 +82,7 @@ class World:
     """A PyBullet DIRECT client plus cached assets; not thread-safe (one per process)."""
 
     def __init__(self) -> None:
-        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        self.client = direct_client()
         self.client.setTimeStep(TIME_STEP)
         self.client.setGravity(0, 0, -9.81)
         self.loaded: dict[str, LoadedAsset] = {}

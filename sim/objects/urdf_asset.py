@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from sim.client import direct_client
+
 log = logging.getLogger(__name__)
 
 DEFAULT_DOOR_FRICTION = 0.1  # N m, used when the URDF gives no <dynamics friction>
@@ -121,10 +123,8 @@ def descendants(joints: list[JointInfo], link: str) -> list[str]:
 
 def _closed_limit_by_aabb(urdf_path: str, joint_name: str, lower: float, upper: float) -> str:
     """The closed limit is the one where the object's bounding box is smallest."""
-    import pybullet as p
-    from pybullet_utils import bullet_client
 
-    c = bullet_client.BulletClient(connection_mode=p.DIRECT)
+    c = direct_client()
     try:
         body = c.loadURDF(urdf_path, useFixedBase=True)
         idx = next(

@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
+from sim.client import direct_client
 from sim.objects.assets import _write_if_changed, asset_dir
 
 ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
@@ -166,9 +167,8 @@ class Panda:
 
 def panda_in_new_client() -> Panda:
     """A Panda in a fresh DIRECT client (tests, quick checks)."""
-    from pybullet_utils import bullet_client
 
-    return Panda(bullet_client.BulletClient(connection_mode=p.DIRECT))
+    return Panda(direct_client())
 
 
 if __name__ == "__main__":  # pragma: no cover
