@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from typing import Any, TypeVar
 
@@ -55,13 +56,14 @@ def _guidance(terms: Iterable[GuidanceLike]) -> list[dict[str, Any]]:
     return out
 
 
-class SamplerClientBase:
-    """Subclasses implement ``call(op, request, response_cls)``."""
+class SamplerClientBase(ABC):
+    """Subclasses implement ``call(op, request, response_cls)`` for their transport."""
 
     object_type: str = "microwave"
 
+    @abstractmethod
     def call(self, op: Operation, request: BaseModel | None, response: type[M]) -> M:
-        raise NotImplementedError
+        """Send ``request`` for ``op`` and parse the reply as ``response``."""
 
     def encode(self, points: ArrayLike, object_type: str | None = None) -> EncodeResponse:
         req = _build(EncodeRequest, points=points, object_type=object_type or self.object_type)
