@@ -85,9 +85,12 @@ class SamplerClientBase(ABC):
         )
         return self.call(Operation.DECODE, req, DecodeResponse)
 
-    def _sampling(self, **kw: Any) -> dict[str, Any]:
-        kw["object_type"] = kw.get("object_type") or self.object_type
-        return kw
+    def _sample(
+        self, op: Operation, request_cls: type[BaseModel], **fields: Any
+    ) -> TrajectorySamples:
+        # One builder for the four DiffPush operations: they differ only in conditioning fields.
+        fields["object_type"] = fields.get("object_type") or self.object_type
+        return self.call(op, _build(request_cls, **fields), TrajectorySamples)
 
     def forward(
         self,
@@ -98,18 +101,17 @@ class SamplerClientBase(ABC):
         sampler: str = "ddpm",
         object_type: str | None = None,
     ) -> TrajectorySamples:
-        req = _build(
+        """p(q_1, z_2, ..., q_T | o, z_1)."""
+        return self._sample(
+            Operation.DIFFPUSH_FORWARD,
             DiffPushForwardRequest,
-            **self._sampling(
-                z1=z1,
-                num_samples=num_samples,
-                seed=seed,
-                steps=steps,
-                sampler=sampler,
-                object_type=object_type,
-            ),
+            z1=z1,
+            num_samples=num_samples,
+            seed=seed,
+            steps=steps,
+            sampler=sampler,
+            object_type=object_type,
         )
-        return self.call(Operation.DIFFPUSH_FORWARD, req, TrajectorySamples)
 
     def backward(
         self,
@@ -120,18 +122,17 @@ class SamplerClientBase(ABC):
         sampler: str = "ddpm",
         object_type: str | None = None,
     ) -> TrajectorySamples:
-        req = _build(
+        """p(z_1, q_1, ..., q_T | o, z_T)."""
+        return self._sample(
+            Operation.DIFFPUSH_BACKWARD,
             DiffPushBackwardRequest,
-            **self._sampling(
-                zT=zT,
-                num_samples=num_samples,
-                seed=seed,
-                steps=steps,
-                sampler=sampler,
-                object_type=object_type,
-            ),
+            zT=zT,
+            num_samples=num_samples,
+            seed=seed,
+            steps=steps,
+            sampler=sampler,
+            object_type=object_type,
         )
-        return self.call(Operation.DIFFPUSH_BACKWARD, req, TrajectorySamples)
 
     def bidirectional(
         self,
@@ -143,19 +144,18 @@ class SamplerClientBase(ABC):
         sampler: str = "ddpm",
         object_type: str | None = None,
     ) -> TrajectorySamples:
-        req = _build(
+        """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T)."""
+        return self._sample(
+            Operation.DIFFPUSH_BIDIRECTIONAL,
             DiffPushBidirectionalRequest,
-            **self._sampling(
-                z1=z1,
-                zT=zT,
-                num_samples=num_samples,
-                seed=seed,
-                steps=steps,
-                sampler=sampler,
-                object_type=object_type,
-            ),
+            z1=z1,
+            zT=zT,
+            num_samples=num_samples,
+            seed=seed,
+            steps=steps,
+            sampler=sampler,
+            object_type=object_type,
         )
-        return self.call(Operation.DIFFPUSH_BIDIRECTIONAL, req, TrajectorySamples)
 
     def guided(
         self,
@@ -167,19 +167,18 @@ class SamplerClientBase(ABC):
         sampler: str = "ddpm",
         object_type: str | None = None,
     ) -> TrajectorySamples:
-        req = _build(
+        """p(... | o, z_1, c(z_T) = True) for each (classifier, scale) in ``guidance``."""
+        return self._sample(
+            Operation.DIFFPUSH_GUIDED,
             GuidedDiffPushRequest,
-            **self._sampling(
-                z1=z1,
-                guidance=_guidance(guidance),
-                num_samples=num_samples,
-                seed=seed,
-                steps=steps,
-                sampler=sampler,
-                object_type=object_type,
-            ),
+            z1=z1,
+            guidance=_guidance(guidance),
+            num_samples=num_samples,
+            seed=seed,
+            steps=steps,
+            sampler=sampler,
+            object_type=object_type,
         )
-        return self.call(Operation.DIFFPUSH_GUIDED, req, TrajectorySamples)
 
     def classify(
         self,
