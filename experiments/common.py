@@ -59,6 +59,29 @@ def make_episodes(assets: list[Any], n: int, seed: int, need_target: bool = True
     return eps
 
 
+def hinge_frame(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
+    """True closed-door frame (origin, basis columns e_r, e_v, axis) of an episode's object."""
+    from sim.world import get_world
+
+    world = get_world()
+    la = world.activate(ep.asset, ep.pose, 0.0)
+    return world.door_basis(la)
+
+
+def frame_report(bundle: ModelBundle, eps: list[Episode], z1, zT) -> dict[str, float] | None:
+    """Errors of DiffPush's door-frame estimate against the simulator's, when it has one."""
+    from services.models.door_frame import frame_errors
+
+    dp = bundle.diffpush
+    if getattr(dp, "frame_head", None) is None:
+        return None
+    truth = [hinge_frame(e) for e in eps]
+    o = torch.from_numpy(np.stack([t[0] for t in truth])).float()
+    b = torch.from_numpy(np.stack([t[1] for t in truth])).float()
+    with torch.no_grad():
+        return frame_errors(dp.predict_frame(z1, zT), o, b)
+
+
 def observe_cloud(ep: Episode, theta: float, view: int, n_points: int) -> np.ndarray:
     from sim.perception.observe import observe
 

@@ -18,6 +18,7 @@ from experiments.common import (
     batched,
     encode_episodes,
     execute,
+    frame_report,
     gens,
     load_assets,
     make_episodes,
@@ -129,6 +130,7 @@ def run(
         "model_version": bundle.version,
         "results": results,
         "mean_abs_angle_change": float(np.mean([abs(e.thetaT - e.theta1) for e in eps])),
+        "door_frame_error": frame_report(bundle, eps, z1, zT),
         "seconds": round(time.time() - t0, 1),
         "per_episode": per,
     }
@@ -145,6 +147,12 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(
             f"{k:12s} {v['mean_error']:15.3f} {v['stderr']:8.3f} {v['median_error']:8.3f} "
             f"{v['within_0.1rad']:6.2f}"
+        )
+    fe = res.get("door_frame_error")
+    if fe:
+        lines.append(
+            f"DiffPush door frame from (z_1, z_T): origin {100 * fe['origin_m']:.1f} cm, "
+            f"e_r {fe['e_r_deg']:.1f} deg, side flips {100 * fe['side_flips']:.0f} %"
         )
     lines.append("paper: diffusion 0.094 (0.009), regression 0.127 (0.021), EBM 0.191 (0.021)")
     return "\n".join(lines)

@@ -59,6 +59,7 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             sa2_k=8,
             sa2_mlp=(32, 64),
             global_mlp=(64, 64),
+            aux_frame=True,
         ),
         "decoder": DecoderConfig(d_z=dims.d_z, hidden=64),
         "diffpush": DiffPushConfig(
@@ -70,10 +71,13 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             global_cond=True,
             z_pca_dims=min(8, dims.d_z),
             prediction="v",
+            q_frame="door",
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z, hidden=32),
         "collision": CollisionConfig(d_z=dims.d_z, hidden=32),
-        "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
+        "regression": RegressionConfig(
+            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64, q_frame="door"
+        ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
     }
 
@@ -81,7 +85,7 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
 def default_configs(dims: ModelDims) -> dict[str, Any]:
     """The configuration `dimsam train` uses by default."""
     return {
-        "encoder": EncoderConfig(d_z=dims.d_z),
+        "encoder": EncoderConfig(d_z=dims.d_z, n_points=min(dims.n_points, 512), aux_frame=True),
         "decoder": DecoderConfig(d_z=dims.d_z),
         "diffpush": DiffPushConfig(
             d_z=dims.d_z,
@@ -91,10 +95,13 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
             z_pca_dims=32,
             prediction="v",
             q_loss_weight=10.0,  # 3 q channels x 10 ~ 32 z channels x 1: balanced groups
+            q_frame="door",
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z),
         "collision": CollisionConfig(d_z=dims.d_z),
-        "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "regression": RegressionConfig(
+            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, q_frame="door"
+        ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
     }
 

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from services.diffusion import Inpainting, ddim_sample, ddpm_sample, make_schedule
 from services.diffusion.guidance import GuidanceFn
 from services.models.checkpoint import PretrainedMixin
+from services.models.door_frame import DoorFrameHead, Frame, from_door, mean_frame
 from services.models.temporal_unet import TemporalUnet
 
 MODES = ("forward", "backward", "bidirectional", "guided", "unconditional")
@@ -53,6 +54,12 @@ class DiffPushConfig:
     # and sampled z (and the q that read it) left the data; "v" starts from the best linear
     # predictor. The samplers always receive eps.
     prediction: str = "eps"
+    # frame of the diffused q: "world", or "door" (services/models/door_frame.py: q in the
+    # closed door's frame, which a head on z predicts; sample() returns world q either way).
+    # In the world frame held-out waypoints were ~14 cm off because the net had to learn the
+    # object pose's rigid map from 48 objects.
+    q_frame: str = "world"
+    frame_hidden: int = 256
 
 
 class DiffPush(nn.Module, PretrainedMixin):
@@ -77,7 +84,22 @@ class DiffPush(nn.Module, PretrainedMixin):
             # standard deviation along each axis (whitening)
             self.register_buffer("z_basis", torch.eye(cfg.d_z)[:, :k].clone())
             self.register_buffer("z_pc_std", torch.ones(k))
+        if cfg.q_frame not in ("world", "door"):
+            raise ValueError(f"unknown q_frame {cfg.q_frame!r} (world, door)")
+        self.frame_head = DoorFrameHead(cfg.d_z, cfg.frame_hidden) if self.door_frame else None
         self.schedule = make_schedule(cfg.schedule, cfg.n_steps)
+
+    @property
+    def door_frame(self) -> bool:
+        return self.cfg.q_frame == "door"
+
+    def predict_frame(self, z1: Tensor | None, zT: Tensor | None) -> Frame:
+        """Door frame from the given latents (both: the average of the two estimates)."""
+        assert self.frame_head is not None
+        frames = [self.frame_head(z.float()) for z in (z1, zT) if z is not None]
+        if not frames:
+            raise ValueError("the door frame needs z1 or zT")
+        return frames[0] if len(frames) == 1 else mean_frame(frames[0], frames[1])
 
     # --- normalisation ------------------------------------------------------------------
     @property
@@ -181,7 +203,8 @@ class DiffPush(nn.Module, PretrainedMixin):
         generator: torch.Generator | None = None,
         obj: Tensor | None = None,
     ) -> Tensor:
-        """Denoising loss on a batch of trajectories (data units); random conditioning patterns."""
+        """Denoising loss on a batch of trajectories (data units; q in the model's q_frame, see
+        `door_q`); random conditioning patterns."""
         x0 = self.normalize(z, q)
         b, T, c = x0.shape
         dev = x0.device
@@ -256,6 +279,14 @@ class DiffPush(nn.Module, PretrainedMixin):
         else:
             raise ValueError(f"unknown sampler {sampler!r} (ddpm, ddim)")
         z, q = self.unnormalize(x)
+        if self.door_frame:
+            # unconditional samples carry their own z_1
+            frame = (
+                self.predict_frame(z1 if need1 else None, zT if needT else None)
+                if (need1 or needT)
+                else self.predict_frame(z[:, 0], None)
+            )
+            q = from_door(q, (frame[0].to(q), frame[1].to(q)))
         # exact inpainting in data units (normalise / unnormalise round-off must not leak)
         if need1:
             z[:, 0] = z1.to(z)  # type: ignore[union-attr]

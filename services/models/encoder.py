@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
+from services.models.door_frame import DoorFrameHead
 
 
 @dataclass
@@ -27,6 +28,10 @@ class EncoderConfig:
     sa2_mlp: tuple[int, ...] = (64, 128)
     global_mlp: tuple[int, ...] = (256, 256)
     aux_angle: bool = True  # auxiliary door-angle head used only as a training signal
+    # auxiliary door-frame head (hinge origin and directions, services/models/door_frame.py):
+    # a training signal that makes z locate the hinge to ~cm, which the waypoints need.
+    # False keeps checkpoints written before it loadable.
+    aux_frame: bool = False
 
 
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
@@ -109,6 +114,7 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
             nn.Linear(cfg.global_mlp[-1], cfg.d_z),
         )
         self.angle_head = mlp([cfg.d_z, 64, 1], last_act=False) if cfg.aux_angle else None
+        self.frame_head = DoorFrameHead(cfg.d_z, 128) if cfg.aux_frame else None
 
     def normalize(self, points: Tensor) -> Tensor:
         return (points - self.center) / self.scale

@@ -47,9 +47,16 @@ class TrajectoryData:
     asset_index: np.ndarray
     traj_seed: np.ndarray
     direction: np.ndarray
+    # closed-door hinge frame labels (dataset format v2; None for older data)
+    hinge_origin: np.ndarray | None = None
+    hinge_basis: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.clouds.shape[0])
+
+    @property
+    def has_frames(self) -> bool:
+        return self.hinge_origin is not None and self.hinge_basis is not None
 
 
 @dataclass
@@ -81,7 +88,14 @@ def load_trajectories(root: str | Path, split: str) -> TrajectoryData:
     if not files:
         raise FileNotFoundError(f"no shard_*.npz under {d}")
     a = _concat(files, TRAJ_KEYS)
+    frames: dict[str, np.ndarray | None] = {"hinge_origin": None, "hinge_basis": None}
+    try:
+        f = _concat(files, tuple(frames))
+        frames = {k: v.astype(np.float32) for k, v in f.items()}
+    except KeyError:  # format v1: no hinge labels
+        pass
     return TrajectoryData(
+        **frames,
         clouds=a["clouds"].astype(np.float32),
         full_clouds=a["full_clouds"].astype(np.float32),
         angles=a["angles"].astype(np.float32),
@@ -197,6 +211,8 @@ def write_synthetic_dataset(
     q = np.zeros((M, T, 3), np.float32)
     poses = np.zeros((M, 7), np.float32)
     direction = np.zeros(M, np.int8)
+    h_origin = np.zeros((M, 3), np.float32)
+    h_basis = np.zeros((M, 3, 3), np.float32)
     for m in range(M):
         yaw = rng.uniform(-0.3, 0.3)
         pose = np.array(
@@ -217,6 +233,9 @@ def write_synthetic_dataset(
         th = np.clip(th0 + np.concatenate([[0.0], np.cumsum(steps)]), 0.0, 1.57)
         angles[m] = th
         rot = quat_to_matrix(pose[3:])
+        # the door below is hinged at (depth/2, -width/2, 0): e_r = +y, e_v = +x, axis -z
+        h_origin[m] = rot @ np.array([0.175, -0.25, 0.0]) + pose[:3]
+        h_basis[m] = rot @ np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]).T
         for t in range(T):
             full[m, t] = synthetic_state(th[t], rng, k_full, pose)
             view = rng.normal(size=3)
@@ -237,6 +256,8 @@ def write_synthetic_dataset(
         asset_index=np.zeros(M, np.int32),
         traj_seed=np.arange(M, dtype=np.int64) + seed,
         direction=direction,
+        hinge_origin=h_origin,
+        hinge_basis=h_basis,
     )
     # collision labels: obstacle near the door's swept region; label by a crude geometric test
     c = n_collision

@@ -35,6 +35,13 @@ from services.models.classifiers import DoorClassifiers, door_labels
 from services.models.collision import PairwiseCollision
 from services.models.decoder import FoldingDecoder, chamfer
 from services.models.diffpush import DiffPush
+from services.models.door_frame import (
+    DoorFrameHead,
+    frame_errors,
+    frame_features,
+    orthonormal_frame,
+    to_door,
+)
 from services.models.encoder import PointNet2Encoder
 from services.training.data import (
     TrajectoryData,
@@ -53,10 +60,14 @@ class TrainConfig:
     d_z: int = 256
     size: str = "default"  # "default" or "small" network configurations
     seed: int = 0
-    encoder_steps: int = 2500
+    encoder_steps: int = 6000
     encoder_batch: int = 32
     encoder_lr: float = 1e-3
-    aux_angle_weight: float = 1.0
+    # the Chamfer term is ~0.1 in normalised units: these weights make the angle and frame
+    # terms of the same size, so z resolves the angle and hinge to what a push needs
+    aux_angle_weight: float = 10.0
+    aux_frame_weight: float = 3.0  # encoder door-frame head (needs dataset format v2 labels)
+    frame_steps: int = 3000  # door-frame heads of DiffPush / regression on frozen latents
     decoder_points: int = 256
     diffpush_steps: int = 8000
     diffpush_batch: int = 128
@@ -150,6 +161,12 @@ def train_encoder(
     clouds = _t(data.clouds.reshape(-1, *data.clouds.shape[2:]), dev)
     full = _t(data.full_clouds.reshape(-1, *data.full_clouds.shape[2:]), dev)
     angles = _t(data.angles.reshape(-1), dev)
+    use_frame = enc.frame_head is not None and cfg.aux_frame_weight > 0 and data.has_frames
+    if use_frame:
+        T = data.angles.shape[1]
+        f_origin = _t(np.repeat(data.hinge_origin, T, axis=0), dev)  # type: ignore[arg-type]
+        f_basis = _t(np.repeat(data.hinge_basis, T, axis=0), dev)  # type: ignore[arg-type]
+        enc.frame_head.origin_mean.copy_(f_origin.mean(0))  # type: ignore[union-attr]
     center = full.reshape(-1, 3).mean(0)
     scale = (full.reshape(-1, 3) - center).std()
     for m in (enc, dec):
@@ -183,6 +200,9 @@ def train_encoder(
         if enc.angle_head is not None and cfg.aux_angle_weight > 0:
             a = enc.angle_head(z).squeeze(-1)
             loss = loss + cfg.aux_angle_weight * ((a - angles[idx]) ** 2).mean()
+        if use_frame:
+            fl = enc.frame_head.loss(z, f_origin[idx], f_basis[idx])  # type: ignore[union-attr]
+            loss = loss + cfg.aux_frame_weight * fl
         return loss
 
     m = fit(
@@ -197,6 +217,7 @@ def train_encoder(
         progress=cfg.progress,
     )
     m["aux_angle_weight"] = cfg.aux_angle_weight
+    m["aux_frame_weight"] = cfg.aux_frame_weight if use_frame else 0.0
     if val is not None:
         m["val"] = evaluate_encoder(enc, dec, val, k_out)
     enc.save_pretrained(out / "encoder", extra={"metrics": m})
@@ -248,6 +269,13 @@ def evaluate_encoder(
     if enc.angle_head is not None:
         a = enc.angle_head(z).squeeze(-1).cpu().numpy()
         res["angle_head_mae"] = float(np.abs(a - val.angles.reshape(-1)[pick]).mean())
+    if enc.frame_head is not None and val.has_frames:
+        traj = pick // T
+        res["frame_head"] = frame_errors(
+            enc.frame_head(z),
+            _t(val.hinge_origin[traj], dev),  # type: ignore[index]
+            _t(val.hinge_basis[traj], dev),  # type: ignore[index]
+        )
     res.update(latent_view_stats(enc, val))
     return res
 
@@ -301,6 +329,70 @@ def load_latents(
     return data, z
 
 
+# --- door frame ------------------------------------------------------------------------------
+
+
+def _label_frame(data: TrajectoryData, dev: torch.device) -> tuple[Tensor, Tensor]:
+    if not data.has_frames:
+        raise ValueError(
+            "q_frame='door' needs the hinge labels of dataset format v2 (hinge_origin, "
+            "hinge_basis); re-run `dimsam collect` or train with q_frame='world'"
+        )
+    o = _t(data.hinge_origin, dev)  # type: ignore[arg-type]
+    b = _t(data.hinge_basis, dev)  # type: ignore[arg-type]
+    return orthonormal_frame(frame_features(o, b))
+
+
+def door_coordinates(data: TrajectoryData, q: Tensor) -> Tensor:
+    """World waypoints [M, T, 3] -> coordinates in each trajectory's labelled door frame."""
+    return to_door(q, _label_frame(data, q.device))
+
+
+def fit_frame_head(
+    head: DoorFrameHead,
+    data: TrajectoryData,
+    Z: Tensor,
+    cfg: TrainConfig,
+    out: Path,
+    name: str,
+) -> dict:
+    """Train a door-frame head on frozen latents of every step (one label per trajectory);
+    reports its errors on the last 10 % of trajectories, which it does not train on."""
+    dev = Z.device
+    o, b = _label_frame(data, dev)
+    M, T = Z.shape[:2]
+    n_val = max(1, M // 10) if M >= 10 else 0
+    n_tr = M - n_val
+    zf = Z[:n_tr].reshape(-1, Z.shape[-1])
+    of = o[:n_tr].repeat_interleave(T, 0)
+    bf = b[:n_tr].repeat_interleave(T, 0)
+    head.set_normalizer(zf, of)
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = torch.randint(0, len(zf), (256,), generator=g).to(dev)
+        return head.loss(zf[idx], of[idx], bf[idx])
+
+    m = fit(
+        head,
+        loss_fn,
+        cfg.frame_steps,
+        lr=1e-3,
+        seed=cfg.seed + 5,
+        state_dir=work(out, cfg) / "state" / name,
+        desc=name,
+        progress=cfg.progress,
+        weight_decay=1e-4,
+    )
+    if n_val:
+        with torch.no_grad():
+            zv = Z[n_tr:].reshape(-1, Z.shape[-1])
+            m["val"] = frame_errors(
+                head(zv), o[n_tr:].repeat_interleave(T, 0), b[n_tr:].repeat_interleave(T, 0)
+            )
+            m["val"]["n_trajectories"] = n_val
+    return {k: v for k, v in m.items() if k != "loss_curve"}
+
+
 # --- diffpush --------------------------------------------------------------------------------
 
 
@@ -310,6 +402,10 @@ def train_diffpush(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCon
     torch.manual_seed(cfg.seed + 1)
     model = DiffPush(cfg.configs(dims)["diffpush"]).to(dev)
     Z, Q = _t(z, dev), _t(data.q, dev)
+    frame_m = None
+    if model.frame_head is not None:
+        frame_m = fit_frame_head(model.frame_head, data, Z, cfg, out, "diffpush_frame")
+        Q = door_coordinates(data, Q)
     model.set_normalizer(Z, Q)
     n = Z.shape[0]
 
@@ -330,6 +426,8 @@ def train_diffpush(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCon
         ema_decay=cfg.diffpush_ema or None,
     )
     m["parameters"] = model.num_parameters()
+    if frame_m is not None:
+        m["frame_head"] = frame_m
     model.save_pretrained(out / "diffpush", extra={"metrics": m})
     return m
 
@@ -487,18 +585,23 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
     dev = pick_device()
     dims = _dims(cfg, data)
     cfgs = cfg.configs(dims)
-    Z, Q = _t(z, dev), _t(data.q, dev)
+    Z, Qw = _t(z, dev), _t(data.q, dev)
     n = Z.shape[0]
     res = {}
     for name, klass in (("regression", RegressionModel), ("ebm", EnergyModel)):
         torch.manual_seed(cfg.seed + 4)
         model = klass(cfgs[name]).to(dev)
+        Q = Qw
+        frame_m = None
+        if getattr(model, "frame_head", None) is not None:
+            frame_m = fit_frame_head(model.frame_head, data, Z, cfg, out, f"{name}_frame")
+            Q = door_coordinates(data, Qw)
         model.z_mean.copy_(Z.reshape(-1, Z.shape[-1]).mean(0))
         model.z_std.copy_(Z.reshape(-1, Z.shape[-1]).std(0).clamp_min(1e-3))
         model.q_mean.copy_(Q.reshape(-1, Q.shape[-1]).mean(0))
         model.q_std.copy_(Q.reshape(-1, Q.shape[-1]).std(0).clamp_min(1e-3))
 
-        def loss_fn(g: torch.Generator, model=model, name=name) -> Tensor:
+        def loss_fn(g: torch.Generator, model=model, name=name, Q=Q) -> Tensor:
             idx = torch.randint(0, n, (cfg.batch,), generator=g).to(dev)
             if name == "ebm":
                 return model.loss(Z[idx, 0], Z[idx, -1], Q[idx], generator=g)
@@ -516,6 +619,8 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
             progress=cfg.progress,
             weight_decay=1e-4,
         )
+        if frame_m is not None:
+            m["frame_head"] = frame_m
         model.save_pretrained(out / name, extra={"metrics": m})
         res[name] = m
     return res

@@ -141,6 +141,9 @@ def simulate_trajectory(
             return None, "not_visible"
         clouds.append(obs.points)
         fulls.append(world.full_cloud(la, cfg.n_full, rng))
+    # the closed door's (r, v, h) frame: privileged label for canonical-frame learning
+    world.set_angle(la, 0.0)
+    hinge_origin, hinge_basis = world.door_basis(la)
     return {
         "clouds": np.stack(clouds).astype(np.float32),
         "full_clouds": np.stack(fulls).astype(np.float32),
@@ -156,6 +159,8 @@ def simulate_trajectory(
         "camera_target": np.asarray(vp.target, dtype=np.float32),
         "push_radius": np.float32(plan.radius),
         "push_height": np.float32(plan.height),
+        "hinge_origin": hinge_origin.astype(np.float32),
+        "hinge_basis": hinge_basis.astype(np.float32),
     }, None
 
 
@@ -216,6 +221,8 @@ def _empty_traj_template(cfg: CollectConfig) -> dict[str, Any]:
         "camera_target": np.zeros(3, f),
         "push_radius": f(0),
         "push_height": f(0),
+        "hinge_origin": np.zeros(3, f),
+        "hinge_basis": np.zeros((3, 3), f),
     }
 
 

@@ -10,7 +10,9 @@ from typing import Any
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# v2 added hinge_origin / hinge_basis; v1 datasets still load (without those arrays)
+READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 
 # Arrays every trajectory shard holds (name -> (dtype, shape description)).
@@ -32,6 +34,8 @@ EXTRA_TRAJ_ARRAYS: dict[str, tuple[str, str]] = {
     "camera_target": ("float32", "[M, 3] viewpoint look-at point"),
     "push_radius": ("float32", "[M] contact distance from the hinge"),
     "push_height": ("float32", "[M] contact coordinate along the hinge axis"),
+    "hinge_origin": ("float32", "[M, 3] closed door's hinge point, world frame (v2)"),
+    "hinge_basis": ("float32", "[M, 3, 3] closed door's columns e_r, e_v, axis (v2)"),
 }
 COLLISION_ARRAYS: dict[str, tuple[str, str]] = {
     "clouds": ("float32", "[M, N, 3] partial cloud of the object at `angles`"),
@@ -90,8 +94,10 @@ def load_manifest(root: str | Path, split: str) -> dict[str, Any]:
             f"no manifest at {path}; run `dimsam collect --out {root} --split {split}`"
         )
     m: dict[str, Any] = json.loads(path.read_text())
-    if m.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version {m.get('format_version')} != {FORMAT_VERSION}")
+    if m.get("format_version") not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{path}: format_version {m.get('format_version')} not in {READABLE_VERSIONS}"
+        )
     return m
 
 

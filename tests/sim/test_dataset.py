@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.dataset.collect import CollectConfig, collect, simulate_trajectory, slot_seed
-from sim.dataset.format import COLLISION_ARRAYS, TRAJ_ARRAYS, load_split
+from sim.dataset.format import COLLISION_ARRAYS, FORMAT_VERSION, TRAJ_ARRAYS, load_split
 from sim.world import World
 
 TINY = dict(
@@ -41,7 +41,7 @@ def test_format_and_reader(tiny: Path) -> None:
     d = load_split(tiny, "train")
     m = d["manifest"]
     n = m["counts"]["trajectories"]
-    assert n == 4 and m["format_version"] == 1 and m["complete"]
+    assert n == 4 and m["format_version"] == FORMAT_VERSION == 2 and m["complete"]
     assert len(m["assets"]) == 4 and len(m["shards"]) == 2
     assert {"seeds", "config", "timing", "counts"} <= m.keys()
     t = 8
@@ -66,6 +66,12 @@ def test_format_and_reader(tiny: Path) -> None:
     assert np.all(np.sign(delta) == d["direction"])
     assert np.allclose(d["angles"][:, 1], d["angles"][:, 0], atol=0.02)
     assert np.all((d["asset_index"] >= 0) & (d["asset_index"] < 4))
+    # closed-door hinge frame: orthonormal, and the push waypoints sit at the recorded push
+    # height along its axis (so q written in this frame is the push in door coordinates)
+    b = d["hinge_basis"]
+    assert np.allclose(np.einsum("mji,mjk->mik", b, b), np.eye(3), atol=1e-4)
+    rvh = np.einsum("mji,mtj->mti", b, d["q"] - d["hinge_origin"][:, None])
+    assert np.allclose(rvh[:, 1:-1, 2], d["push_height"][:, None], atol=0.02)
     # partial clouds lie within their full clouds' extent (world frame, same step)
     for i in range(n):
         for s in (0, t - 1):

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
+from services.models.door_frame import DoorFrameHead, Frame, from_door, mean_frame
 
 
 @dataclass
@@ -16,6 +17,10 @@ class RegressionConfig:
     d_q: int = 3
     horizon: int = 8
     hidden: int = 512
+    # "door": regress q in the door frame predicted from z (as DiffPush does; same data, same
+    # representation, so Table I compares the methods, not the frames)
+    q_frame: str = "world"
+    frame_hidden: int = 256
 
 
 class RegressionModel(nn.Module, PretrainedMixin):
@@ -39,15 +44,28 @@ class RegressionModel(nn.Module, PretrainedMixin):
             nn.ReLU(),
             nn.Linear(h, (cfg.horizon - 1) * cfg.d_q),
         )
+        if cfg.q_frame not in ("world", "door"):
+            raise ValueError(f"unknown q_frame {cfg.q_frame!r} (world, door)")
+        self.frame_head = (
+            DoorFrameHead(cfg.d_z, cfg.frame_hidden) if cfg.q_frame == "door" else None
+        )
+
+    def predict_frame(self, z1: Tensor, zT: Tensor) -> Frame:
+        assert self.frame_head is not None
+        return mean_frame(self.frame_head(z1), self.frame_head(zT))
 
     def forward_norm(self, z1: Tensor, zT: Tensor) -> Tensor:
         x = torch.cat([(z1 - self.z_mean) / self.z_std, (zT - self.z_mean) / self.z_std], -1)
         return self.net(x).view(-1, self.cfg.horizon - 1, self.cfg.d_q)
 
     def forward(self, z1: Tensor, zT: Tensor) -> Tensor:
-        """-> q_1..q_{T-1} [B, T-1, d_q] in data units."""
-        return self.forward_norm(z1, zT) * self.q_std + self.q_mean
+        """-> q_1..q_{T-1} [B, T-1, d_q] in data units (world frame)."""
+        q = self.forward_norm(z1, zT) * self.q_std + self.q_mean
+        if self.frame_head is not None:
+            q = from_door(q, self.predict_frame(z1, zT))
+        return q
 
     def loss(self, z1: Tensor, zT: Tensor, q: Tensor) -> Tensor:
+        """q in the model's q_frame (door coordinates when q_frame is "door")."""
         target = (q[:, : self.cfg.horizon - 1] - self.q_mean) / self.q_std
         return ((self.forward_norm(z1, zT) - target) ** 2).mean()

@@ -45,6 +45,11 @@ def test_all_stages_and_bundle(trained) -> None:
     assert manifest["complete"] and manifest["data_manifest_sha256"]
     b = ModelBundle.from_pretrained(out)
     assert b.version == manifest["version"]
+    # door-frame path (the default): heads trained on the synthetic hinge labels, errors logged
+    comp = manifest["metrics"]["components"]
+    assert b.diffpush.frame_head is not None and b.models["regression"].frame_head is not None
+    assert np.isfinite(comp["diffpush"]["frame_head"]["val"]["origin_m"])
+    assert comp["encoder"]["aux_frame_weight"] > 0 and "frame_head" in comp["encoder"]["val"]
     d = load_trajectories(root, "heldout")
     z = b.encode(torch.from_numpy(d.clouds[:, 0]))
     gens = [torch.Generator().manual_seed(i) for i in range(len(z))]

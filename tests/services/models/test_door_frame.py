@@ -1,0 +1,109 @@
+"""Door frame: orthonormal bases, exact world <-> door round trips, and DiffPush / regression
+returning world waypoints through the predicted frame."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from services.models.baselines.regression import RegressionConfig, RegressionModel
+from services.models.diffpush import DiffPush, DiffPushConfig
+from services.models.door_frame import (
+    DoorFrameHead,
+    frame_errors,
+    frame_features,
+    from_door,
+    mean_frame,
+    orthonormal_frame,
+    to_door,
+)
+
+
+def _yaw_basis(yaw: float, flip: bool) -> torch.Tensor:
+    c, s = math.cos(yaw), math.sin(yaw)
+    e_r = torch.tensor([c, s, 0.0])
+    e_v = torch.tensor([-s, c, 0.0]) * (-1 if flip else 1)
+    return torch.stack([e_r, e_v, torch.linalg.cross(e_r, e_v)], -1)
+
+
+def test_orthonormal_and_up() -> None:
+    g = torch.Generator().manual_seed(0)
+    o, b = orthonormal_frame(torch.randn(64, 9, generator=g))
+    assert torch.allclose(b.transpose(1, 2) @ b, torch.eye(3).expand(64, 3, 3), atol=1e-5)
+    assert (b[:, 2, 2] >= 0).all()  # third column points up, mirrored where needed
+    # a labelled right- and left-opening door give the same door coordinates for mirrored pushes
+    for flip in (False, True):
+        basis = _yaw_basis(0.3, flip)[None]
+        _, bb = orthonormal_frame(frame_features(torch.zeros(1, 3), basis))
+        assert bb[0, 2, 2] > 0.99
+
+
+def test_round_trip_exact() -> None:
+    g = torch.Generator().manual_seed(1)
+    frame = orthonormal_frame(torch.randn(8, 9, generator=g))
+    q = torch.randn(8, 5, 3, generator=g)
+    assert torch.allclose(from_door(to_door(q, frame), frame), q, atol=1e-5)
+    # the mean of a frame with itself is that frame
+    o, b = mean_frame(frame, frame)
+    assert torch.allclose(o, frame[0]) and torch.allclose(b, frame[1], atol=1e-6)
+
+
+def _fixed_head(head: DoorFrameHead, origin: list[float], yaw: float) -> None:
+    """Make a head output one frame whatever z is (zero weights, bias = the features)."""
+    with torch.no_grad():
+        last = head.net[-1]
+        last.weight.zero_()
+        b = _yaw_basis(yaw, False)
+        last.bias.copy_(torch.cat([torch.tensor(origin) / 0.05, b[:, 0], b[:, 1]]))
+
+
+def test_head_learns_frame() -> None:
+    g = torch.Generator().manual_seed(2)
+    z = torch.randn(512, 16, generator=g)
+    yaw = z[:, 0] * 0.3
+    origin = torch.stack([z[:, 1] * 0.05, 0.8 + z[:, 2] * 0.05, torch.full_like(yaw, 0.45)], -1)
+    basis = torch.stack([_yaw_basis(float(a), False) for a in yaw])
+    head = DoorFrameHead(16, 64)
+    head.set_normalizer(z, origin)
+    before = frame_errors(head(z), origin, basis)
+    opt = torch.optim.Adam(head.parameters(), lr=3e-3)
+    for _ in range(300):
+        opt.zero_grad()
+        head.loss(z, origin, basis).backward()
+        opt.step()
+    after = frame_errors(head(z), origin, basis)
+    assert after["origin_m"] < 0.2 * before["origin_m"] and after["e_r_deg"] < 5.0
+
+
+def test_diffpush_door_frame_returns_world_q() -> None:
+    torch.manual_seed(0)
+    base = DiffPushConfig(d_z=8, dim=8, dim_mults=(1, 2), n_steps=20, global_cond=True)
+    world = DiffPush(base).eval()
+    door = DiffPush(dataclasses.replace(base, q_frame="door")).eval()
+    missing = door.load_state_dict(world.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("frame_head.") for k in missing)
+    _fixed_head(door.frame_head, [0.1, 0.9, 0.45], 0.4)
+    z1 = torch.randn(4, 8, generator=torch.Generator().manual_seed(3))
+    for mode in ("forward", "bidirectional", "unconditional"):
+        gens = lambda: [torch.Generator().manual_seed(i) for i in range(4)]  # noqa: E731
+        zT = z1 if mode == "bidirectional" else None
+        z1_ = None if mode == "unconditional" else z1
+        _, qw = world.sample(mode, z1_, zT, gens(), steps=4, sampler="ddim")
+        _, qd = door.sample(mode, z1_, zT, gens(), steps=4, sampler="ddim")
+        frame = door.frame_head(z1)
+        assert torch.allclose(
+            qd, from_door(qw, (frame[0][:1].expand(4, 3), frame[1][:1].expand(4, 3, 3))), atol=1e-5
+        ), mode
+
+
+def test_regression_door_frame() -> None:
+    torch.manual_seed(0)
+    reg = RegressionModel(RegressionConfig(d_z=8, hidden=16, q_frame="door"))
+    _fixed_head(reg.frame_head, [0.0, 0.8, 0.45], -0.2)
+    z = torch.randn(3, 8)
+    with torch.no_grad():
+        q = reg(z, z)
+        local = reg.forward_norm(z, z) * reg.q_std + reg.q_mean
+        assert torch.allclose(q, from_door(local, reg.frame_head(z)), atol=1e-5)
