@@ -101,11 +101,12 @@ def encode_episodes(
     return z1, zT
 
 
-def execute(ep: Episode, q: np.ndarray) -> dict[str, Any]:
-    """Execute q_1..q_{T-1} from theta1; returns final angle and diagnostics."""
+def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str, Any]:
+    """Execute q_1..q_{T-1} from theta1 (or `theta`); returns final angle and diagnostics."""
     from sim.push.execute import execute_waypoints
 
-    r = execute_waypoints(ep.asset, ep.pose, ep.theta1, np.asarray(q, dtype=np.float64))
+    start = ep.theta1 if theta is None else theta
+    r = execute_waypoints(ep.asset, ep.pose, start, np.asarray(q, dtype=np.float64))
     return {
         "final_angle": float(r.final_angle),
         "states": [float(s) for s in r.states],

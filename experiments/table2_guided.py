@@ -2,6 +2,11 @@
 
 Random held-out asset, pose, initial angle (uniform on [0, theta_max]) and viewpoint; guided
 DiffPush samples; execute q_1..q_{T-1}; success = the goal predicate on the final true angle.
+
+That open-loop success is the paper's protocol and the headline figure. With ``retries`` > 0
+the run also reports a closed loop a robot would use: after executing, observe the door again
+from a fresh viewpoint, ask the learned goal classifier whether the goal holds, and if it does
+not, sample and execute again from the observed state (the true angle is never consulted).
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from experiments.common import (
     batched,
@@ -19,6 +25,7 @@ from experiments.common import (
     gens,
     load_assets,
     make_episodes,
+    observe_cloud,
     plot_trajectory,
 )
 from services.models.bundle import ModelBundle
@@ -43,33 +50,17 @@ def run(
     plots: Path | None = None,
     n_plots: int = 3,
     batch: int = 64,
+    retries: int = 0,
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     z1, _ = encode_episodes(bundle, eps, target=False)
-    k = candidates
-    Z1 = z1.repeat_interleave(k, 0)
-    g = gens(seed, len(Z1), 3_000_000)
-    zs, qs = batched(
-        lambda a, b: bundle.sample_trajectories(
-            "guided",
-            Z1[a:b],
-            None,
-            g[a:b],
-            steps=steps,
-            sampler=sampler,
-            guidance=[(goal, scale)],  # type: ignore[arg-type]
-        ),
-        len(Z1),
-        batch,
+    zs, qs, p, pick = _guided_samples(
+        bundle, goal, z1, seed, 0, scale, sampler, steps, candidates, batch
     )
-    zs = zs.view(len(eps), k, T, -1)
-    qs = qs.view(len(eps), k, T, -1)
-    # selection by the clean classifier on the sampled final state (learned criterion)
-    p = bundle.classify(zs[:, :, -1].reshape(len(eps) * k, -1), [goal])[goal].view(len(eps), k)
-    pick = p.argmax(1)
+    k = candidates
     rows = []
     for i, e in enumerate(eps):
         j = int(pick[i])
@@ -92,6 +83,9 @@ def run(
                 f"success={r['success']}",
                 r["states"],
             )
+    closed = _closed_loop(
+        bundle, goal, eps, rows, retries, seed, scale, sampler, steps, candidates, batch
+    )
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
     return {
@@ -110,9 +104,100 @@ def run(
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
         "mean_p_goal_sampled": float(np.mean([r["p_goal"] for r in rows])),
+        "closed_loop": closed,
         "model_version": bundle.version,
         "seconds": round(time.time() - t0, 1),
         "per_episode": rows,
+    }
+
+
+def _guided_samples(
+    bundle: ModelBundle,
+    goal: str,
+    z1,
+    seed: int,
+    round_: int,
+    scale: float,
+    sampler: str,
+    steps: int | None,
+    k: int,
+    batch: int,
+):
+    """k guided samples per row of z1; picks the one whose sampled z_T the clean classifier
+    likes best. Returns (zs, qs [n, k, T, .], p [n, k], pick [n])."""
+    T = bundle.dims.horizon
+    n = len(z1)
+    Z1 = z1.repeat_interleave(k, 0)
+    g = gens(seed, len(Z1), 3_000_000 + 100_000 * round_)
+    zs, qs = batched(
+        lambda a, b: bundle.sample_trajectories(
+            "guided",
+            Z1[a:b],
+            None,
+            g[a:b],
+            steps=steps,
+            sampler=sampler,
+            guidance=[(goal, scale)],  # type: ignore[arg-type]
+        ),
+        len(Z1),
+        batch,
+    )
+    zs = zs.view(n, k, T, -1)
+    qs = qs.view(n, k, T, -1)
+    # selection by the clean classifier on the sampled final state (learned criterion)
+    p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
+    return zs, qs, p, p.argmax(1)
+
+
+def _closed_loop(
+    bundle: ModelBundle,
+    goal: str,
+    eps: list,
+    rows: list[dict[str, Any]],
+    retries: int,
+    seed: int,
+    scale: float,
+    sampler: str,
+    steps: int | None,
+    k: int,
+    batch: int,
+) -> dict[str, Any] | None:
+    """Re-observe, check the goal with the learned classifier, re-plan from the observed state."""
+    if retries <= 0:
+        return None
+    T = bundle.dims.horizon
+    n_pts = bundle.dims.n_points
+    theta = [r["final_angle"] for r in rows]
+    attempts = [1] * len(eps)
+    done = [False] * len(eps)
+    for rnd in range(1, retries + 1):
+        # a fresh viewpoint per check: the robot cannot reuse the episode's first view's noise
+        views = [int(e.view1 + 7919 * rnd) % (2**31) for e in eps]
+        todo = [i for i in range(len(eps)) if not done[i]]
+        if not todo:
+            break
+        clouds = np.stack([observe_cloud(eps[i], theta[i], views[i], n_pts) for i in todo])
+        z = bundle.encode(torch.from_numpy(clouds))
+        ok = bundle.classify(z, [goal])[goal] > 0.5
+        for i, o in zip(todo, ok.tolist(), strict=True):
+            done[i] = bool(o)
+        replan = [i for i, o in zip(todo, ok.tolist(), strict=True) if not o]
+        if not replan:
+            break
+        zr = z[[todo.index(i) for i in replan]]
+        _, qs, _, pick = _guided_samples(
+            bundle, goal, zr, seed, rnd, scale, sampler, steps, k, batch
+        )
+        for m, i in enumerate(replan):
+            r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
+            theta[i] = r["final_angle"]
+            attempts[i] += 1
+    succ = np.array([satisfied(goal, t) for t in theta])
+    return {
+        "retries": retries,
+        "success_rate": float(succ.mean()),
+        "mean_attempts": float(np.mean(attempts)),
+        "stopped_by_classifier": float(np.mean(done)),
     }
 
 
@@ -124,5 +209,12 @@ def format_table(res_list: list[dict[str, Any]]) -> str:
             f"          {r['goal']:14s} {100 * r['success_rate']:6.1f}%  "
             f"{('%.1f%%' % (100 * nt)) if nt is not None else '-':>10s}  {r['n_nontrivial']:>12d}"
         )
+    for r in res_list:
+        c = r.get("closed_loop")
+        if c:
+            lines.append(
+                f"closed loop ({c['retries']} retries) {r['goal']:14s} "
+                f"{100 * c['success_rate']:6.1f}%  mean attempts {c['mean_attempts']:.2f}"
+            )
     lines.append("paper: fully_closed 94%, fully_open 92%, half_closed 100%, half_open 90%")
     return "\n".join(lines)

@@ -74,6 +74,12 @@ def guided(
     candidates: int = typer.Option(
         1, "--candidates", help="samples per episode; best by clean classifier"
     ),
+    retries: int = typer.Option(
+        0,
+        "--retries",
+        help="also report a closed loop: re-observe, check the goal with the learned "
+        "classifier, re-plan up to N times (0 = the paper's open-loop protocol only)",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
@@ -88,7 +94,19 @@ def guided(
         if g not in GOALS:
             raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
     res = [
-        t2.run(b, g, episodes, seed, asset or None, scale, sampler, steps, candidates, plots=plots)
+        t2.run(
+            b,
+            g,
+            episodes,
+            seed,
+            asset or None,
+            scale,
+            sampler,
+            steps,
+            candidates,
+            plots=plots,
+            retries=retries,
+        )
         for g in goals
     ]
     _dump(res if len(res) > 1 else res[0], out, as_json, t2.format_table(res))

@@ -27,13 +27,21 @@ def test_table1_runs(bundle: ModelBundle, tmp_path) -> None:
     assert all(v["mean_error"] >= 0 for v in res["results"].values())
     assert list(tmp_path.glob("*.png"))
     assert "Table I" in table1_bidirectional.format_table(res)
+    # the default DiffPush predicts a door frame; the harness scores it against the simulator
+    assert res["door_frame_error"]["origin_m"] >= 0
 
 
 @pytest.mark.slow
 def test_table2_runs(bundle: ModelBundle) -> None:
-    res = table2_guided.run(bundle, "fully_closed", episodes=2, seed=0, steps=3, sampler="ddim")
+    res = table2_guided.run(
+        bundle, "fully_closed", episodes=2, seed=0, steps=3, sampler="ddim", retries=2
+    )
     assert 0.0 <= res["success_rate"] <= 1.0 and len(res["per_episode"]) == 2
-    assert "fully_closed" in table2_guided.format_table([res])
+    c = res["closed_loop"]
+    assert c["retries"] == 2 and 1.0 <= c["mean_attempts"] <= 3.0
+    # an episode the classifier never accepted used every retry
+    assert c["stopped_by_classifier"] == 1.0 or c["mean_attempts"] > 1.0
+    assert "closed loop" in table2_guided.format_table([res])
 
 
 def test_bench_latency(bundle: ModelBundle) -> None:
