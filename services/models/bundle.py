@@ -60,6 +60,7 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             sa2_mlp=(32, 64),
             global_mlp=(64, 64),
             aux_frame=True,
+            center_input=True,
         ),
         "decoder": DecoderConfig(d_z=dims.d_z, hidden=64),
         "diffpush": DiffPushConfig(
@@ -74,7 +75,7 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             q_frame="door",
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z, hidden=32),
-        "collision": CollisionConfig(d_z=dims.d_z, hidden=32),
+        "collision": CollisionConfig(d_z=dims.d_z, hidden=32, obstacle_frame="door"),
         "regression": RegressionConfig(
             d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64, q_frame="door"
         ),
@@ -85,7 +86,9 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
 def default_configs(dims: ModelDims) -> dict[str, Any]:
     """The configuration `dimsam train` uses by default."""
     return {
-        "encoder": EncoderConfig(d_z=dims.d_z, n_points=min(dims.n_points, 512), aux_frame=True),
+        "encoder": EncoderConfig(
+            d_z=dims.d_z, n_points=min(dims.n_points, 512), aux_frame=True, center_input=True
+        ),
         "decoder": DecoderConfig(d_z=dims.d_z),
         "diffpush": DiffPushConfig(
             d_z=dims.d_z,
@@ -98,7 +101,7 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
             q_frame="door",
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z),
-        "collision": CollisionConfig(d_z=dims.d_z),
+        "collision": CollisionConfig(d_z=dims.d_z, obstacle_frame="door"),
         "regression": RegressionConfig(
             d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, q_frame="door"
         ),

@@ -1,5 +1,11 @@
 """PairwiseCollision(z, obstacle pose, obstacle box) -> probability that the object in state z
-intersects the box. Poses are (x, y, z, yaw) in the frame of the clouds (world frame)."""
+intersects the box. Poses are (x, y, z, yaw) in the frame of the clouds (world frame).
+
+With ``obstacle_frame="door"`` the box is described to the MLP in the door frame a head
+predicts from z (services/models/door_frame.py): whether a box is hit is mostly a matter of
+where it is relative to the hinge and the door's sweep, which that frame makes explicit; in
+world coordinates the MLP memorised the training boxes (train loss ~1e-4, val accuracy 0.68).
+"""
 
 from __future__ import annotations
 
@@ -9,12 +15,15 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
+from services.models.door_frame import DoorFrameHead
 
 
 @dataclass
 class CollisionConfig:
     d_z: int = 256
     hidden: int = 256
+    obstacle_frame: str = "world"  # "world" or "door" (False-compatible default for old files)
+    frame_hidden: int = 256
 
 
 class PairwiseCollision(nn.Module, PretrainedMixin):
@@ -27,6 +36,11 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
         for name, n in (("z", cfg.d_z), ("pos", 3), ("size", 3)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
+        if cfg.obstacle_frame not in ("world", "door"):
+            raise ValueError(f"unknown obstacle_frame {cfg.obstacle_frame!r} (world, door)")
+        self.frame_head = (
+            DoorFrameHead(cfg.d_z, cfg.frame_hidden) if cfg.obstacle_frame == "door" else None
+        )
         h = cfg.hidden
         self.net = nn.Sequential(
             nn.Linear(cfg.d_z + 3 + 2 + 3, h),
@@ -38,7 +52,19 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
             nn.Linear(h, 1),
         )
 
+    def obstacle_coordinates(self, z: Tensor, pose: Tensor) -> Tensor:
+        """Obstacle (x, y, z, yaw) [B, 4] in the model's frame (world, or the door frame)."""
+        if self.frame_head is None:
+            return pose
+        o, b = self.frame_head(z)
+        pos = torch.einsum("bji,bj->bi", b, pose[:, :3] - o)
+        yaw = pose[:, 3]
+        d = torch.stack([torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw)], -1)
+        dd = torch.einsum("bji,bj->bi", b, d)  # box x axis in door coordinates
+        return torch.cat([pos, torch.atan2(dd[:, 1], dd[:, 0])[:, None]], -1)
+
     def features(self, z: Tensor, pose: Tensor, size: Tensor) -> Tensor:
+        pose = self.obstacle_coordinates(z, pose)
         yaw = pose[:, 3:4]
         # a box is symmetric under a half turn: encode yaw with period pi
         return torch.cat(

@@ -32,6 +32,11 @@ class EncoderConfig:
     # a training signal that makes z locate the hinge to ~cm, which the waypoints need.
     # False keeps checkpoints written before it loadable.
     aux_frame: bool = False
+    # run the set abstractions on the cloud minus its centroid and give the centroid to the
+    # head: local features become translation-invariant and the position enters z linearly,
+    # instead of surviving two max-pools (the hinge was located to ~2.5 cm without it).
+    # False keeps checkpoints written before it loadable.
+    center_input: bool = False
 
 
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
@@ -109,7 +114,7 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
         self.sa2 = SetAbstraction(cfg.sa2_centers, cfg.sa2_k, cfg.sa1_mlp[-1], cfg.sa2_mlp)
         self.glob = mlp([cfg.sa2_mlp[-1] + 3, *cfg.global_mlp])
         self.head = nn.Sequential(
-            nn.Linear(cfg.global_mlp[-1], cfg.global_mlp[-1]),
+            nn.Linear(cfg.global_mlp[-1] + (3 if cfg.center_input else 0), cfg.global_mlp[-1]),
             nn.ReLU(),
             nn.Linear(cfg.global_mlp[-1], cfg.d_z),
         )
@@ -135,7 +140,12 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
         x = self.normalize(points)
         if resample:
             x = self.resample(x)
+        if self.cfg.center_input:
+            c = x.mean(dim=1, keepdim=True)
+            x = x - c
         xyz, f = self.sa1(x, None)
         xyz, f = self.sa2(xyz, f)
         g = self.glob(torch.cat([xyz, f], dim=-1)).amax(dim=1)
+        if self.cfg.center_input:
+            g = torch.cat([g, c.squeeze(1)], dim=-1)
         return self.head(g)

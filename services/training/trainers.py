@@ -534,14 +534,21 @@ def train_collision(data_dir: Path, out: Path, cfg: TrainConfig, dims: ModelDims
     Z = _t(encode_clouds(enc, cd.clouds, progress=cfg.progress), dev)
     P = _t(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1), dev)
     S, Y = _t(cd.obstacle_size, dev), _t(cd.label, dev)
+    frame_m = None
+    if model.frame_head is not None:
+        # the frame head learns from the trajectory split's hinge labels (same encoder)
+        tdata, tz = load_latents(out, data_dir, "train", cfg)
+        frame_m = fit_frame_head(model.frame_head, tdata, _t(tz, dev), cfg, out, "collision_frame")
     rng = np.random.default_rng(cfg.seed)
     perm = rng.permutation(len(cd))
     nval = max(1, len(cd) // 5)
     va, tr = _t(perm[:nval], dev), _t(perm[nval:], dev)
     model.z_mean.copy_(Z[tr].mean(0))
     model.z_std.copy_(Z[tr].std(0).clamp_min(1e-3))
-    model.pos_mean.copy_(P[tr, :3].mean(0))
-    model.pos_std.copy_(P[tr, :3].std(0).clamp_min(1e-3))
+    with torch.no_grad():
+        Pm = model.obstacle_coordinates(Z[tr], P[tr])
+    model.pos_mean.copy_(Pm[:, :3].mean(0))
+    model.pos_std.copy_(Pm[:, :3].std(0).clamp_min(1e-3))
     model.size_mean.copy_(S[tr].mean(0))
     model.size_std.copy_(S[tr].std(0).clamp_min(1e-3))
     pos_w = (Y[tr] == 0).sum() / (Y[tr] == 1).sum().clamp_min(1)
@@ -574,6 +581,8 @@ def train_collision(data_dir: Path, out: Path, cfg: TrainConfig, dims: ModelDims
         "n": int(nval),
         "positive_rate": float(y.mean()),
     }
+    if frame_m is not None:
+        m["frame_head"] = frame_m
     model.save_pretrained(out / "collision", extra={"metrics": m})
     return m
 

@@ -107,3 +107,22 @@ def test_regression_door_frame() -> None:
         q = reg(z, z)
         local = reg.forward_norm(z, z) * reg.q_std + reg.q_mean
         assert torch.allclose(q, from_door(local, reg.frame_head(z)), atol=1e-5)
+
+
+def test_collision_obstacle_in_door_frame() -> None:
+    from services.models.collision import CollisionConfig, PairwiseCollision
+
+    torch.manual_seed(0)
+    col = PairwiseCollision(CollisionConfig(d_z=8, hidden=16, obstacle_frame="door"))
+    yaw = 0.3
+    _fixed_head(col.frame_head, [0.1, 0.9, 0.45], yaw)
+    z = torch.randn(2, 8)
+    e_r = torch.tensor([math.cos(yaw), math.sin(yaw), 0.0])
+    e_v = torch.tensor([-math.sin(yaw), math.cos(yaw), 0.0])
+    # a box 0.2 m along the closed door, 0.1 m in front of it, 0.05 m up, turned with the door
+    p = torch.tensor([0.1, 0.9, 0.45]) + 0.2 * e_r + 0.1 * e_v + torch.tensor([0, 0, 0.05])
+    pose = torch.cat([p, torch.tensor([yaw + 0.5])]).expand(2, 4)
+    with torch.no_grad():
+        c = col.obstacle_coordinates(z, pose)
+        assert torch.allclose(c[0], torch.tensor([0.2, 0.1, 0.05, 0.5]), atol=1e-5)
+        assert col(z, pose, torch.full((2, 3), 0.1)).shape == (2,)

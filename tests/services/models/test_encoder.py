@@ -1,0 +1,32 @@
+"""Encoder options: centred input makes the set-abstraction features translation-invariant and
+hands the position to the head as the centroid."""
+
+from __future__ import annotations
+
+import torch
+
+from services.models.encoder import EncoderConfig, PointNet2Encoder
+
+
+def _small(center: bool) -> PointNet2Encoder:
+    torch.manual_seed(0)
+    cfg = EncoderConfig(
+        d_z=8, n_points=64, sa1_centers=16, sa1_k=8, sa1_mlp=(8, 16), sa2_centers=4, sa2_k=4,
+        sa2_mlp=(16, 16), global_mlp=(16, 16), center_input=center,
+    )  # fmt: skip
+    return PointNet2Encoder(cfg).eval()
+
+
+def test_centered_input_position_only_through_centroid() -> None:
+    enc = _small(True)
+    x = torch.rand(2, 64, 3, generator=torch.Generator().manual_seed(1))
+    shift = torch.tensor([0.3, -0.2, 0.1])
+    with torch.no_grad():
+        assert not torch.allclose(enc(x), enc(x + shift))  # position still reaches z
+        enc.head[0].weight[:, -3:] = 0.0  # cut the centroid input
+        assert torch.allclose(enc(x), enc(x + shift), atol=1e-5)
+
+
+def test_uncentered_layout_unchanged() -> None:
+    # checkpoints written before the option keep their parameter shapes
+    assert _small(False).head[0].in_features == 16 and _small(True).head[0].in_features == 19
