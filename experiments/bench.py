@@ -62,6 +62,27 @@ def reconstruction_quality(
     }
 
 
+def executed_quality(
+    bundle: ModelBundle, sampler: str, steps: int | None, episodes: int = 40, seed: int = 0
+) -> dict:
+    """Table I protocol (held-out assets, executed in PyBullet) on fewer episodes: the quality
+    that matters. The waypoint error above compares with one of many valid pushes (radius and
+    height are free choices of the scripted pushes), so it mostly measures diversity."""
+    from experiments.table1_bidirectional import run as table1
+
+    r = table1(
+        bundle, episodes=episodes, seed=seed, sampler=sampler, steps=steps, methods=("diffusion",)
+    )["results"]["diffusion"]
+    return {
+        "sampler": sampler,
+        "steps": steps or bundle.diffpush.cfg.n_steps,
+        "episodes": episodes,
+        "mean_angle_error_rad": r["mean_error"],
+        "stderr": r["stderr"],
+        "median_angle_error_rad": r["median_error"],
+    }
+
+
 def diversity(
     bundle: ModelBundle, data_dir: Path | None, k: int = 16, n_cond: int = 8, seed: int = 0
 ) -> dict:
@@ -130,6 +151,10 @@ def run(
             reconstruction_quality(bundle, Path(data_dir), s, st) for s, st in configs
         ]
         res["collision"] = collision_metrics(bundle, Path(data_dir))
+    try:
+        res["executed_quality"] = [executed_quality(bundle, s, st) for s, st in configs]
+    except ImportError as e:  # sim unavailable
+        res["executed_quality"] = {"error": repr(e)}
     try:
         res["latent_invariance"] = latent_invariance(bundle)
     except Exception as e:  # sim unavailable

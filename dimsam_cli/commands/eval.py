@@ -136,6 +136,13 @@ def bench(
             f"quality {r['sampler']}/{r['steps']}: "
             f"mean waypoint error {r['waypoint_error_m_mean']:.4f} m"
         )
+    eq = res.get("executed_quality", [])
+    for r in eq if isinstance(eq, list) else []:
+        lines.append(
+            f"executed {r['sampler']}/{r['steps']}: Table I error "
+            f"{r['mean_angle_error_rad']:.3f} +- {r['stderr']:.3f} rad "
+            f"(median {r['median_angle_error_rad']:.3f}, {r['episodes']} episodes)"
+        )
     if "collision" in res:
         lines.append(f"collision: {res['collision']}")
     lines.append(f"diversity: {res['diversity']}")

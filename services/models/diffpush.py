@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from services.diffusion import Inpainting, ddim_sample, ddpm_sample, make_schedule
 from services.diffusion.guidance import GuidanceFn
 from services.models.checkpoint import PretrainedMixin
-from services.models.door_frame import DoorFrameHead, Frame, from_door, mean_frame
+from services.models.door_frame import DoorFrameHead, Frame, from_door
 from services.models.temporal_unet import TemporalUnet
 
 MODES = ("forward", "backward", "bidirectional", "guided", "unconditional")
@@ -96,10 +96,10 @@ class DiffPush(nn.Module, PretrainedMixin):
     def predict_frame(self, z1: Tensor | None, zT: Tensor | None) -> Frame:
         """Door frame from the given latents (both: the average of the two estimates)."""
         assert self.frame_head is not None
-        frames = [self.frame_head(z.float()) for z in (z1, zT) if z is not None]
-        if not frames:
+        given = [z.float() for z in (z1, zT) if z is not None]
+        if not given:
             raise ValueError("the door frame needs z1 or zT")
-        return frames[0] if len(frames) == 1 else mean_frame(frames[0], frames[1])
+        return self.frame_head.combine(*given)
 
     # --- normalisation ------------------------------------------------------------------
     @property

@@ -15,7 +15,9 @@ from pathlib import Path
 from sim.objects.microwave import MicrowaveParams, generate_urdf, sample_params
 from sim.objects.urdf_asset import ArticulatedAsset
 
-N_TRAIN = 48
+# 240 shapes, not 48: the door frame (where the hinge is) must generalise to unseen shapes,
+# and with 48 it was 2.4 cm / 4 deg off on training shapes but 3 cm / 7.5 deg on held-out ones
+N_TRAIN = 240
 N_HELDOUT = 12
 TRAIN_SEED0 = 1000
 HELDOUT_SEED0 = 900000

@@ -47,3 +47,9 @@ def test_table2_runs(bundle: ModelBundle) -> None:
 def test_bench_latency(bundle: ModelBundle) -> None:
     r = bench.latency(bundle, "ddim", 3, 2, repeats=1)
     assert r["samples_per_s"] > 0 and r["batch"] == 2
+
+
+@pytest.mark.slow
+def test_bench_executed_quality(bundle: ModelBundle) -> None:
+    r = bench.executed_quality(bundle, "ddim", 3, episodes=2)
+    assert r["episodes"] == 2 and r["mean_angle_error_rad"] >= 0 and r["steps"] == 3

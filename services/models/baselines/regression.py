@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
-from services.models.door_frame import DoorFrameHead, Frame, from_door, mean_frame
+from services.models.door_frame import DoorFrameHead, Frame, from_door
 
 
 @dataclass
@@ -52,7 +52,7 @@ class RegressionModel(nn.Module, PretrainedMixin):
 
     def predict_frame(self, z1: Tensor, zT: Tensor) -> Frame:
         assert self.frame_head is not None
-        return mean_frame(self.frame_head(z1), self.frame_head(zT))
+        return self.frame_head.combine(z1, zT)
 
     def forward_norm(self, z1: Tensor, zT: Tensor) -> Tensor:
         x = torch.cat([(z1 - self.z_mean) / self.z_std, (zT - self.z_mean) / self.z_std], -1)

@@ -15,7 +15,6 @@ from services.models.door_frame import (
     frame_errors,
     frame_features,
     from_door,
-    mean_frame,
     orthonormal_frame,
     to_door,
 )
@@ -45,9 +44,22 @@ def test_round_trip_exact() -> None:
     frame = orthonormal_frame(torch.randn(8, 9, generator=g))
     q = torch.randn(8, 5, 3, generator=g)
     assert torch.allclose(from_door(to_door(q, frame), frame), q, atol=1e-5)
-    # the mean of a frame with itself is that frame
-    o, b = mean_frame(frame, frame)
-    assert torch.allclose(o, frame[0]) and torch.allclose(b, frame[1], atol=1e-6)
+
+
+def test_combine_weights_the_confident_view() -> None:
+    head = DoorFrameHead(4, 8)
+    z = torch.zeros(1, 4)
+    _fixed_head(head, [0.0, 0.8, 0.45], 0.0)
+    one = head(z)
+    # the same latent twice gives the same frame
+    o, b = head.combine(z, z)
+    assert torch.allclose(o, one[0]) and torch.allclose(b, one[1], atol=1e-6)
+    # a view whose raw e_r is small (unsure of the hinge side) barely moves the estimate
+    sure = head.features(z)
+    unsure = sure.clone()
+    unsure[:, 3:6] = -0.1 * sure[:, 3:6]
+    f = orthonormal_frame(0.5 * (sure + unsure))
+    assert torch.allclose(f[1][..., 0], one[1][..., 0], atol=1e-5)
 
 
 def _fixed_head(head: DoorFrameHead, origin: list[float], yaw: float) -> None:
