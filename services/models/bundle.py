@@ -86,8 +86,14 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
 def default_configs(dims: ModelDims) -> dict[str, Any]:
     """The configuration `dimsam train` uses by default."""
     return {
+        # 4 subsets of 512 of the 1024 observed points at inference: Table I error 0.199 ->
+        # 0.148 rad against one subset (same weights)
         "encoder": EncoderConfig(
-            d_z=dims.d_z, n_points=min(dims.n_points, 512), aux_frame=True, center_input=True
+            d_z=dims.d_z,
+            n_points=min(dims.n_points, 512),
+            aux_frame=True,
+            center_input=True,
+            test_subsets=4,
         ),
         "decoder": DecoderConfig(d_z=dims.d_z),
         "diffpush": DiffPushConfig(

@@ -37,6 +37,9 @@ class EncoderConfig:
     # instead of surviving two max-pools (the hinge was located to ~2.5 cm without it).
     # False keeps checkpoints written before it loadable.
     center_input: bool = False
+    # inference: average z over this many fixed random subsets of a larger cloud (each of
+    # n_points, seeds 0..k-1), so every observed point is used rather than one subset
+    test_subsets: int = 1
 
 
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
@@ -124,7 +127,7 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
     def normalize(self, points: Tensor) -> Tensor:
         return (points - self.center) / self.scale
 
-    def resample(self, points: Tensor) -> Tensor:
+    def resample(self, points: Tensor, seed: int = 0) -> Tensor:
         """Deterministic down-sampling to cfg.n_points (no-op when already smaller).
 
         The same random subset as in training (uniform without replacement), drawn from a
@@ -133,13 +136,21 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
         b, n, _ = points.shape
         if n <= self.cfg.n_points:
             return points
-        idx = torch.randperm(n, generator=torch.Generator().manual_seed(0))[: self.cfg.n_points]
+        g = torch.Generator().manual_seed(seed)
+        idx = torch.randperm(n, generator=g)[: self.cfg.n_points]
         return points[:, idx.to(points.device)]
 
     def forward(self, points: Tensor, resample: bool = True) -> Tensor:
         x = self.normalize(points)
+        k = self.cfg.test_subsets if resample and points.shape[1] > self.cfg.n_points else 1
+        if k > 1:
+            return torch.stack([self._encode(self.resample(x, s)) for s in range(k)]).mean(0)
         if resample:
             x = self.resample(x)
+        return self._encode(x)
+
+    def _encode(self, x: Tensor) -> Tensor:
+        """Normalised cloud [B, n, 3] -> z."""
         if self.cfg.center_input:
             c = x.mean(dim=1, keepdim=True)
             x = x - c

@@ -30,3 +30,17 @@ def test_centered_input_position_only_through_centroid() -> None:
 def test_uncentered_layout_unchanged() -> None:
     # checkpoints written before the option keep their parameter shapes
     assert _small(False).head[0].in_features == 16 and _small(True).head[0].in_features == 19
+
+
+def test_test_subsets_average() -> None:
+    enc = _small(True)
+    x = torch.rand(3, 200, 3, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        one = enc(x)
+        enc.cfg.test_subsets = 3
+        avg = enc(x)
+        manual = torch.stack([enc(enc.resample(x, s), resample=False) for s in range(3)]).mean(0)
+        # clouds no larger than n_points are encoded once, whatever test_subsets says
+        small = x[:, :64]
+        assert torch.allclose(enc(small), enc(small, resample=False))
+    assert torch.allclose(avg, manual, atol=1e-6) and not torch.allclose(avg, one)
