@@ -88,6 +88,7 @@ def run(
     )
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
+    feasible = _feasible(goal, rows)
     return {
         "table": "II (guided)",
         "goal": goal,
@@ -103,12 +104,28 @@ def run(
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
+        "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
+        "n_infeasible_starts": int((~feasible).sum()),
         "mean_p_goal_sampled": float(np.mean([r["p_goal"] for r in rows])),
         "closed_loop": closed,
         "model_version": bundle.version,
         "seconds": round(time.time() - t0, 1),
         "per_episode": rows,
     }
+
+
+def _feasible(goal: str, rows: list[dict[str, Any]]) -> np.ndarray:
+    """Starts from which pushing can reach the goal at all.
+
+    A point pusher cannot open a door that leaves no gap to enter (the scripted pushes, and so
+    the data, start opening at PushConfig.open_start_min): from such starts an opening goal is
+    out of reach, so their share caps open-goal success whatever the sampler does.
+    """
+    from sim.push.scripted import PushConfig
+
+    gap = PushConfig().open_start_min
+    opening = DOOR_RULES[goal][0] == ">"
+    return np.array([not (opening and not r["trivial"] and r["theta1"] < gap) for r in rows])
 
 
 def _guided_samples(
@@ -193,28 +210,35 @@ def _closed_loop(
             theta[i] = r["final_angle"]
             attempts[i] += 1
     succ = np.array([satisfied(goal, t) for t in theta])
+    feasible = _feasible(goal, rows)
     return {
         "retries": retries,
         "success_rate": float(succ.mean()),
+        "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
         "mean_attempts": float(np.mean(attempts)),
         "stopped_by_classifier": float(np.mean(done)),
     }
 
 
 def format_table(res_list: list[dict[str, Any]]) -> str:
-    lines = ["Table II  goal            success  success(non-trivial start)  n_nontrivial"]
+    lines = ["Table II  goal            success  non-trivial start (n)  pushable start (n closed)"]
     for r in res_list:
         nt = r["success_rate_nontrivial"]
+        fe = r.get("success_rate_feasible")
         lines.append(
             f"          {r['goal']:14s} {100 * r['success_rate']:6.1f}%  "
-            f"{('%.1f%%' % (100 * nt)) if nt is not None else '-':>10s}  {r['n_nontrivial']:>12d}"
+            f"{('%.1f%%' % (100 * nt)) if nt is not None else '-':>10s} ({r['n_nontrivial']:3d})"
+            f"  {('%.1f%%' % (100 * fe)) if fe is not None else '-':>10s} "
+            f"({r.get('n_infeasible_starts', 0)})"
         )
     for r in res_list:
         c = r.get("closed_loop")
         if c:
             lines.append(
                 f"closed loop ({c['retries']} retries) {r['goal']:14s} "
-                f"{100 * c['success_rate']:6.1f}%  mean attempts {c['mean_attempts']:.2f}"
+                f"{100 * c['success_rate']:6.1f}%  pushable starts "
+                f"{100 * (c['success_rate_feasible'] or 0):5.1f}%  "
+                f"mean attempts {c['mean_attempts']:.2f}"
             )
     lines.append("paper: fully_closed 94%, fully_open 92%, half_closed 100%, half_open 90%")
     return "\n".join(lines)

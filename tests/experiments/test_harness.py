@@ -42,6 +42,18 @@ def test_table2_runs(bundle: ModelBundle) -> None:
     # an episode the classifier never accepted used every retry
     assert c["stopped_by_classifier"] == 1.0 or c["mean_attempts"] > 1.0
     assert "closed loop" in table2_guided.format_table([res])
+    # closing goals are reachable from every start
+    assert res["n_infeasible_starts"] == 0 and res["success_rate_feasible"] == res["success_rate"]
+
+
+def test_open_goal_feasibility() -> None:
+    rows = [
+        {"theta1": 0.05, "trivial": False},  # closed door: no gap for the tool
+        {"theta1": 0.5, "trivial": False},
+        {"theta1": 1.5, "trivial": True},
+    ]
+    assert table2_guided._feasible("fully_open", rows).tolist() == [False, True, True]
+    assert table2_guided._feasible("fully_closed", rows).all()
 
 
 def test_bench_latency(bundle: ModelBundle) -> None:
