@@ -13,7 +13,7 @@ import typer
 
 app = typer.Typer(help="Train encoder, DiffPush, classifiers, collision model and baselines.")
 
-STAGES = ["encoder", "diffpush", "classifiers", "collision", "baselines", "all"]
+STAGES = ["encoder", "diffpush", "classifiers", "collision", "baselines", "all", "frames"]
 
 
 def _run(
@@ -109,7 +109,10 @@ def _make(stage: str):
             budget,
         )
 
-    cmd.__doc__ = f"Train stage '{stage}'." if stage != "all" else "Train every stage in order."
+    cmd.__doc__ = {
+        "all": "Train every stage in order.",
+        "frames": "Refit the door-frame heads of a trained checkpoint (not part of 'all').",
+    }.get(stage, f"Train stage '{stage}'.")
     return cmd
 
 

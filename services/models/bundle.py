@@ -73,11 +73,19 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             z_pca_dims=min(8, dims.d_z),
             prediction="v",
             q_frame="door",
+            frame_uncertainty=True,
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z, hidden=32),
-        "collision": CollisionConfig(d_z=dims.d_z, hidden=32, obstacle_frame="door"),
+        "collision": CollisionConfig(
+            d_z=dims.d_z, hidden=32, obstacle_frame="door", frame_uncertainty=True
+        ),
         "regression": RegressionConfig(
-            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64, q_frame="door"
+            d_z=dims.d_z,
+            d_q=dims.d_q,
+            horizon=dims.horizon,
+            hidden=64,
+            q_frame="door",
+            frame_uncertainty=True,
         ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
     }
@@ -105,11 +113,16 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
             prediction="v",
             q_loss_weight=10.0,  # 3 q channels x 10 ~ 32 z channels x 1: balanced groups
             q_frame="door",
+            frame_uncertainty=True,
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z),
-        "collision": CollisionConfig(d_z=dims.d_z, obstacle_frame="door"),
+        "collision": CollisionConfig(d_z=dims.d_z, obstacle_frame="door", frame_uncertainty=True),
         "regression": RegressionConfig(
-            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, q_frame="door"
+            d_z=dims.d_z,
+            d_q=dims.d_q,
+            horizon=dims.horizon,
+            q_frame="door",
+            frame_uncertainty=True,
         ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
     }

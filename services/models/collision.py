@@ -24,6 +24,7 @@ class CollisionConfig:
     hidden: int = 256
     obstacle_frame: str = "world"  # "world" or "door" (False-compatible default for old files)
     frame_hidden: int = 256
+    frame_uncertainty: bool = False  # door-frame head predicts its variance (see door_frame.py)
 
 
 class PairwiseCollision(nn.Module, PretrainedMixin):
@@ -39,7 +40,9 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
         if cfg.obstacle_frame not in ("world", "door"):
             raise ValueError(f"unknown obstacle_frame {cfg.obstacle_frame!r} (world, door)")
         self.frame_head = (
-            DoorFrameHead(cfg.d_z, cfg.frame_hidden) if cfg.obstacle_frame == "door" else None
+            DoorFrameHead(cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty)
+            if cfg.obstacle_frame == "door"
+            else None
         )
         h = cfg.hidden
         self.net = nn.Sequential(

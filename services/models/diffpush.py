@@ -60,6 +60,7 @@ class DiffPushConfig:
     # object pose's rigid map from 48 objects.
     q_frame: str = "world"
     frame_hidden: int = 256
+    frame_uncertainty: bool = False  # door-frame head predicts its variance (see door_frame.py)
 
 
 class DiffPush(nn.Module, PretrainedMixin):
@@ -86,7 +87,11 @@ class DiffPush(nn.Module, PretrainedMixin):
             self.register_buffer("z_pc_std", torch.ones(k))
         if cfg.q_frame not in ("world", "door"):
             raise ValueError(f"unknown q_frame {cfg.q_frame!r} (world, door)")
-        self.frame_head = DoorFrameHead(cfg.d_z, cfg.frame_hidden) if self.door_frame else None
+        self.frame_head = (
+            DoorFrameHead(cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty)
+            if self.door_frame
+            else None
+        )
         self.schedule = make_schedule(cfg.schedule, cfg.n_steps)
 
     @property

@@ -56,10 +56,18 @@ def from_door(c: Tensor, frame: Frame) -> Tensor:
 
 
 class DoorFrameHead(nn.Module):
-    """z [B, d_z] -> door frame. Inputs are standardised by buffers fitted on training latents."""
+    """z [B, d_z] -> door frame. Inputs are standardised by buffers fitted on training latents.
 
-    def __init__(self, d_z: int, hidden: int = 256) -> None:
+    With ``uncertainty`` the head also predicts a log-variance for the origin and for the
+    directions (Gaussian NLL), and `combine` weights each latent's estimate by its inverse
+    variance. A closed door hides which side the hinge is on: in Table I the frame read from
+    z_T (often a closed target) was 4.9 cm / 12 deg off against 1.9 cm / 4 deg from z_1, and
+    a plain average let it spoil the good estimate.
+    """
+
+    def __init__(self, d_z: int, hidden: int = 256, uncertainty: bool = False) -> None:
         super().__init__()
+        self.uncertainty = uncertainty
         self.register_buffer("z_mean", torch.zeros(d_z))
         self.register_buffer("z_std", torch.ones(d_z))
         self.register_buffer("origin_mean", torch.zeros(3))
@@ -68,7 +76,7 @@ class DoorFrameHead(nn.Module):
             nn.ReLU(),
             nn.Linear(hidden, hidden),
             nn.ReLU(),
-            nn.Linear(hidden, 9),
+            nn.Linear(hidden, 11 if uncertainty else 9),
         )
 
     def set_normalizer(self, z: Tensor, origin: Tensor, min_std: float = 1e-3) -> None:
@@ -77,9 +85,18 @@ class DoorFrameHead(nn.Module):
         self.z_std.copy_(z.std(0).clamp_min(min_std))
         self.origin_mean.copy_(origin.reshape(-1, 3).float().mean(0))
 
+    def _out(self, z: Tensor) -> Tensor:
+        return self.net((z - self.z_mean) / self.z_std)
+
     def raw(self, z: Tensor) -> Tensor:
         """Network output in loss units: (origin offset / ORIGIN_UNIT, raw e_r, raw e_v)."""
-        return self.net((z - self.z_mean) / self.z_std)
+        return self._out(z)[..., :9]
+
+    def log_var(self, z: Tensor) -> Tensor:
+        """[B, 2] log-variances (origin, directions) in loss units; zeros without uncertainty."""
+        if not self.uncertainty:
+            return torch.zeros(*z.shape[:-1], 2, device=z.device, dtype=z.dtype)
+        return self._out(z)[..., 9:11].clamp(-12.0, 8.0)
 
     def features(self, z: Tensor) -> Tensor:
         r = self.raw(z)
@@ -96,13 +113,27 @@ class DoorFrameHead(nn.Module):
         view dominates. Averaging the normalised frames instead let a view that guessed the
         wrong side spoil the other (held-out: e_r error 7.5 vs 4.5 deg, 3 vs 1 side flips).
         """
-        return orthonormal_frame(torch.stack([self.features(z) for z in zs]).mean(0))
+        f = torch.stack([self.features(z) for z in zs])  # [k, B, 9]
+        if not self.uncertainty:
+            return orthonormal_frame(f.mean(0))
+        w = torch.softmax(-torch.stack([self.log_var(z) for z in zs]), dim=0)  # [k, B, 2]
+        w9 = torch.cat(
+            [w[..., :1].expand(*w.shape[:-1], 3), w[..., 1:].expand(*w.shape[:-1], 6)], -1
+        )
+        return orthonormal_frame((w9 * f).sum(0))
 
     def loss(self, z: Tensor, origin: Tensor, basis: Tensor) -> Tensor:
         target = torch.cat(
             [(origin - self.origin_mean) / ORIGIN_UNIT, basis[..., 0], basis[..., 1]], dim=-1
         )
-        return ((self.raw(z) - target) ** 2).mean()
+        err = (self.raw(z) - target) ** 2
+        if not self.uncertainty:
+            return err.mean()
+        s = self.log_var(z)
+        s9 = torch.cat(
+            [s[..., :1].expand(*s.shape[:-1], 3), s[..., 1:].expand(*s.shape[:-1], 6)], -1
+        )
+        return (0.5 * torch.exp(-s9) * err + 0.5 * s9).mean()
 
 
 @torch.no_grad()

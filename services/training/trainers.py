@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import shutil
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -53,6 +54,9 @@ from services.training.loop import fit, pick_device
 from shared_schemas import ModelDims
 
 STAGES = ("encoder", "diffpush", "classifiers", "collision", "baselines")
+# stages that `all` does not run: "frames" refits the door-frame heads of a trained
+# checkpoint (DiffPush, regression; collision is retrained, its MLP reads its head's output)
+EXTRA_STAGES = ("frames",)
 
 
 @dataclass
@@ -60,7 +64,7 @@ class TrainConfig:
     d_z: int = 256
     size: str = "default"  # "default" or "small" network configurations
     seed: int = 0
-    encoder_steps: int = 6000
+    encoder_steps: int = 12000
     encoder_batch: int = 32
     encoder_lr: float = 1e-3
     # the Chamfer term is ~0.1 in normalised units: these weights make the angle and frame
@@ -82,7 +86,7 @@ class TrainConfig:
     work_dir: str | None = None  # resume state + latent cache; default <out>/_work
     progress: bool = True
     # optional wall-clock caps per stage (s); none by default, so a run is reproducible and
-    # every cosine LR schedule completes (`all` takes ~30 min on 2 free CPU cores)
+    # every cosine LR schedule completes (`all` takes ~42 min on 2 free CPU cores)
     time_budgets_s: dict[str, float] = field(default_factory=dict)
 
     def configs(self, dims: ModelDims) -> dict[str, Any]:
@@ -393,6 +397,43 @@ def fit_frame_head(
     return {k: v for k, v in m.items() if k != "loss_curve"}
 
 
+def refit_frame_heads(
+    data: TrajectoryData, z: np.ndarray, data_dir: Path, out: Path, cfg: TrainConfig, dims
+) -> dict:
+    """Replace the door-frame heads of a trained checkpoint by fresh ones built from the
+    current default configuration (e.g. with `frame_uncertainty`) fitted on the same latents;
+    the diffusion and regression networks are untouched (they learn q in the labelled frame)."""
+    dev = pick_device()
+    Z = _t(z, dev)
+    target = cfg.configs(dims)
+    res: dict[str, Any] = {}
+    # a refit starts from scratch: resume state of an earlier refit / collision run would
+    # otherwise be picked up by `fit`
+    for n in ("diffpush_frame_refit", "regression_frame_refit", "collision", "collision_frame"):
+        shutil.rmtree(work(out, cfg) / "state" / n, ignore_errors=True)
+    for name, klass in (("diffpush", DiffPush), ("regression", RegressionModel)):
+        d = out / name
+        if not (d / CONFIG_NAME).exists():
+            continue
+        model = klass.from_pretrained(d, dev)
+        if model.frame_head is None:
+            continue
+        model.cfg.frame_uncertainty = target[name].frame_uncertainty
+        model.cfg.frame_hidden = target[name].frame_hidden
+        model.frame_head = DoorFrameHead(
+            model.cfg.d_z, model.cfg.frame_hidden, model.cfg.frame_uncertainty
+        ).to(dev)
+        torch.manual_seed(cfg.seed + 6)
+        fm = fit_frame_head(model.frame_head, data, Z, cfg, out, f"{name}_frame_refit")
+        extra = _read_extra(d)
+        extra.setdefault("metrics", {})["frame_head"] = fm
+        model.save_pretrained(d, extra=extra)
+        res[name] = fm
+    if (out / "collision" / CONFIG_NAME).exists():
+        res["collision"] = train_collision(data_dir, out, cfg, dims)
+    return res
+
+
 # --- diffpush --------------------------------------------------------------------------------
 
 
@@ -647,8 +688,10 @@ def train(
     data_dir, out = Path(data_dir), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stages = STAGES if stage == "all" else (stage,)
-    if any(s not in STAGES for s in stages):
-        raise ValueError(f"unknown stage {stage!r}; expected one of {STAGES + ('all',)}")
+    if any(s not in STAGES + EXTRA_STAGES for s in stages):
+        raise ValueError(
+            f"unknown stage {stage!r}; expected one of {STAGES + EXTRA_STAGES + ('all',)}"
+        )
     has_val = (data_dir / "heldout").exists()
     results: dict[str, Any] = {}
     timings: dict[str, float] = {}
@@ -670,6 +713,8 @@ def train(
                 results[s] = train_collision(data_dir, out, cfg, dims)
             elif s == "baselines":
                 results[s] = train_baselines(data, z, out, cfg)
+            elif s == "frames":
+                results[s] = refit_frame_heads(data, z, data_dir, out, cfg, dims)
         timings[s] = round(time.time() - t0, 1)
         write_manifest(out, dims, data_manifest_sha256(data_dir, "train"))
     log = out / "train_log.json"

@@ -21,6 +21,7 @@ class RegressionConfig:
     # representation, so Table I compares the methods, not the frames)
     q_frame: str = "world"
     frame_hidden: int = 256
+    frame_uncertainty: bool = False  # door-frame head predicts its variance (see door_frame.py)
 
 
 class RegressionModel(nn.Module, PretrainedMixin):
@@ -47,7 +48,9 @@ class RegressionModel(nn.Module, PretrainedMixin):
         if cfg.q_frame not in ("world", "door"):
             raise ValueError(f"unknown q_frame {cfg.q_frame!r} (world, door)")
         self.frame_head = (
-            DoorFrameHead(cfg.d_z, cfg.frame_hidden) if cfg.q_frame == "door" else None
+            DoorFrameHead(cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty)
+            if cfg.q_frame == "door"
+            else None
         )
 
     def predict_frame(self, z1: Tensor, zT: Tensor) -> Frame:

@@ -138,3 +138,31 @@ def test_collision_obstacle_in_door_frame() -> None:
         c = col.obstacle_coordinates(z, pose)
         assert torch.allclose(c[0], torch.tensor([0.2, 0.1, 0.05, 0.5]), atol=1e-5)
         assert col(z, pose, torch.full((2, 3), 0.1)).shape == (2,)
+
+
+def test_uncertain_head_learns_variance_and_combine_trusts_the_sure_latent() -> None:
+    # latents whose first coordinate says "sure" (+1) or "unsure" (-1); unsure ones carry a
+    # frame label with large noise, so the head must learn a larger variance for them
+    g = torch.Generator().manual_seed(4)
+    n = 1024
+    sure = torch.where(torch.rand(n, generator=g) < 0.5, 1.0, -1.0)
+    z = torch.cat([sure[:, None], torch.randn(n, 3, generator=g)], -1)
+    yaw = 0.2 + torch.where(sure > 0, 0.0, 1.0) * torch.randn(n, generator=g)
+    origin = torch.stack([torch.zeros(n), torch.full((n,), 0.8), torch.full((n,), 0.45)], -1)
+    origin = origin + torch.where(sure > 0, 0.0, 0.1)[:, None] * torch.randn(n, 3, generator=g)
+    basis = torch.stack([_yaw_basis(float(a), False) for a in yaw])
+    head = DoorFrameHead(4, 32, uncertainty=True)
+    head.set_normalizer(z, origin)
+    opt = torch.optim.Adam(head.parameters(), lr=3e-3)
+    for _ in range(400):
+        opt.zero_grad()
+        head.loss(z, origin, basis).backward()
+        opt.step()
+    with torch.no_grad():
+        s = head.log_var(z)
+        assert (s[sure < 0].mean(0) > s[sure > 0].mean(0) + 1.0).all()
+        zs, zu = torch.tensor([[1.0, 0, 0, 0]]), torch.tensor([[-1.0, 0, 0, 0]])
+        o_sure, b_sure = head(zs)
+        o, b = head.combine(zs, zu)
+        # the combined frame stays close to the confident estimate
+        assert (o - o_sure).norm() < 0.02 and (b[..., 0] * b_sure[..., 0]).sum() > 0.995
