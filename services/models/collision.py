@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
-from services.models.door_frame import DoorFrameHead
+from services.models.door_frame import frame_head_for
 
 
 @dataclass
@@ -37,12 +37,8 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
         for name, n in (("z", cfg.d_z), ("pos", 3), ("size", 3)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
-        if cfg.obstacle_frame not in ("world", "door"):
-            raise ValueError(f"unknown obstacle_frame {cfg.obstacle_frame!r} (world, door)")
-        self.frame_head = (
-            DoorFrameHead(cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty)
-            if cfg.obstacle_frame == "door"
-            else None
+        self.frame_head = frame_head_for(
+            cfg.obstacle_frame, "obstacle_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
         h = cfg.hidden
         self.net = nn.Sequential(

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from services.diffusion import Inpainting, ddim_sample, ddpm_sample, make_schedule
 from services.diffusion.guidance import GuidanceFn
 from services.models.checkpoint import PretrainedMixin
-from services.models.door_frame import DoorFrameHead, Frame, from_door
+from services.models.door_frame import Frame, frame_head_for, from_door
 from services.models.temporal_unet import TemporalUnet
 
 MODES = ("forward", "backward", "bidirectional", "guided", "unconditional")
@@ -85,12 +85,8 @@ class DiffPush(nn.Module, PretrainedMixin):
             # standard deviation along each axis (whitening)
             self.register_buffer("z_basis", torch.eye(cfg.d_z)[:, :k].clone())
             self.register_buffer("z_pc_std", torch.ones(k))
-        if cfg.q_frame not in ("world", "door"):
-            raise ValueError(f"unknown q_frame {cfg.q_frame!r} (world, door)")
-        self.frame_head = (
-            DoorFrameHead(cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty)
-            if self.door_frame
-            else None
+        self.frame_head = frame_head_for(
+            cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
         self.schedule = make_schedule(cfg.schedule, cfg.n_steps)
 

@@ -136,6 +136,15 @@ class DoorFrameHead(nn.Module):
         return (0.5 * torch.exp(-s9) * err + 0.5 * s9).mean()
 
 
+def frame_head_for(
+    frame: str, field: str, d_z: int, hidden: int, uncertainty: bool
+) -> DoorFrameHead | None:
+    """The head a model with config option `field` = `frame` needs ("world": none)."""
+    if frame not in ("world", "door"):
+        raise ValueError(f"unknown {field} {frame!r} (world, door)")
+    return DoorFrameHead(d_z, hidden, uncertainty) if frame == "door" else None
+
+
 @torch.no_grad()
 def frame_errors(pred: Frame, origin: Tensor, basis: Tensor) -> dict[str, float]:
     """Mean origin error (m) and mean angle (deg) between predicted and true e_r / axis."""

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
-from services.models.door_frame import DoorFrameHead, Frame, from_door
+from services.models.door_frame import Frame, frame_head_for, from_door
 
 
 @dataclass
@@ -45,12 +45,8 @@ class RegressionModel(nn.Module, PretrainedMixin):
             nn.ReLU(),
             nn.Linear(h, (cfg.horizon - 1) * cfg.d_q),
         )
-        if cfg.q_frame not in ("world", "door"):
-            raise ValueError(f"unknown q_frame {cfg.q_frame!r} (world, door)")
-        self.frame_head = (
-            DoorFrameHead(cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty)
-            if cfg.q_frame == "door"
-            else None
+        self.frame_head = frame_head_for(
+            cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
 
     def predict_frame(self, z1: Tensor, zT: Tensor) -> Frame:
