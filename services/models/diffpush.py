@@ -281,12 +281,10 @@ class DiffPush(nn.Module, PretrainedMixin):
             raise ValueError(f"unknown sampler {sampler!r} (ddpm, ddim)")
         z, q = self.unnormalize(x)
         if self.door_frame:
-            # unconditional samples carry their own z_1
-            frame = (
-                self.predict_frame(z1 if need1 else None, zT if needT else None)
-                if (need1 or needT)
-                else self.predict_frame(z[:, 0], None)
-            )
+            if need1 or needT:
+                frame = self.predict_frame(z1 if need1 else None, zT if needT else None)
+            else:  # unconditional samples carry their own z_1
+                frame = self.predict_frame(z[:, 0], None)
             q = from_door(q, (frame[0].to(q), frame[1].to(q)))
         # exact inpainting in data units (normalise / unnormalise round-off must not leak)
         if need1:

@@ -55,6 +55,11 @@ def from_door(c: Tensor, frame: Frame) -> Tensor:
     return torch.einsum("bij,btj->bti", b, c) + o[:, None]
 
 
+def _per_feature(g: Tensor) -> Tensor:
+    """Per-group values [..., 2] (origin, directions) -> per-feature [..., 9]."""
+    return torch.cat([g[..., :1].expand(*g.shape[:-1], 3), g[..., 1:].expand(*g.shape[:-1], 6)], -1)
+
+
 class DoorFrameHead(nn.Module):
     """z [B, d_z] -> door frame. Inputs are standardised by buffers fitted on training latents.
 

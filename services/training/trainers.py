@@ -430,7 +430,7 @@ def refit_frame_heads(
         model.save_pretrained(d, extra=extra)
         res[name] = fm
     if (out / "collision" / CONFIG_NAME).exists():
-        res["collision"] = train_collision(data_dir, out, cfg, dims)
+        res["collision"] = train_collision(data_dir, out, cfg, dims, (data, z))
     return res
 
 
@@ -564,7 +564,15 @@ def train_classifiers(
 # --- collision -------------------------------------------------------------------------------
 
 
-def train_collision(data_dir: Path, out: Path, cfg: TrainConfig, dims: ModelDims) -> dict:
+def train_collision(
+    data_dir: Path,
+    out: Path,
+    cfg: TrainConfig,
+    dims: ModelDims,
+    traj: tuple[TrajectoryData, np.ndarray] | None = None,
+) -> dict:
+    """`traj`: the trajectory split and its latents when the caller already has them (the
+    door-frame head learns from their hinge labels); loaded otherwise."""
     dev = pick_device()
     torch.manual_seed(cfg.seed + 3)
     model = PairwiseCollision(cfg.configs(dims)["collision"]).to(dev)
@@ -578,7 +586,7 @@ def train_collision(data_dir: Path, out: Path, cfg: TrainConfig, dims: ModelDims
     frame_m = None
     if model.frame_head is not None:
         # the frame head learns from the trajectory split's hinge labels (same encoder)
-        tdata, tz = load_latents(out, data_dir, "train", cfg)
+        tdata, tz = traj if traj is not None else load_latents(out, data_dir, "train", cfg)
         frame_m = fit_frame_head(model.frame_head, tdata, _t(tz, dev), cfg, out, "collision_frame")
     rng = np.random.default_rng(cfg.seed)
     perm = rng.permutation(len(cd))
@@ -710,7 +718,7 @@ def train(
                 val = load_latents(out, data_dir, "heldout", cfg) if has_val else None
                 results[s] = train_classifiers(data, z, out, cfg, val)
             elif s == "collision":
-                results[s] = train_collision(data_dir, out, cfg, dims)
+                results[s] = train_collision(data_dir, out, cfg, dims, (data, z))
             elif s == "baselines":
                 results[s] = train_baselines(data, z, out, cfg)
             elif s == "frames":
