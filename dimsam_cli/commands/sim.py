@@ -226,7 +226,8 @@ def collect(
     c = m["counts"]
     typer.echo(
         f"{out / split}: {c['trajectories']} valid trajectories from {c['attempts']} attempts "
-        f"(valid rate {c['valid_rate']:.1%}), open/close {c['open']}/{c['close']}, "
+        f"(valid rate {c['valid_rate']:.1%}), open/close {c['open']}/{c['close']} "
+        f"({c.get('handle', 0)} by the handle), "
         f"{c['collision']} collision samples ({c['collision_positive_rate']:.0%} positive), "
         f"{m['timing']['this_run_seconds']:.1f} s"
     )

@@ -33,11 +33,12 @@ from sim.perception.camera import CameraConfig, sample_viewpoint
 from sim.perception.degrade import NO_DEGRADE, DegradeConfig, sample_degrade
 from sim.perception.observe import observe_loaded
 from sim.push.execute import ExecConfig, ExecutionResult, execute_loaded
-from sim.push.scripted import PushConfig, PushPlan, plan_push, sample_angles
+from sim.push.scripted import PushConfig, PushPlan, handle_extent, plan_push, sample_angles
 from sim.scene import TABLE_TOP_Z, relative_pose_in_object, sample_object_pose
 from sim.world import World
 
 SPLIT_CODE = {"train": 1, "heldout": 2}
+PRIMITIVES = ("face", "handle")  # index stored as `primitive`
 
 
 @dataclass
@@ -118,7 +119,8 @@ def simulate_trajectory(
     asset = assets[ai]
     la = world.load(asset)
     pose = sample_object_pose(la, rng)
-    direction, start, target = sample_angles(rng, cfg.push, asset.theta_max)
+    has_handle = handle_extent(la) is not None
+    direction, start, target = sample_angles(rng, cfg.push, asset.theta_max, has_handle)
     world.activate(asset, pose, start)
     try:
         plan = plan_push(world, la, start, target, rng, cfg.push)
@@ -161,6 +163,7 @@ def simulate_trajectory(
         "push_height": np.float32(plan.height),
         "hinge_origin": hinge_origin.astype(np.float32),
         "hinge_basis": hinge_basis.astype(np.float32),
+        "primitive": np.int8(PRIMITIVES.index(plan.primitive)),
     }, None
 
 
@@ -223,6 +226,7 @@ def _empty_traj_template(cfg: CollectConfig) -> dict[str, Any]:
         "push_height": f(0),
         "hinge_origin": np.zeros(3, f),
         "hinge_basis": np.zeros((3, 3), f),
+        "primitive": np.int8(0),
     }
 
 
@@ -303,6 +307,7 @@ def collect_shard(
         "n_collision": len(colls),
         "n_collision_positive": int(sum(int(c["label"]) for c in colls)),
         "n_open": int(sum(int(r["direction"]) > 0 for r in recs)),
+        "n_handle": int(sum(int(r["primitive"]) == 1 for r in recs)),
         "attempts": attempts,
         "failed_slots": failed_slots,
         "reject_reasons": reasons,
@@ -406,6 +411,7 @@ def collect(
                 "valid_rate": round(n_traj / max(n_att, 1), 4),
                 "open": sum(e["n_open"] for e in sh),
                 "close": n_traj - sum(e["n_open"] for e in sh),
+                "handle": sum(e.get("n_handle", 0) for e in sh),
                 "collision": n_col,
                 "collision_positive_rate": round(n_pos / max(n_col, 1), 4),
                 "reject_reasons": reasons,

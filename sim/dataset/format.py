@@ -36,6 +36,7 @@ EXTRA_TRAJ_ARRAYS: dict[str, tuple[str, str]] = {
     "push_height": ("float32", "[M] contact coordinate along the hinge axis"),
     "hinge_origin": ("float32", "[M, 3] closed door's hinge point, world frame (v2)"),
     "hinge_basis": ("float32", "[M, 3, 3] closed door's columns e_r, e_v, axis (v2)"),
+    "primitive": ("int8", "[M] scripted primitive: 0 door-face push, 1 handle push"),
 }
 COLLISION_ARRAYS: dict[str, tuple[str, str]] = {
     "clouds": ("float32", "[M, N, 3] partial cloud of the object at `angles`"),

@@ -7,7 +7,7 @@ import pytest
 
 from sim.objects.assets import get_assets
 from sim.push.execute import execute_waypoints
-from sim.push.scripted import HORIZON, PushConfig, plan_push, sample_angles
+from sim.push.scripted import HORIZON, PushConfig, handle_extent, plan_push, sample_angles
 from sim.scene import sample_object_pose
 from sim.world import get_world
 
@@ -59,6 +59,79 @@ def test_full_close_and_full_open() -> None:
         assert plan.direction == (1 if t > s else -1)
         # q_1 is a pre-contact approach: the door has not moved yet at z_2
         assert abs(res.states[1] - s) < 0.02
+
+
+def _misread_success(cfg: PushConfig, misread: float, n: int = 12) -> float:
+    """Success rate of pushes planned for a door angle off by `misread` in the harmful
+    direction (closing: the door is more open than planned for; opening: more closed)."""
+    world = get_world()
+    ok = []
+    for i in range(n):
+        a = get_assets("heldout")[i % 12]
+        la = world.load(a)
+        rng = np.random.default_rng(100 + i)
+        pose = sample_object_pose(la, rng)
+        if i % 2:
+            s, t = rng.uniform(0.25, 0.6), rng.uniform(0.9, 1.4)
+            planned = s + misread
+        else:
+            s, t = rng.uniform(0.6, 1.4), rng.uniform(0.0, 0.2)
+            planned = s - misread
+        world.activate(a, pose, planned)
+        plan = plan_push(world, la, planned, t, rng, cfg)
+        res = execute_waypoints(a, pose, s, plan.waypoints)
+        ok.append(abs(res.final_angle - t) < 0.1 + 0.1 * abs(t - s))
+    return float(np.mean(ok))
+
+
+def test_approach_tolerates_perception_error() -> None:
+    # a perceived door 0.1 rad (3-4 cm at the push radius) off must still be pushed: the
+    # pre-contact waypoint stays on the right side of the door
+    # (door-face pushes; the handle primitive needs the handle located to ~1 cm)
+    assert _misread_success(PushConfig(handle_open_p=0.0), 0.1) >= 0.9
+    # the margin is what does it: approaching a few mm off the door fails under the same error
+    tight = PushConfig(
+        standoff_close=(0.005, 0.01), standoff_open_gap_frac=(0.02, 0.05), handle_open_p=0.0
+    )
+    assert _misread_success(tight, 0.1) <= 0.7
+
+
+def test_handle_extent_matches_the_generator() -> None:
+    world = get_world()
+    found = 0
+    for a in get_assets("heldout"):
+        hd = handle_extent(world.load(a))
+        assert (hd is not None) == bool(a.params["handle"]), a.asset_id
+        if hd is not None:
+            found += 1
+            # microwave.door_boxes: 18 mm wide, its centre 35 mm from the free edge
+            assert abs((hd.r_hi - hd.r_lo) - 0.018) < 0.004
+            assert abs((hd.v_hi - hd.v_face) - a.params["handle_depth"]) < 0.004
+    assert found >= 3
+
+
+def test_handle_push_opens_a_closed_door() -> None:
+    world = get_world()
+    handled = [a for a in get_assets("heldout") if a.params["handle"]]
+    rows = []
+    for i, a in enumerate(handled):
+        la = world.load(a)
+        rng = np.random.default_rng(i)
+        pose = sample_object_pose(la, rng)
+        t = float(rng.uniform(0.6, 1.5))
+        world.activate(a, pose, 0.0)
+        plan = plan_push(world, la, 0.0, t, rng)
+        assert plan.primitive == "handle" and plan.waypoints.shape == (HORIZON, 3)
+        res = execute_waypoints(a, pose, 0.0, plan.waypoints)
+        assert not res.start_in_collision
+        rows.append(abs(res.final_angle - t) < 0.1 + 0.1 * t)
+    assert np.mean(rows) >= 0.9, rows
+    # without a handle there is no way in from closed
+    plain = next(a for a in get_assets("heldout") if not a.params["handle"])
+    la = world.load(plain)
+    world.activate(plain, sample_object_pose(la, np.random.default_rng(0)), 0.0)
+    with pytest.raises(ValueError, match="no handle"):
+        plan_push(world, la, 0.0, 1.0, np.random.default_rng(0))
 
 
 def test_execution_result_and_free_space_motion() -> None:
