@@ -88,17 +88,48 @@ def observe_cloud(ep: Episode, theta: float, view: int, n_points: int) -> np.nda
     return observe(ep.asset, ep.pose, theta, viewpoint=view, n_points=n_points, seed=view)
 
 
+def observe_episodes(bundle: ModelBundle, eps: list[Episode], target: bool = True) -> dict:
+    """Partial clouds of the initial (and target) states and their latents."""
+    n = bundle.dims.n_points
+    c1 = np.stack([observe_cloud(e, e.theta1, e.view1, n) for e in eps])
+    out: dict[str, Any] = {"cloud1": c1, "z1": bundle.encode(torch.from_numpy(c1))}
+    if target:
+        cT = np.stack([observe_cloud(e, e.thetaT, e.viewT, n) for e in eps])
+        out.update(cloudT=cT, zT=bundle.encode(torch.from_numpy(cT)))
+    return out
+
+
 def encode_episodes(
     bundle: ModelBundle, eps: list[Episode], target: bool = True
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    n = bundle.dims.n_points
-    c1 = np.stack([observe_cloud(e, e.theta1, e.view1, n) for e in eps])
-    z1 = bundle.encode(torch.from_numpy(c1))
-    zT = None
-    if target:
-        cT = np.stack([observe_cloud(e, e.thetaT, e.viewT, n) for e in eps])
-        zT = bundle.encode(torch.from_numpy(cT))
-    return z1, zT
+    o = observe_episodes(bundle, eps, target)
+    return o["z1"], o.get("zT")
+
+
+# the pre-contact waypoint must leave room for the tool tip (sim.robot.gripper.TIP_RADIUS)
+# plus sensor noise; this is what a robot can check on the cloud it has
+START_CLEARANCE_M = 0.012 + 0.008
+
+
+def cloud_clearance(points: np.ndarray | torch.Tensor, cloud: np.ndarray) -> np.ndarray:
+    """Distance from each of `points` [k, 3] to the nearest point of the observed `cloud`."""
+    p = torch.as_tensor(np.asarray(points, dtype=np.float32))
+    c = torch.as_tensor(np.asarray(cloud, dtype=np.float32))
+    return torch.cdist(p, c).min(1).values.numpy()
+
+
+def pick_clear_start(q: torch.Tensor, cloud: np.ndarray, score: np.ndarray | None = None) -> int:
+    """Candidate to execute among q [k, T, 3]: those whose pre-contact waypoint q_1 is clear of
+    the observed initial cloud (the paper checks the initial state against the partial cloud);
+    among them the best `score` (default: the first, i.e. seed order). If none is clear, the
+    one with the most clearance."""
+    d = cloud_clearance(q[:, 0], cloud)
+    ok = d >= START_CLEARANCE_M
+    if not ok.any():
+        return int(d.argmax())
+    if score is None:
+        return int(np.flatnonzero(ok)[0])
+    return int(np.where(ok, np.asarray(score, dtype=float), -np.inf).argmax())
 
 
 def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str, Any]:

@@ -16,16 +16,23 @@ import torch
 
 from experiments.common import (
     batched,
-    encode_episodes,
     execute,
     frame_report,
     gens,
     load_assets,
     make_episodes,
     mean_se,
+    observe_cloud,
+    observe_episodes,
+    pick_clear_start,
     plot_trajectory,
 )
 from services.models.bundle import ModelBundle
+
+SELECTIONS = {
+    "clearance": "first candidate whose q_1 is clear of the observed initial cloud",
+    "medoid": "medoid of candidates' q",
+}
 
 
 def medoid(q: torch.Tensor) -> int:
@@ -42,16 +49,21 @@ def run(
     sampler: str = "ddpm",
     steps: int | None = None,
     candidates: int = 1,
+    select: str = "clearance",
     methods: tuple[str, ...] = ("diffusion", "regression", "ebm"),
     plots: Path | None = None,
     n_plots: int = 4,
     batch: int = 64,
+    retries: int = 0,
+    at_target_tol: float = 0.06,
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
+    if select not in SELECTIONS:
+        raise ValueError(f"select must be one of {sorted(SELECTIONS)}, got {select!r}")
     eps = make_episodes(load_assets(assets), episodes, seed)
-    z1, zT = encode_episodes(bundle, eps)
-    assert zT is not None
+    obs = observe_episodes(bundle, eps)
+    z1, zT = obs["z1"], obs["zT"]
     results: dict[str, Any] = {}
     per: dict[str, list[dict]] = {}
     for method in methods:
@@ -82,7 +94,12 @@ def run(
             )
             zs = zs.view(len(eps), k, T, -1)
             qs = qs.view(len(eps), k, T, -1)
-            pick = [medoid(qs[i]) if k > 1 else 0 for i in range(len(eps))]
+            if k == 1:
+                pick = [0] * len(eps)
+            elif select == "medoid":
+                pick = [medoid(qs[i]) for i in range(len(eps))]
+            else:
+                pick = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(len(eps))]
             q = torch.stack([qs[i, j] for i, j in enumerate(pick)])
             zs = torch.stack([zs[i, j] for i, j in enumerate(pick)])
         elif method == "regression":
@@ -107,6 +124,10 @@ def run(
             "contact_rate": float(np.mean([r["contact"] for r in rows])),
         }
         per[method] = rows
+        if method == "diffusion" and retries > 0:
+            results[method]["closed_loop"] = _closed_loop(
+                bundle, eps, zT, rows, retries, seed, sampler, steps, at_target_tol, batch
+            )
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
                 plot_trajectory(
@@ -125,7 +146,7 @@ def run(
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": candidates,
-        "selection": "medoid of candidates' q" if candidates > 1 else "single sample",
+        "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "assets": sorted({e.asset.asset_id for e in eps}),
         "model_version": bundle.version,
         "results": results,
@@ -133,6 +154,79 @@ def run(
         "door_frame_error": frame_report(bundle, eps, z1, zT),
         "seconds": round(time.time() - t0, 1),
         "per_episode": per,
+    }
+
+
+def _closed_loop(
+    bundle: ModelBundle,
+    eps: list,
+    zT: torch.Tensor,
+    rows: list[dict[str, Any]],
+    retries: int,
+    seed: int,
+    sampler: str,
+    steps: int | None,
+    tol: float,
+    batch: int,
+) -> dict[str, Any]:
+    """What a robot would do after the open-loop push: observe the door again from a fresh
+    viewpoint, test "at target" with the encoder's learned angle read-out (|a(z') - a(z_T)| <
+    tol), and if not, sample again bidirectionally from (z', z_T) and execute from there. The
+    true angle is only used to score the end result."""
+    head = bundle.encoder.angle_head
+    if head is None:
+        raise ValueError("the closed loop needs an encoder with an angle head (aux_angle)")
+    T = bundle.dims.horizon
+    n_pts = bundle.dims.n_points
+    with torch.no_grad():
+        aT = head(zT).squeeze(-1)
+    theta = [r["final_angle"] for r in rows]
+    attempts = [1] * len(eps)
+    done = [False] * len(eps)
+    for rnd in range(1, retries + 1):
+        todo = [i for i in range(len(eps)) if not done[i]]
+        if not todo:
+            break
+        views = [int(eps[i].view1 + 7919 * rnd) % (2**31) for i in todo]
+        clouds = np.stack(
+            [observe_cloud(eps[i], theta[i], v, n_pts) for i, v in zip(todo, views, strict=True)]
+        )
+        z = bundle.encode(torch.from_numpy(clouds))
+        with torch.no_grad():
+            ok = ((head(z).squeeze(-1) - aT[todo]).abs() < tol).tolist()
+        replan = [m for m, o in enumerate(ok) if not o]
+        for m, o in enumerate(ok):
+            done[todo[m]] = bool(o)
+        if not replan:
+            break
+        idx = [todo[m] for m in replan]
+        g = gens(seed, len(idx), 5_000_000 + 100_000 * rnd)
+        _, q = batched(
+            lambda a, b, z=z[replan], zt=zT[idx], g=g: bundle.sample_trajectories(
+                "bidirectional",
+                z[a:b],
+                zt[a:b],
+                g[a:b],
+                steps=steps,
+                sampler=sampler,  # type: ignore[arg-type]
+            ),
+            len(idx),
+            batch,
+        )
+        for m, i in enumerate(idx):
+            theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
+            attempts[i] += 1
+    err = [abs(t - e.thetaT) for t, e in zip(theta, eps, strict=True)]
+    m, se = mean_se(err)
+    return {
+        "retries": retries,
+        "at_target_tol": tol,
+        "mean_error": m,
+        "stderr": se,
+        "median_error": float(np.median(err)),
+        "within_0.1rad": float(np.mean([e < 0.1 for e in err])),
+        "mean_attempts": float(np.mean(attempts)),
+        "stopped_by_test": float(np.mean(done)),
     }
 
 
@@ -148,6 +242,14 @@ def format_table(res: dict[str, Any]) -> str:
             f"{k:12s} {v['mean_error']:15.3f} {v['stderr']:8.3f} {v['median_error']:8.3f} "
             f"{v['within_0.1rad']:6.2f}"
         )
+    for k, v in res["results"].items():
+        c = v.get("closed_loop")
+        if c:
+            lines.append(
+                f"{k + ' closed loop':12s} {c['mean_error']:15.3f} {c['stderr']:8.3f} "
+                f"{c['median_error']:8.3f} {c['within_0.1rad']:6.2f}  ({c['retries']} retries, "
+                f"mean attempts {c['mean_attempts']:.2f})"
+            )
     fe = res.get("door_frame_error")
     if fe:
         lines.append(

@@ -20,12 +20,13 @@ import torch
 
 from experiments.common import (
     batched,
-    encode_episodes,
     execute,
     gens,
     load_assets,
     make_episodes,
     observe_cloud,
+    observe_episodes,
+    pick_clear_start,
     plot_trajectory,
 )
 from services.models.bundle import ModelBundle
@@ -56,9 +57,9 @@ def run(
     T = bundle.dims.horizon
     bundle.door.index(goal)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
-    z1, _ = encode_episodes(bundle, eps, target=False)
+    obs = observe_episodes(bundle, eps, target=False)
     zs, qs, p, pick = _guided_samples(
-        bundle, goal, z1, seed, 0, scale, sampler, steps, candidates, batch
+        bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, sampler, steps, candidates, batch
     )
     k = candidates
     rows = []
@@ -71,6 +72,7 @@ def run(
             trivial=satisfied(goal, e.theta1),
             p_goal=float(p[i, j]),
             asset=e.asset.asset_id,
+            handle=_has_handle(e),
         )
         rows.append(r)
         if plots is not None and i < n_plots:
@@ -98,7 +100,8 @@ def run(
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": candidates,
-        "selection": "max clean-classifier probability of sampled z_T"
+        "selection": "q_1 clear of the observed cloud, then max clean-classifier probability "
+        "of sampled z_T"
         if k > 1
         else "single sample",
         "success_rate": float(succ.mean()),
@@ -117,21 +120,35 @@ def run(
 def _feasible(goal: str, rows: list[dict[str, Any]]) -> np.ndarray:
     """Starts from which pushing can reach the goal at all.
 
-    A point pusher cannot open a door that leaves no gap to enter (the scripted pushes, and so
-    the data, start opening at PushConfig.open_start_min): from such starts an opening goal is
-    out of reach, so their share caps open-goal success whatever the sampler does.
+    A point pusher cannot open a door without a handle that leaves no gap to enter (the
+    scripted face pushes, and so the data, start opening at PushConfig.open_start_min): from
+    such starts an opening goal is out of reach, so their share caps open-goal success
+    whatever the sampler does. Doors with a handle open from closed (the handle primitive).
     """
     from sim.push.scripted import PushConfig
 
     gap = PushConfig().open_start_min
     opening = DOOR_RULES[goal][0] == ">"
-    return np.array([not (opening and not r["trivial"] and r["theta1"] < gap) for r in rows])
+    return np.array(
+        [
+            not (opening and not r["trivial"] and r["theta1"] < gap and not r.get("handle"))
+            for r in rows
+        ]
+    )
+
+
+def _has_handle(ep) -> bool:
+    from sim.push.scripted import handle_extent
+    from sim.world import get_world
+
+    return handle_extent(get_world().load(ep.asset)) is not None
 
 
 def _guided_samples(
     bundle: ModelBundle,
     goal: str,
     z1,
+    clouds: np.ndarray,
     seed: int,
     round_: int,
     scale: float,
@@ -140,8 +157,9 @@ def _guided_samples(
     k: int,
     batch: int,
 ):
-    """k guided samples per row of z1; picks the one whose sampled z_T the clean classifier
-    likes best. Returns (zs, qs [n, k, T, .], p [n, k], pick [n])."""
+    """k guided samples per row of z1; among those whose q_1 is clear of the observed cloud,
+    picks the one whose sampled z_T the clean classifier likes best.
+    Returns (zs, qs [n, k, T, .], p [n, k], pick [n])."""
     T = bundle.dims.horizon
     n = len(z1)
     Z1 = z1.repeat_interleave(k, 0)
@@ -163,7 +181,10 @@ def _guided_samples(
     qs = qs.view(n, k, T, -1)
     # selection by the clean classifier on the sampled final state (learned criterion)
     p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
-    return zs, qs, p, p.argmax(1)
+    if k == 1:
+        return zs, qs, p, torch.zeros(n, dtype=torch.long)
+    pick = torch.tensor([pick_clear_start(qs[i], clouds[i], p[i].numpy()) for i in range(n)])
+    return zs, qs, p, pick
 
 
 def _closed_loop(
@@ -201,9 +222,9 @@ def _closed_loop(
         replan = [i for i, o in zip(todo, ok.tolist(), strict=True) if not o]
         if not replan:
             break
-        zr = z[[todo.index(i) for i in replan]]
+        rows_r = [todo.index(i) for i in replan]
         _, qs, _, pick = _guided_samples(
-            bundle, goal, zr, seed, rnd, scale, sampler, steps, k, batch
+            bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, sampler, steps, k, batch
         )
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])

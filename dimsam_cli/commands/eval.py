@@ -44,8 +44,20 @@ def bidirectional(
     sampler: str = typer.Option("ddpm", "--sampler"),
     steps: int = typer.Option(None, "--steps"),
     candidates: int = typer.Option(
-        1, "--candidates", help="samples per episode; medoid is executed"
+        1, "--candidates", help="samples per episode; --select picks the one executed"
     ),
+    select: str = typer.Option(
+        "clearance",
+        "--select",
+        help="clearance: first candidate whose q_1 is clear of the observed cloud; medoid",
+    ),
+    retries: int = typer.Option(
+        0,
+        "--retries",
+        help="also report a closed loop: re-observe, test 'at target' with the encoder's "
+        "learned angle read-out, re-plan up to N times (0 = the paper's open loop only)",
+    ),
+    at_target_tol: float = typer.Option(0.06, "--at-target-tol", help="rad, closed loop"),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -55,7 +67,23 @@ def bidirectional(
     from experiments import table1_bidirectional as t1
 
     b = _bundle(checkpoint, threads)
-    res = t1.run(b, episodes, seed, asset or None, sampler, steps, candidates, plots=plots)
+    if select not in t1.SELECTIONS:
+        raise typer.BadParameter(
+            f"unknown selection {select!r}; expected one of {list(t1.SELECTIONS)}"
+        )
+    res = t1.run(
+        b,
+        episodes,
+        seed,
+        asset or None,
+        sampler,
+        steps,
+        candidates,
+        select,
+        plots=plots,
+        retries=retries,
+        at_target_tol=at_target_tol,
+    )
     _dump(res, out, as_json, t1.format_table(res))
 
 
@@ -72,7 +100,10 @@ def guided(
     sampler: str = typer.Option("ddpm", "--sampler"),
     steps: int = typer.Option(None, "--steps"),
     candidates: int = typer.Option(
-        1, "--candidates", help="samples per episode; best by clean classifier"
+        1,
+        "--candidates",
+        help="samples per episode; among those whose q_1 is clear of the observed cloud, the "
+        "best by clean classifier",
     ),
     retries: int = typer.Option(
         0,

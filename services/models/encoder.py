@@ -27,7 +27,8 @@ class EncoderConfig:
     sa2_k: int = 16
     sa2_mlp: tuple[int, ...] = (64, 128)
     global_mlp: tuple[int, ...] = (256, 256)
-    aux_angle: bool = True  # auxiliary door-angle head used only as a training signal
+    # auxiliary door-angle head: a training signal, and the "at target" test of closed loops
+    aux_angle: bool = True
     # auxiliary door-frame head (hinge origin and directions, services/models/door_frame.py):
     # a training signal that makes z locate the hinge to ~cm, which the waypoints need.
     # False keeps checkpoints written before it loadable.

@@ -7,7 +7,10 @@ import torch
 
 pytest.importorskip("pybullet")
 
+import numpy as np  # noqa: E402
+
 from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
+from experiments.common import START_CLEARANCE_M, cloud_clearance, pick_clear_start  # noqa: E402
 from services.models.bundle import ModelBundle  # noqa: E402
 from shared_schemas import ModelDims  # noqa: E402
 
@@ -46,13 +49,41 @@ def test_table2_runs(bundle: ModelBundle) -> None:
     assert res["n_infeasible_starts"] == 0 and res["success_rate_feasible"] == res["success_rate"]
 
 
+@pytest.mark.slow
+def test_table1_closed_loop(bundle: ModelBundle) -> None:
+    res = table1_bidirectional.run(
+        bundle, episodes=3, seed=0, steps=3, sampler="ddim", methods=("diffusion",), retries=2
+    )
+    c = res["results"]["diffusion"]["closed_loop"]
+    assert c["retries"] == 2 and 1.0 <= c["mean_attempts"] <= 3.0
+    assert c["stopped_by_test"] == 1.0 or c["mean_attempts"] > 1.0
+    assert "closed loop" in table1_bidirectional.format_table(res)
+    with pytest.raises(ValueError, match="select"):
+        table1_bidirectional.run(bundle, episodes=1, candidates=2, select="best")
+
+
+def test_pick_clear_start() -> None:
+    cloud = np.random.default_rng(0).uniform(-0.1, 0.1, (200, 3)) * [1, 1, 0]  # a flat patch
+    q = torch.zeros(3, 4, 3)
+    q[0, 0] = torch.tensor([0.0, 0.0, 0.005])  # pre-contact waypoint inside the observed surface
+    q[1, 0] = torch.tensor([0.0, 0.0, 0.05])
+    q[2, 0] = torch.tensor([0.0, 0.0, 0.08])
+    d = cloud_clearance(q[:, 0], cloud)
+    assert d[0] < START_CLEARANCE_M < d[1] < d[2]
+    assert pick_clear_start(q, cloud) == 1  # first clear candidate in seed order
+    assert pick_clear_start(q, cloud, np.array([0.9, 0.1, 0.5])) == 2  # best clear score
+    q[1, 0, 2], q[2, 0, 2] = 0.002, 0.012  # none clear: the one with the most clearance
+    assert pick_clear_start(q, cloud) == 2
+
+
 def test_open_goal_feasibility() -> None:
     rows = [
         {"theta1": 0.05, "trivial": False},  # closed door: no gap for the tool
         {"theta1": 0.5, "trivial": False},
         {"theta1": 1.5, "trivial": True},
+        {"theta1": 0.0, "trivial": False, "handle": True},  # opens by the handle
     ]
-    assert table2_guided._feasible("fully_open", rows).tolist() == [False, True, True]
+    assert table2_guided._feasible("fully_open", rows).tolist() == [False, True, True, True]
     assert table2_guided._feasible("fully_closed", rows).all()
 
 
