@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
@@ -57,9 +58,17 @@ class FoldingDecoder(nn.Module, PretrainedMixin):
 
     def forward(self, z: Tensor, seeds: Tensor) -> Tensor:
         """z [B, d_z], seeds [B, K, seed_dim] -> normalised points [B, K, 3]."""
-        zz = z.unsqueeze(1).expand(-1, seeds.shape[1], -1)
-        p = self.fold1(torch.cat([zz, seeds], dim=-1))
-        return p + self.fold2(torch.cat([zz, p], dim=-1))
+        p = self._fold(self.fold1, z, seeds)
+        return p + self._fold(self.fold2, z, p)
+
+    def _fold(self, net: nn.Sequential, z: Tensor, x: Tensor) -> Tensor:
+        """net(cat([z repeated per point, x])) without repeating z: the first layer's z part
+        is computed once per row (the same weights and result; ~3x fewer decoder FLOPs, the
+        bulk of an encoder training step)."""
+        first = net[0]
+        d = self.cfg.d_z
+        h = F.linear(x, first.weight[:, d:]) + F.linear(z, first.weight[:, :d], first.bias)[:, None]
+        return net[1:](h)
 
     def decode(
         self, z: Tensor, num_points: int, generators: list[torch.Generator] | None = None

@@ -730,6 +730,8 @@ def train(
     prev.append(
         {
             "stage": stage,
+            # per run, since stages of one checkpoint may be trained on different datasets
+            "data_manifest_sha256": data_manifest_sha256(data_dir, "train"),
             "config": dataclasses.asdict(cfg),
             "timings_s": timings,
             "time": time.time(),

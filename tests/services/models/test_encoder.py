@@ -44,3 +44,17 @@ def test_test_subsets_average() -> None:
         small = x[:, :64]
         assert torch.allclose(enc(small), enc(small, resample=False))
     assert torch.allclose(avg, manual, atol=1e-6) and not torch.allclose(avg, one)
+
+
+def test_decoder_folds_equal_the_concatenated_form() -> None:
+    # the decoder computes each fold's z part once per row; it must equal the plain
+    # Linear(cat([z, x])) it replaces (same weights, same checkpoints)
+    from services.models.decoder import DecoderConfig, FoldingDecoder
+
+    torch.manual_seed(0)
+    dec = FoldingDecoder(DecoderConfig(d_z=16, hidden=32))
+    z, s = torch.randn(3, 16), torch.rand(3, 50, 2)
+    zz = z[:, None].expand(-1, 50, -1)
+    p = dec.fold1(torch.cat([zz, s], -1))
+    ref = p + dec.fold2(torch.cat([zz, p], -1))
+    torch.testing.assert_close(dec(z, s), ref, atol=1e-6, rtol=1e-5)

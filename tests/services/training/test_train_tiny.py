@@ -43,6 +43,8 @@ def test_all_stages_and_bundle(trained) -> None:
     assert set(res["timings_s"]) == {"encoder", "diffpush", "classifiers", "collision", "baselines"}
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["complete"] and manifest["data_manifest_sha256"]
+    log = json.loads((out / "train_log.json").read_text())
+    assert log[-1]["data_manifest_sha256"] == manifest["data_manifest_sha256"]
     b = ModelBundle.from_pretrained(out)
     assert b.version == manifest["version"]
     # door-frame path (the default): heads trained on the synthetic hinge labels, errors logged
