@@ -78,19 +78,8 @@ def run(
         if method == "diffusion":
             k = candidates
             Z1 = z1.repeat_interleave(k, 0)
-            ZT = zT.repeat_interleave(k, 0)
-            g = gens(seed, len(Z1))
-            zs, qs = batched(
-                lambda a, b, Z1=Z1, ZT=ZT, g=g: bundle.sample_trajectories(
-                    "bidirectional",
-                    Z1[a:b],
-                    ZT[a:b],
-                    g[a:b],
-                    steps=steps,
-                    sampler=sampler,  # type: ignore[arg-type]
-                ),
-                len(Z1),
-                batch,
+            zs, qs = _bidirectional(
+                bundle, Z1, zT.repeat_interleave(k, 0), gens(seed, len(Z1)), sampler, steps, batch
             )
             zs = zs.view(len(eps), k, T, -1)
             qs = qs.view(len(eps), k, T, -1)
@@ -157,6 +146,30 @@ def run(
     }
 
 
+def _bidirectional(
+    bundle: ModelBundle,
+    z1: torch.Tensor,
+    zT: torch.Tensor,
+    g: list[torch.Generator],
+    sampler: str,
+    steps: int | None,
+    batch: int,
+) -> list[torch.Tensor]:
+    """(zs, qs) of bidirectional samples for each row of (z1, zT), in batches."""
+    return batched(
+        lambda a, b: bundle.sample_trajectories(
+            "bidirectional",
+            z1[a:b],
+            zT[a:b],
+            g[a:b],
+            steps=steps,
+            sampler=sampler,  # type: ignore[arg-type]
+        ),
+        len(z1),
+        batch,
+    )
+
+
 def _closed_loop(
     bundle: ModelBundle,
     eps: list,
@@ -201,18 +214,7 @@ def _closed_loop(
             break
         idx = [todo[m] for m in replan]
         g = gens(seed, len(idx), 5_000_000 + 100_000 * rnd)
-        _, q = batched(
-            lambda a, b, z=z[replan], zt=zT[idx], g=g: bundle.sample_trajectories(
-                "bidirectional",
-                z[a:b],
-                zt[a:b],
-                g[a:b],
-                steps=steps,
-                sampler=sampler,  # type: ignore[arg-type]
-            ),
-            len(idx),
-            batch,
-        )
+        _, q = _bidirectional(bundle, z[replan], zT[idx], g, sampler, steps, batch)
         for m, i in enumerate(idx):
             theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
             attempts[i] += 1

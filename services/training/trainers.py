@@ -64,6 +64,8 @@ class TrainConfig:
     d_z: int = 256
     size: str = "default"  # "default" or "small" network configurations
     seed: int = 0
+    # 20000 steps (runs/ck9, session 3) lowered the held-out angle-head error 0.038 -> 0.030
+    # rad but not Table I / II, and took `all` to 54 min against the 60 min budget
     encoder_steps: int = 12000
     encoder_batch: int = 32
     encoder_lr: float = 1e-3
@@ -86,7 +88,7 @@ class TrainConfig:
     work_dir: str | None = None  # resume state + latent cache; default <out>/_work
     progress: bool = True
     # optional wall-clock caps per stage (s); none by default, so a run is reproducible and
-    # every cosine LR schedule completes (`all` takes ~42 min on 2 free CPU cores)
+    # every cosine LR schedule completes (`all` takes ~40-45 min on 2 free CPU cores)
     time_budgets_s: dict[str, float] = field(default_factory=dict)
 
     def configs(self, dims: ModelDims) -> dict[str, Any]:
