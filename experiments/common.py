@@ -99,16 +99,15 @@ def observe_episodes(bundle: ModelBundle, eps: list[Episode], target: bool = Tru
     return out
 
 
-def encode_episodes(
-    bundle: ModelBundle, eps: list[Episode], target: bool = True
-) -> tuple[torch.Tensor, torch.Tensor | None]:
-    o = observe_episodes(bundle, eps, target)
-    return o["z1"], o.get("zT")
-
-
 # the pre-contact waypoint must leave room for the tool tip (sim.robot.gripper.TIP_RADIUS)
-# plus sensor noise; this is what a robot can check on the cloud it has
-START_CLEARANCE_M = 0.012 + 0.008
+# plus this much sensor noise; this is what a robot can check on the cloud it has
+START_MARGIN_M = 0.008
+
+
+def start_clearance_m() -> float:
+    from sim.robot.gripper import TIP_RADIUS
+
+    return TIP_RADIUS + START_MARGIN_M
 
 
 def cloud_clearance(points: np.ndarray | torch.Tensor, cloud: np.ndarray) -> np.ndarray:
@@ -124,7 +123,7 @@ def pick_clear_start(q: torch.Tensor, cloud: np.ndarray, score: np.ndarray | Non
     among them the best `score` (default: the first, i.e. seed order). If none is clear, the
     one with the most clearance."""
     d = cloud_clearance(q[:, 0], cloud)
-    ok = d >= START_CLEARANCE_M
+    ok = d >= start_clearance_m()
     if not ok.any():
         return int(d.argmax())
     if score is None:

@@ -122,10 +122,7 @@ class DoorFrameHead(nn.Module):
         if not self.uncertainty:
             return orthonormal_frame(f.mean(0))
         w = torch.softmax(-torch.stack([self.log_var(z) for z in zs]), dim=0)  # [k, B, 2]
-        w9 = torch.cat(
-            [w[..., :1].expand(*w.shape[:-1], 3), w[..., 1:].expand(*w.shape[:-1], 6)], -1
-        )
-        return orthonormal_frame((w9 * f).sum(0))
+        return orthonormal_frame((_per_feature(w) * f).sum(0))
 
     def loss(self, z: Tensor, origin: Tensor, basis: Tensor) -> Tensor:
         target = torch.cat(
@@ -135,9 +132,7 @@ class DoorFrameHead(nn.Module):
         if not self.uncertainty:
             return err.mean()
         s = self.log_var(z)
-        s9 = torch.cat(
-            [s[..., :1].expand(*s.shape[:-1], 3), s[..., 1:].expand(*s.shape[:-1], 6)], -1
-        )
+        s9 = _per_feature(s)
         return (0.5 * torch.exp(-s9) * err + 0.5 * s9).mean()
 
 

@@ -40,6 +40,7 @@ from services.models.door_frame import (
     DoorFrameHead,
     frame_errors,
     frame_features,
+    frame_head_for,
     orthonormal_frame,
     to_door,
 )
@@ -422,8 +423,8 @@ def refit_frame_heads(
             continue
         model.cfg.frame_uncertainty = target[name].frame_uncertainty
         model.cfg.frame_hidden = target[name].frame_hidden
-        model.frame_head = DoorFrameHead(
-            model.cfg.d_z, model.cfg.frame_hidden, model.cfg.frame_uncertainty
+        model.frame_head = frame_head_for(
+            "door", "q_frame", model.cfg.d_z, model.cfg.frame_hidden, model.cfg.frame_uncertainty
         ).to(dev)
         torch.manual_seed(cfg.seed + 6)
         fm = fit_frame_head(model.frame_head, data, Z, cfg, out, f"{name}_frame_refit")

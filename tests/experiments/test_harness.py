@@ -10,7 +10,7 @@ pytest.importorskip("pybullet")
 import numpy as np  # noqa: E402
 
 from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
-from experiments.common import START_CLEARANCE_M, cloud_clearance, pick_clear_start  # noqa: E402
+from experiments.common import cloud_clearance, pick_clear_start, start_clearance_m  # noqa: E402
 from services.models.bundle import ModelBundle  # noqa: E402
 from shared_schemas import ModelDims  # noqa: E402
 
@@ -69,7 +69,7 @@ def test_pick_clear_start() -> None:
     q[1, 0] = torch.tensor([0.0, 0.0, 0.05])
     q[2, 0] = torch.tensor([0.0, 0.0, 0.08])
     d = cloud_clearance(q[:, 0], cloud)
-    assert d[0] < START_CLEARANCE_M < d[1] < d[2]
+    assert d[0] < start_clearance_m() < d[1] < d[2]
     assert pick_clear_start(q, cloud) == 1  # first clear candidate in seed order
     assert pick_clear_start(q, cloud, np.array([0.9, 0.1, 0.5])) == 2  # best clear score
     q[1, 0, 2], q[2, 0, 2] = 0.002, 0.012  # none clear: the one with the most clearance
