@@ -78,25 +78,64 @@ class LoadedAsset:
     park_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
+# Every body in the client is simulated at every step, parked or not: with all 240 training
+# assets loaded a step cost 1.5 ms and a push 1.2 s, against 32 ms with 10 loaded. So at most
+# this many asset bodies stay in the client (least recently used ones are removed; their
+# geometry and door model stay cached and the body is reloaded on the next use).
+MAX_RESIDENT_BODIES = 8
+
+
 class World:
     """A PyBullet DIRECT client plus cached assets; not thread-safe (one per process)."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_resident: int = MAX_RESIDENT_BODIES) -> None:
         self.client = direct_client()
         self.client.setTimeStep(TIME_STEP)
         self.client.setGravity(0, 0, -9.81)
         self.loaded: dict[str, LoadedAsset] = {}
+        # keys whose body is in the client, least recently used first
+        self.resident: list[str] = []
+        self.max_resident = max(2, max_resident)  # the active body and the one being used
         self.active: str | None = None
         self._gripper = None
 
     # -- assets -------------------------------------------------------------------------
+    def _load_body(self, asset: ArticulatedAsset, park: np.ndarray) -> int:
+        return self.client.loadURDF(asset.urdf_path, park.tolist(), useFixedBase=True)
+
+    def _configure_body(self, la: LoadedAsset) -> None:
+        c = self.client
+        c.changeDynamics(la.body, la.door_index, jointDamping=la.asset.door_damping,
+                         linearDamping=0.0)  # fmt: skip
+        for link in la.door_links:
+            c.changeDynamics(la.body, link, lateralFriction=0.4)
+
+    def _touch(self, key: str) -> None:
+        """Mark `key`'s body as just used, making it resident and evicting the LRU others."""
+        if key in self.resident:
+            self.resident.remove(key)
+        else:
+            la = self.loaded[key]
+            la.body = self._load_body(la.asset, la.park_pos)
+            self._configure_body(la)
+        self.resident.append(key)
+        self._evict(keep=key)
+
+    def _evict(self, keep: str) -> None:
+        while len(self.resident) > self.max_resident:
+            old = next(k for k in self.resident if k not in (self.active, keep))
+            self.resident.remove(old)
+            self.client.removeBody(self.loaded[old].body)
+            self.loaded[old].body = -1
+
     def load(self, asset: ArticulatedAsset) -> LoadedAsset:
         key = asset.asset_id + "|" + asset.urdf_path
         if key in self.loaded:
+            self._touch(key)
             return self.loaded[key]
         c = self.client
         park = np.array([PARK_OFFSET + 5.0 * len(self.loaded), PARK_OFFSET, 0.0])
-        body = c.loadURDF(asset.urdf_path, park.tolist(), useFixedBase=True)
+        body = self._load_body(asset, park)
         link_index = {c.getBodyInfo(body)[0].decode(): -1}
         door_index = -1
         for i in range(c.getNumJoints(body)):
@@ -120,9 +159,7 @@ class World:
             inertial_orn=np.asarray(dyn[4]),
             park_pos=park,
         )
-        c.changeDynamics(body, door_index, jointDamping=asset.door_damping, linearDamping=0.0)
-        for link in door_links:
-            c.changeDynamics(body, link, lateralFriction=0.4)
+        self._configure_body(la)
         # Surface pool: deterministic per asset so full clouds do not depend on load order.
         seed = int(hashlib.sha1(asset.asset_id.encode()).hexdigest()[:15], 16)
         rng = np.random.default_rng(seed)
@@ -131,6 +168,8 @@ class World:
         la.pool = {link_index[k]: v for k, v in samples.items() if k in link_index and len(v)}
         self._init_door_model(la)
         self.loaded[key] = la
+        self.resident.append(key)
+        self._evict(keep=key)
         return la
 
     def _init_door_model(self, la: LoadedAsset) -> None:
