@@ -30,6 +30,8 @@ from experiments.common import (
 from services.models.bundle import ModelBundle
 
 SELECTIONS = {
+    "outcome": "among candidates whose q_1 is clear of the observed initial cloud, the one the "
+    "push-outcome model expects to end nearest the angle read from z_T",
     "clearance": "first candidate whose q_1 is clear of the observed initial cloud",
     "medoid": "medoid of candidates' q",
 }
@@ -49,7 +51,7 @@ def run(
     sampler: str = "ddpm",
     steps: int | None = None,
     candidates: int = 1,
-    select: str = "clearance",
+    select: str = "auto",
     methods: tuple[str, ...] = ("diffusion", "regression", "ebm"),
     plots: Path | None = None,
     n_plots: int = 4,
@@ -59,8 +61,12 @@ def run(
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
+    if select == "auto":
+        select = "outcome" if bundle.outcome is not None else "clearance"
     if select not in SELECTIONS:
         raise ValueError(f"select must be one of {sorted(SELECTIONS)}, got {select!r}")
+    if select == "outcome" and bundle.outcome is None:
+        raise ValueError("--select outcome needs a checkpoint with a push-outcome model")
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
@@ -76,21 +82,10 @@ def run(
         ts = time.time()
         zs = None
         if method == "diffusion":
-            k = candidates
-            Z1 = z1.repeat_interleave(k, 0)
-            zs, qs = _bidirectional(
-                bundle, Z1, zT.repeat_interleave(k, 0), gens(seed, len(Z1)), sampler, steps, batch
-            )
-            zs = zs.view(len(eps), k, T, -1)
-            qs = qs.view(len(eps), k, T, -1)
-            if k == 1:
-                pick = [0] * len(eps)
-            elif select == "medoid":
-                pick = [medoid(qs[i]) for i in range(len(eps))]
-            else:
-                pick = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(len(eps))]
-            q = torch.stack([qs[i, j] for i, j in enumerate(pick)])
-            zs = torch.stack([zs[i, j] for i, j in enumerate(pick)])
+            zs, q = _candidates(
+                bundle, z1, zT, obs["cloud1"], gens(seed, len(eps) * candidates), sampler,
+                steps, batch, candidates, select,
+            )  # fmt: skip
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
@@ -115,8 +110,9 @@ def run(
         per[method] = rows
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
-                bundle, eps, zT, rows, retries, seed, sampler, steps, at_target_tol, batch
-            )
+                bundle, eps, zT, rows, retries, seed, sampler, steps, at_target_tol, batch,
+                candidates, select,
+            )  # fmt: skip
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
                 plot_trajectory(
@@ -144,6 +140,53 @@ def run(
         "seconds": round(time.time() - t0, 1),
         "per_episode": per,
     }
+
+
+def _candidates(
+    bundle: ModelBundle,
+    z1: torch.Tensor,
+    zT: torch.Tensor,
+    clouds: np.ndarray,
+    g: list[torch.Generator],
+    sampler: str,
+    steps: int | None,
+    batch: int,
+    k: int,
+    select: str,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """k bidirectional samples per row of (z1, zT) (generators: k per row); returns the chosen
+    one's (zs [n, T, d_z], q [n, T, 3])."""
+    n, T = len(z1), bundle.dims.horizon
+    zs, qs = _bidirectional(
+        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, sampler, steps, batch
+    )
+    zs, qs = zs.view(n, k, T, -1), qs.view(n, k, T, -1)
+    if k == 1:
+        pick = [0] * n
+    elif select == "medoid":
+        pick = [medoid(qs[i]) for i in range(n)]
+    elif select == "outcome":
+        score = _outcome_score(bundle, z1, zT, qs)
+        pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
+    else:
+        pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
+    rows = torch.arange(n)
+    idx = torch.tensor(pick)
+    return zs[rows, idx], qs[rows, idx]
+
+
+def _outcome_score(bundle: ModelBundle, z1, zT, qs: torch.Tensor) -> np.ndarray:
+    """Minus the expected squared error (mean error^2 + variance) between the push-outcome
+    model's predicted final angle of each candidate [n, k] and the angle read from z_T."""
+    head = bundle.encoder.angle_head
+    if head is None:
+        raise ValueError("outcome selection needs an encoder with an angle head (aux_angle)")
+    n, k = qs.shape[:2]
+    with torch.no_grad():
+        aT = head(zT).squeeze(-1)
+    mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
+    err2 = (mu.view(n, k) - aT[:, None]) ** 2 + std.view(n, k) ** 2
+    return (-err2).cpu().numpy()
 
 
 def _bidirectional(
@@ -181,11 +224,13 @@ def _closed_loop(
     steps: int | None,
     tol: float,
     batch: int,
+    k: int = 1,
+    select: str = "clearance",
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
     viewpoint, test "at target" with the encoder's learned angle read-out (|a(z') - a(z_T)| <
-    tol), and if not, sample again bidirectionally from (z', z_T) and execute from there. The
-    true angle is only used to score the end result."""
+    tol), and if not, sample again bidirectionally from (z', z_T) (k candidates, the same
+    selection) and execute from there. The true angle is only used to score the end result."""
     head = bundle.encoder.angle_head
     if head is None:
         raise ValueError("the closed loop needs an encoder with an angle head (aux_angle)")
@@ -213,8 +258,10 @@ def _closed_loop(
         if not replan:
             break
         idx = [todo[m] for m in replan]
-        g = gens(seed, len(idx), 5_000_000 + 100_000 * rnd)
-        _, q = _bidirectional(bundle, z[replan], zT[idx], g, sampler, steps, batch)
+        g = gens(seed, len(idx) * k, 5_000_000 + 100_000 * rnd)
+        _, q = _candidates(
+            bundle, z[replan], zT[idx], clouds[replan], g, sampler, steps, batch, k, select
+        )
         for m, i in enumerate(idx):
             theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
             attempts[i] += 1

@@ -32,6 +32,13 @@ from experiments.common import (
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
 
+SELECTIONS = {
+    "outcome": "q_1 clear of the observed cloud, then max probability of the goal under the "
+    "push-outcome model's predicted final angle",
+    "classifier": "q_1 clear of the observed cloud, then max clean-classifier probability of "
+    "the sampled z_T",
+}
+
 
 def satisfied(goal: str, theta: float) -> bool:
     op, thr = DOOR_RULES[goal]
@@ -52,15 +59,23 @@ def run(
     n_plots: int = 3,
     batch: int = 64,
     retries: int = 0,
+    select: str = "auto",
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
+    if select == "auto":
+        select = "outcome" if bundle.outcome is not None else "classifier"
+    if select not in SELECTIONS:
+        raise ValueError(f"select must be one of {sorted(SELECTIONS)}, got {select!r}")
+    if select == "outcome" and bundle.outcome is None:
+        raise ValueError("--select outcome needs a checkpoint with a push-outcome model")
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
     zs, qs, p, pick = _guided_samples(
-        bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, sampler, steps, candidates, batch
-    )
+        bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, sampler, steps, candidates, batch,
+        select,
+    )  # fmt: skip
     k = candidates
     rows = []
     for i, e in enumerate(eps):
@@ -86,7 +101,7 @@ def run(
                 r["states"],
             )
     closed = _closed_loop(
-        bundle, goal, eps, rows, retries, seed, scale, sampler, steps, candidates, batch
+        bundle, goal, eps, rows, retries, seed, scale, sampler, steps, candidates, batch, select
     )
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
@@ -100,10 +115,7 @@ def run(
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": candidates,
-        "selection": "q_1 clear of the observed cloud, then max clean-classifier probability "
-        "of sampled z_T"
-        if k > 1
-        else "single sample",
+        "selection": SELECTIONS[select] if k > 1 else "single sample",
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -156,10 +168,11 @@ def _guided_samples(
     steps: int | None,
     k: int,
     batch: int,
+    select: str = "classifier",
 ):
     """k guided samples per row of z1; among those whose q_1 is clear of the observed cloud,
-    picks the one whose sampled z_T the clean classifier likes best.
-    Returns (zs, qs [n, k, T, .], p [n, k], pick [n])."""
+    picks the one the selection rule (SELECTIONS) scores best.
+    Returns (zs, qs [n, k, T, .], p [n, k] (the score), pick [n])."""
     T = bundle.dims.horizon
     n = len(z1)
     Z1 = z1.repeat_interleave(k, 0)
@@ -179,8 +192,13 @@ def _guided_samples(
     )
     zs = zs.view(n, k, T, -1)
     qs = qs.view(n, k, T, -1)
-    # selection by the clean classifier on the sampled final state (learned criterion)
-    p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
+    if select == "outcome":
+        # what executing each candidate is predicted to do, not what it claims to do
+        p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal).view(n, k)
+    else:
+        # the clean classifier on the sampled final state (learned criterion)
+        p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
+    p = p.cpu()
     if k == 1:
         return zs, qs, p, torch.zeros(n, dtype=torch.long)
     pick = torch.tensor([pick_clear_start(qs[i], clouds[i], p[i].numpy()) for i in range(n)])
@@ -199,6 +217,7 @@ def _closed_loop(
     steps: int | None,
     k: int,
     batch: int,
+    select: str = "classifier",
 ) -> dict[str, Any] | None:
     """Re-observe, check the goal with the learned classifier, re-plan from the observed state."""
     if retries <= 0:
@@ -224,8 +243,9 @@ def _closed_loop(
             break
         rows_r = [todo.index(i) for i in replan]
         _, qs, _, pick = _guided_samples(
-            bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, sampler, steps, k, batch
-        )
+            bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, sampler, steps, k, batch,
+            select,
+        )  # fmt: skip
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]

@@ -47,9 +47,10 @@ def bidirectional(
         1, "--candidates", help="samples per episode; --select picks the one executed"
     ),
     select: str = typer.Option(
-        "clearance",
+        "auto",
         "--select",
-        help="clearance: first candidate whose q_1 is clear of the observed cloud; medoid",
+        help="outcome: the clear candidate the push-outcome model expects nearest the target; "
+        "clearance: the first clear one; medoid; auto: outcome when the checkpoint has it",
     ),
     retries: int = typer.Option(
         0,
@@ -67,9 +68,9 @@ def bidirectional(
     from experiments import table1_bidirectional as t1
 
     b = _bundle(checkpoint, threads)
-    if select not in t1.SELECTIONS:
+    if select != "auto" and select not in t1.SELECTIONS:
         raise typer.BadParameter(
-            f"unknown selection {select!r}; expected one of {list(t1.SELECTIONS)}"
+            f"unknown selection {select!r}; expected auto or one of {list(t1.SELECTIONS)}"
         )
     res = t1.run(
         b,
@@ -103,7 +104,13 @@ def guided(
         1,
         "--candidates",
         help="samples per episode; among those whose q_1 is clear of the observed cloud, the "
-        "best by clean classifier",
+        "best by --select",
+    ),
+    select: str = typer.Option(
+        "auto",
+        "--select",
+        help="outcome: the push-outcome model's probability of the goal; classifier: the "
+        "clean classifier on the sampled z_T; auto: outcome when the checkpoint has it",
     ),
     retries: int = typer.Option(
         0,
@@ -121,6 +128,10 @@ def guided(
 
     b = _bundle(checkpoint, threads)
     goals = goal or GOALS
+    if select != "auto" and select not in t2.SELECTIONS:
+        raise typer.BadParameter(
+            f"unknown selection {select!r}; expected auto or one of {list(t2.SELECTIONS)}"
+        )
     for g in goals:
         if g not in GOALS:
             raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
@@ -137,6 +148,7 @@ def guided(
             candidates,
             plots=plots,
             retries=retries,
+            select=select,
         )
         for g in goals
     ]

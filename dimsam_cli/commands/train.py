@@ -1,4 +1,4 @@
-"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all}`: train the learned models.
+"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome}`.
 
 Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
 The encoder is trained first; its frozen latents feed every other stage.
@@ -13,7 +13,16 @@ import typer
 
 app = typer.Typer(help="Train encoder, DiffPush, classifiers, collision model and baselines.")
 
-STAGES = ["encoder", "diffpush", "classifiers", "collision", "baselines", "all", "frames"]
+STAGES = [
+    "encoder",
+    "diffpush",
+    "classifiers",
+    "collision",
+    "baselines",
+    "all",
+    "frames",
+    "outcome",
+]
 
 
 def _run(
@@ -46,6 +55,7 @@ def _run(
         "collision_steps",
         "baseline_steps",
         "ebm_steps",
+        "outcome_steps",
     ):
         setattr(cfg, name, max(1, int(getattr(cfg, name) * steps_scale)))
     for item in filter(None, (stage_steps or "").split(",")):
@@ -112,6 +122,8 @@ def _make(stage: str):
     cmd.__doc__ = {
         "all": "Train every stage in order.",
         "frames": "Refit the door-frame heads of a trained checkpoint (not part of 'all').",
+        "outcome": "Train the push-outcome model on DATA/rollouts (`dimsam rollouts`; not part "
+        "of 'all', it needs a trained DiffPush).",
     }.get(stage, f"Train stage '{stage}'.")
     return cmd
 

@@ -13,11 +13,12 @@ from torch import Tensor, nn
 
 from services.models.baselines import EBMConfig, EnergyModel, RegressionConfig, RegressionModel
 from services.models.checkpoint import ChecksumError, state_sha256
-from services.models.classifiers import DoorClassifierConfig, DoorClassifiers
+from services.models.classifiers import DOOR_RULES, DoorClassifierConfig, DoorClassifiers
 from services.models.collision import CollisionConfig, PairwiseCollision
 from services.models.decoder import DecoderConfig, FoldingDecoder
 from services.models.diffpush import DiffPush, DiffPushConfig
 from services.models.encoder import EncoderConfig, PointNet2Encoder
+from services.models.outcome import OutcomeConfig, PushOutcome, rule_probability
 from shared_schemas import ModelDims, ModelInfo
 
 MANIFEST = "manifest.json"
@@ -32,6 +33,7 @@ COMPONENTS: dict[str, type] = {
     "collision": PairwiseCollision,
     "regression": RegressionModel,
     "ebm": EnergyModel,
+    "outcome": PushOutcome,
 }
 REQUIRED = ("encoder", "decoder", "diffpush", "door_classifiers", "collision")
 
@@ -88,6 +90,9 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             frame_uncertainty=True,
         ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
+        "outcome": OutcomeConfig(
+            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64, frame_hidden=32
+        ),
     }
 
 
@@ -125,6 +130,7 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
             frame_uncertainty=True,
         ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "outcome": OutcomeConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
     }
 
 
@@ -173,6 +179,11 @@ class ModelBundle:
     @property
     def collision_model(self) -> PairwiseCollision:
         return self.models["collision"]  # type: ignore[return-value]
+
+    @property
+    def outcome(self) -> PushOutcome | None:
+        """The push-outcome model, when the checkpoint has one (optional component)."""
+        return self.models.get("outcome")  # type: ignore[return-value]
 
     @property
     def device(self) -> torch.device:
@@ -354,6 +365,25 @@ class ModelBundle:
         idx = [self.door.index(n) for n in names]  # KeyError(name) on unknown
         p = self.door(latents.to(self.device).float())
         return {n: p[:, i] for n, i in zip(names, idx, strict=True)}
+
+    @torch.no_grad()
+    def predict_outcome(self, z1: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:
+        """Predicted final door angle (mean, std) [B] after executing world q [B, >=T-1, 3]
+        from the state z1 (the push-outcome model; ValueError when the bundle has none)."""
+        if self.outcome is None:
+            raise ValueError("this checkpoint has no push-outcome model (`dimsam train outcome`)")
+        self._check_latents(z1, "z1")
+        T1 = self.dims.horizon - 1
+        if q.dim() != 3 or q.shape[0] != z1.shape[0] or q.shape[1] < T1 or q.shape[2] != 3:
+            raise ValueError(f"q must be [{z1.shape[0]}, >={T1}, 3], got {list(q.shape)}")
+        dev = self.device
+        return self.outcome(z1.to(dev).float(), q.to(dev).float())
+
+    def outcome_probability(self, z1: Tensor, q: Tensor, name: str) -> Tensor:
+        """P(door predicate `name` holds after executing q) [B] under the predicted outcome."""
+        op, thr = DOOR_RULES[name]  # KeyError(name) on unknown
+        mu, std = self.predict_outcome(z1, q)
+        return rule_probability(mu, std, op, thr)
 
     @torch.no_grad()
     def collision(self, latents: Tensor, obstacle_pose: Tensor, obstacle_size: Tensor) -> Tensor:

@@ -50,6 +50,8 @@ class TrajectoryData:
     # closed-door hinge frame labels (dataset format v2; None for older data)
     hinge_origin: np.ndarray | None = None
     hinge_basis: np.ndarray | None = None
+    # door angle after executing q_1..q_{T-1} (angles[:, -1] also includes the retreat q_T)
+    final_angle: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.clouds.shape[0])
@@ -94,8 +96,13 @@ def load_trajectories(root: str | Path, split: str) -> TrajectoryData:
         frames = {k: v.astype(np.float32) for k, v in f.items()}
     except KeyError:  # format v1: no hinge labels
         pass
+    try:
+        final = _concat(files, ("final_angle",))["final_angle"].astype(np.float32)
+    except KeyError:
+        final = None
     return TrajectoryData(
         **frames,
+        final_angle=final,
         clouds=a["clouds"].astype(np.float32),
         full_clouds=a["full_clouds"].astype(np.float32),
         angles=a["angles"].astype(np.float32),
@@ -258,6 +265,7 @@ def write_synthetic_dataset(
         direction=direction,
         hinge_origin=h_origin,
         hinge_basis=h_basis,
+        final_angle=angles[:, -1].copy(),
     )
     # collision labels: obstacle near the door's swept region; label by a crude geometric test
     c = n_collision
@@ -281,4 +289,104 @@ def write_synthetic_dataset(
     (d / "manifest.json").write_text(
         json.dumps({"synthetic": True, "seed": seed, "trajectories": M})
     )
+    return d
+
+
+ROLLOUT_EPISODE_KEYS = ("cloud1", "theta1", "thetaT", "asset_index", "hinge_origin", "hinge_basis")
+ROLLOUT_KEYS = ("episode", "mode", "goal", "q", "final_angle")
+
+
+@dataclass
+class RolloutData:
+    """Executed DiffPush samples (experiments/rollouts.py writes them): per episode the
+    observed initial cloud and hinge labels, per rollout its episode, q and final angle."""
+
+    cloud1: np.ndarray  # [E, N, 3]
+    theta1: np.ndarray  # [E]
+    thetaT: np.ndarray  # [E] target angle of the episode's bidirectional candidates
+    asset_index: np.ndarray  # [E]
+    hinge_origin: np.ndarray  # [E, 3]
+    hinge_basis: np.ndarray  # [E, 3, 3]
+    episode: np.ndarray  # [R] index into the episode arrays
+    mode: np.ndarray  # [R] 0 bidirectional, 1 guided
+    goal: np.ndarray  # [R]
+    q: np.ndarray  # [R, T, 3] world frame
+    final_angle: np.ndarray  # [R]
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+
+def load_rollouts(d: str | Path) -> RolloutData:
+    d = Path(d)
+    files = sorted(d.glob("shard_*.npz"))
+    if not files:
+        raise FileNotFoundError(f"no shard_*.npz under {d} (see `dimsam rollouts`)")
+    eps: dict[str, list[np.ndarray]] = {k: [] for k in ROLLOUT_EPISODE_KEYS}
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in ROLLOUT_KEYS}
+    offset = 0
+    for f in files:
+        with np.load(f, allow_pickle=False) as z:
+            for k in ROLLOUT_EPISODE_KEYS:
+                eps[k].append(z[k])
+            for k in ROLLOUT_KEYS:
+                rows[k].append(z[k] + offset if k == "episode" else z[k])
+            offset += len(z["theta1"])
+    e = {k: np.concatenate(v) for k, v in eps.items()}
+    r = {k: np.concatenate(v) for k, v in rows.items()}
+    return RolloutData(
+        cloud1=e["cloud1"].astype(np.float32),
+        theta1=e["theta1"].astype(np.float32),
+        thetaT=e["thetaT"].astype(np.float32),
+        asset_index=e["asset_index"].astype(np.int64),
+        hinge_origin=e["hinge_origin"].astype(np.float32),
+        hinge_basis=e["hinge_basis"].astype(np.float32),
+        episode=r["episode"].astype(np.int64),
+        mode=r["mode"].astype(np.int64),
+        goal=r["goal"].astype(np.int64),
+        q=r["q"].astype(np.float32),
+        final_angle=r["final_angle"].astype(np.float32),
+    )
+
+
+def rollouts_sha256(d: str | Path) -> str:
+    """Digest of a rollout directory's shards (names and bytes)."""
+    h = hashlib.sha256()
+    for f in sorted(Path(d).glob("shard_*.npz")):
+        h.update(f.name.encode())
+        h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()
+
+
+def write_synthetic_rollouts(
+    root: str | Path, split: str = "train", candidates: int = 4, seed: int = 0
+) -> Path:
+    """Rollouts in the `load_rollouts` format built from a synthetic split: each candidate is
+    the trajectory's q shifted by a random offset, and its final angle moves with the offset's
+    height (a rule a push-outcome model can learn and a constant cannot)."""
+    data = load_trajectories(root, split)
+    rng = np.random.default_rng(seed)
+    M, T = data.q.shape[:2]
+    shift = rng.normal(0, 0.03, (M, candidates, 1, 3)).astype(np.float32)
+    q = (data.q[:, None] + shift).reshape(M * candidates, T, 3)
+    final = data.angles[:, -1:] + 5.0 * shift[:, :, 0, 2]
+    d = Path(root) / "rollouts"
+    d.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        d / "shard_00000.npz",
+        cloud1=data.clouds[:, 0],
+        theta1=data.angles[:, 0],
+        thetaT=data.angles[:, -1],
+        asset_index=data.asset_index.astype(np.int32),
+        object_pose=data.object_pose,
+        hinge_origin=data.hinge_origin,
+        hinge_basis=data.hinge_basis,
+        episode=np.repeat(np.arange(M, dtype=np.int32), candidates),
+        mode=np.zeros(M * candidates, np.int8),
+        goal=np.full(M * candidates, -1, np.int8),
+        q=q,
+        final_angle=final.reshape(-1).astype(np.float32),
+        contact=np.ones(M * candidates, bool),
+    )
+    (d / "manifest.json").write_text(json.dumps({"synthetic": True, "complete": True}))
     return d

@@ -45,11 +45,15 @@ from services.models.door_frame import (
     to_door,
 )
 from services.models.encoder import PointNet2Encoder
+from services.models.outcome import PushOutcome
 from services.training.data import (
+    RolloutData,
     TrajectoryData,
     data_manifest_sha256,
     load_collision,
+    load_rollouts,
     load_trajectories,
+    rollouts_sha256,
 )
 from services.training.loop import fit, pick_device
 from shared_schemas import ModelDims
@@ -57,7 +61,9 @@ from shared_schemas import ModelDims
 STAGES = ("encoder", "diffpush", "classifiers", "collision", "baselines")
 # stages that `all` does not run: "frames" refits the door-frame heads of a trained
 # checkpoint (DiffPush, regression; collision is retrained, its MLP reads its head's output)
-EXTRA_STAGES = ("frames",)
+# "outcome" needs rollouts of a trained DiffPush (`dimsam rollouts`, run after `all`)
+EXTRA_STAGES = ("frames", "outcome")
+ROLLOUTS_DIR = "rollouts"  # under --data; "rollouts_heldout" beside it only measures
 
 
 @dataclass
@@ -84,6 +90,7 @@ class TrainConfig:
     collision_steps: int = 2000
     baseline_steps: int = 2000
     ebm_steps: int = 300  # ~0.75 s / step on 2 CPU cores (negative sampling)
+    outcome_steps: int = 4000
     batch: int = 128
     threads: int = 2
     work_dir: str | None = None  # resume state + latent cache; default <out>/_work
@@ -687,6 +694,157 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
     return res
 
 
+# --- push outcome ----------------------------------------------------------------------------
+
+
+def _rollout_latents(out: Path, d: Path, ro: RolloutData, cfg: TrainConfig) -> np.ndarray:
+    """Latents of the rollouts' initial clouds, cached like `load_latents`."""
+    enc_sha = sha256_file(out / "encoder" / "model.safetensors")
+    cache = work(out, cfg) / "cache" / f"rollouts_{enc_sha[:12]}_{rollouts_sha256(d)[:12]}.npz"
+    if cache.exists():
+        with np.load(cache) as f:
+            return f["z"]
+    enc = PointNet2Encoder.from_pretrained(out / "encoder", pick_device())
+    z = encode_clouds(enc, ro.cloud1, progress=cfg.progress)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(cache, z=z)
+    return z
+
+
+def _rollout_rows(
+    out: Path, d: Path, cfg: TrainConfig, dev: torch.device
+) -> tuple[RolloutData, Tensor, Tensor, Tensor]:
+    """(rollouts, z_1 [R, d_z], door-frame q [R, T, 3] in the labelled frame, final [R])."""
+    ro = load_rollouts(d)
+    ze = _t(_rollout_latents(out, d, ro, cfg), dev)
+    ep = torch.from_numpy(ro.episode).to(dev)
+    frame = orthonormal_frame(
+        frame_features(_t(ro.hinge_origin, dev)[ep], _t(ro.hinge_basis, dev)[ep])
+    )
+    return ro, ze[ep], to_door(_t(ro.q, dev), frame), _t(ro.final_angle, dev)
+
+
+@torch.no_grad()
+def outcome_metrics(model: PushOutcome, ro: RolloutData, z1: Tensor, q_world: Tensor) -> dict:
+    """Prediction error of executed outcomes, and what ranking candidates by it buys: per
+    episode, the bidirectional candidate whose predicted outcome is nearest its target angle
+    against the first candidate and the best one in hindsight (the tables' use)."""
+    mu, std = model(z1, q_world)
+    mu, std = mu.cpu().numpy(), std.cpu().numpy()
+    final = ro.final_angle
+    err = np.abs(mu - final)
+    res: dict[str, Any] = {
+        "n": len(final),
+        "mae_rad": float(err.mean()),
+        "median_ae_rad": float(np.median(err)),
+        "within_1std": float(np.mean(err < std)),
+    }
+    target = ro.thetaT
+    first, picked, oracle = [], [], []
+    for e in np.unique(ro.episode):
+        rows = np.flatnonzero((ro.episode == e) & (ro.mode == 0))
+        if len(rows) < 2:
+            continue
+        real = np.abs(final[rows] - target[e])
+        first.append(real[0])
+        picked.append(real[np.argmin(np.abs(mu[rows] - target[e]))])
+        oracle.append(real.min())
+    if first:
+        res["bidirectional_selection"] = {
+            "episodes": len(first),
+            "first_candidate_err_rad": float(np.mean(first)),
+            "picked_by_outcome_err_rad": float(np.mean(picked)),
+            "best_in_hindsight_err_rad": float(np.mean(oracle)),
+        }
+    return res
+
+
+def train_outcome(data: TrajectoryData, z: np.ndarray, data_dir: Path, out: Path, cfg: TrainConfig):
+    """PushOutcome on the scripted pushes plus executed DiffPush samples (`dimsam rollouts`);
+    10 % of the rollout episodes are held back, and rollouts on held-out assets (when present)
+    measure the model."""
+    dev = pick_device()
+    dims = _dims(cfg, data)
+    torch.manual_seed(cfg.seed + 7)
+    model = PushOutcome(cfg.configs(dims)["outcome"]).to(dev)
+    rdir = data_dir / ROLLOUTS_DIR
+    if not (rdir / "manifest.json").exists():
+        raise FileNotFoundError(
+            f"{rdir} has no rollouts: run `dimsam rollouts --checkpoint {out} --out {rdir}` first"
+        )
+    Z = _t(z, dev)
+    frame_m = None
+    if model.frame_head is not None:
+        frame_m = fit_frame_head(model.frame_head, data, Z, cfg, out, "outcome_frame")
+    T1 = dims.horizon - 1
+    # scripted pushes: z_1 and q in the labelled door frame, executed final angle
+    if data.final_angle is None:
+        raise ValueError("the outcome stage needs the dataset's final_angle (re-run collect)")
+    zs = Z[:, 0]
+    qs = (door_coordinates(data, _t(data.q, dev)) if model.frame_head else _t(data.q, dev))[:, :T1]
+    fs = _t(data.final_angle, dev)
+    ro, zr, qr, fr = _rollout_rows(out, rdir, cfg, dev)
+    qr = qr[:, :T1] if model.frame_head else _t(ro.q, dev)[:, :T1]
+    # hold back whole episodes, so validation candidates share no initial cloud with training
+    n_ep = len(ro.theta1)
+    val_ep = torch.from_numpy(
+        np.random.default_rng(cfg.seed).permutation(n_ep)[: max(1, n_ep // 10)]
+    )
+    is_val = torch.isin(torch.from_numpy(ro.episode), val_ep).to(dev)
+    Zt = torch.cat([zs, zr[~is_val]])
+    Qt = torch.cat([qs, qr[~is_val]])
+    Ft = torch.cat([fs, fr[~is_val]])
+    model.z_mean.copy_(Zt.mean(0))
+    model.z_std.copy_(Zt.std(0).clamp_min(1e-3))
+    model.q_mean.copy_(Qt.reshape(-1, Qt.shape[-1]).mean(0))
+    model.q_std.copy_(Qt.reshape(-1, Qt.shape[-1]).std(0).clamp_min(1e-3))
+    n = len(Zt)
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = torch.randint(0, n, (256,), generator=g).to(dev)
+        return model.loss(Zt[idx], Qt[idx], Ft[idx])
+
+    m = fit(
+        model,
+        loss_fn,
+        cfg.outcome_steps,
+        lr=1e-3,
+        seed=cfg.seed + 7,
+        state_dir=work(out, cfg) / "state" / "outcome",
+        desc="outcome",
+        time_budget_s=cfg.time_budgets_s.get("outcome"),
+        progress=cfg.progress,
+        weight_decay=1e-4,
+    )
+    m = {k: v for k, v in m.items() if k != "loss_curve"}
+    m["train_rows"] = {"scripted": len(zs), "rollouts": int((~is_val).sum())}
+    m["rollouts_sha256"] = rollouts_sha256(rdir)
+    model.eval()
+    # metrics on world q through the model's own predicted frame, as it is used
+    sub = _subset(ro, is_val.cpu().numpy())
+    m["val"] = outcome_metrics(model, sub, zr[is_val], _t(sub.q, dev))
+    hdir = data_dir / f"{ROLLOUTS_DIR}_heldout"
+    if (hdir / "manifest.json").exists():
+        rh, zh, _, _ = _rollout_rows(out, hdir, cfg, dev)
+        m["heldout_assets"] = outcome_metrics(model, rh, zh, _t(rh.q, dev))
+    if frame_m is not None:
+        m["frame_head"] = frame_m
+    model.save_pretrained(out / "outcome", extra={"metrics": m})
+    return m
+
+
+def _subset(ro: RolloutData, rows: np.ndarray) -> RolloutData:
+    """The rollouts under a row mask (episode arrays kept whole, so indices stay valid)."""
+    return dataclasses.replace(
+        ro,
+        episode=ro.episode[rows],
+        mode=ro.mode[rows],
+        goal=ro.goal[rows],
+        q=ro.q[rows],
+        final_angle=ro.final_angle[rows],
+    )
+
+
 # --- orchestration ---------------------------------------------------------------------------
 
 
@@ -726,6 +884,8 @@ def train(
                 results[s] = train_baselines(data, z, out, cfg)
             elif s == "frames":
                 results[s] = refit_frame_heads(data, z, data_dir, out, cfg, dims)
+            elif s == "outcome":
+                results[s] = train_outcome(data, z, data_dir, out, cfg)
         timings[s] = round(time.time() - t0, 1)
         write_manifest(out, dims, data_manifest_sha256(data_dir, "train"))
     log = out / "train_log.json"

@@ -96,3 +96,47 @@ def test_bench_latency(bundle: ModelBundle) -> None:
 def test_bench_executed_quality(bundle: ModelBundle) -> None:
     r = bench.executed_quality(bundle, "ddim", 3, episodes=2)
     assert r["episodes"] == 2 and r["mean_angle_error_rad"] >= 0 and r["steps"] == 3
+
+
+def _far_cloud(n: int) -> np.ndarray:
+    return np.full((n, 64, 3), 50.0, np.float32)  # every candidate's q_1 is clear of it
+
+
+def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatch) -> None:
+    n, k = 2, 4
+    z1, zT = torch.randn(n, bundle.dims.d_z), torch.randn(n, bundle.dims.d_z)
+    with torch.no_grad():
+        aT = bundle.encoder.angle_head(zT).squeeze(-1)
+    # predicted outcomes: candidate j of row i ends at aT_i + offsets[j]
+    offsets = torch.tensor([0.3, -0.05, 0.2, -0.4])
+
+    def fake(z, q):
+        return aT.repeat_interleave(k) + offsets.repeat(n), torch.full((n * k,), 0.05)
+
+    monkeypatch.setattr(bundle, "predict_outcome", fake)
+
+    def g():  # generators are consumed by sampling: a fresh, identical set per call
+        return [torch.Generator().manual_seed(i) for i in range(n * k)]
+
+    _, qs_all = table1_bidirectional._bidirectional(
+        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g(), "ddim", 2, 64
+    )
+    qs_all = qs_all.view(n, k, *qs_all.shape[1:])
+    for select, j in (("outcome", 1), ("clearance", 0)):
+        _, q = table1_bidirectional._candidates(
+            bundle, z1, zT, _far_cloud(n), g(), "ddim", 2, 64, k, select
+        )
+        assert torch.equal(q, qs_all[:, j]), select
+
+
+def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypatch) -> None:
+    n, k = 2, 3
+    z1 = torch.randn(n, bundle.dims.d_z)
+    probs = torch.tensor([0.2, 0.9, 0.5, 0.7, 0.1, 0.8])
+    monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal: probs)
+    _, _, p, pick = table2_guided._guided_samples(
+        bundle, "fully_open", z1, _far_cloud(n), 0, 0, 1.0, "ddim", 2, k, 64, "outcome"
+    )
+    assert pick.tolist() == [1, 2] and torch.equal(p, probs.view(n, k))
+    with pytest.raises(ValueError, match="select"):
+        table2_guided.run(bundle, "fully_open", episodes=1, select="vote")

@@ -9,7 +9,13 @@ import pytest
 import torch
 
 from services.models.bundle import ModelBundle
-from services.training.data import load_collision, load_trajectories, write_synthetic_dataset
+from services.training.data import (
+    load_collision,
+    load_rollouts,
+    load_trajectories,
+    write_synthetic_dataset,
+    write_synthetic_rollouts,
+)
 from services.training.loop import fit
 from services.training.trainers import TrainConfig, auroc, train
 
@@ -123,3 +129,23 @@ def test_fit_ignores_resume_state_of_other_architecture(tmp_path) -> None:
 
     assert run(4)["steps"] == 6
     assert run(5)["steps"] == 6  # fresh start instead of a shape-mismatch crash
+
+
+def test_outcome_stage_learns_the_rollout_rule(trained) -> None:
+    root, out, _ = trained
+    cfg = TrainConfig(d_z=16, size="small", outcome_steps=400, progress=False, threads=1)
+    with pytest.raises(FileNotFoundError, match="dimsam rollouts"):
+        train("outcome", root, out, cfg)
+    write_synthetic_rollouts(root, "train", candidates=6, seed=0)
+    res = train("outcome", root, out, cfg)
+    m = res["outcome"]
+    ro = load_rollouts(root / "rollouts")
+    spread = float(np.abs(ro.final_angle - ro.final_angle.mean()).mean())
+    # held-back episodes: far better than the best constant guess
+    assert m["val"]["mae_rad"] < 0.6 * spread
+    sel = m["val"]["bidirectional_selection"]
+    assert sel["best_in_hindsight_err_rad"] <= sel["picked_by_outcome_err_rad"]
+    assert sel["picked_by_outcome_err_rad"] < sel["first_candidate_err_rad"]
+    b = ModelBundle.from_pretrained(out)
+    assert b.outcome is not None
+    assert json.loads((out / "manifest.json").read_text())["models"]["outcome"]["sha256"]

@@ -1,0 +1,43 @@
+"""`dimsam rollouts`: execute a trained DiffPush's samples in simulation (outcome-model data)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def rollouts(
+    out: Path = typer.Option(Path("data/rollouts"), "--out", help="rollout directory"),
+    checkpoint: Path = typer.Option(
+        None, "--checkpoint", help="bundle dir (default checkpoints/microwave)"
+    ),
+    episodes: int = typer.Option(1200, "--episodes"),
+    bidirectional: int = typer.Option(4, "--bidirectional", help="candidates per episode"),
+    guided: int = typer.Option(4, "--guided", help="guided candidates per episode"),
+    split: str = typer.Option("train", "--split", help="train (outcome data) or heldout"),
+    seed: int = typer.Option(0, "--seed"),
+    steps: int = typer.Option(50, "--steps", help="DDIM steps"),
+    threads: int = typer.Option(2, "--threads"),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Sample candidates on random episodes and execute each one (resumable shards)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    from experiments.rollouts import RolloutConfig, collect_rollouts
+    from services.models.bundle import ModelBundle
+
+    if split not in ("train", "heldout"):
+        raise typer.BadParameter(f"--split must be train or heldout, got {split!r}")
+    cfg = RolloutConfig(
+        episodes=episodes,
+        bidirectional=bidirectional,
+        guided=guided,
+        split=split,
+        seed=seed,
+        steps=steps,
+    )
+    res = collect_rollouts(ModelBundle.from_pretrained(checkpoint), out, cfg, progress=progress)
+    typer.echo(json.dumps({k: v for k, v in res.items() if k != "config"}))

@@ -1,0 +1,174 @@
+"""Rollouts of DiffPush's own samples on training assets: the push-outcome model's data.
+
+The scripted dataset only holds pushes that reached their target, so a model of "where does
+this push leave the door" trained on it never sees the ways sampled pushes fail (a q_1 inside
+the door, a push from the wrong side). Here the trained bundle samples candidates the way the
+harnesses do (bidirectional towards a random target, and guided towards a random goal), and
+PyBullet executes every one of them. The outcome model trains on rollouts on training assets
+only; rollouts on held-out assets measure it.
+
+Layout: ``DIR/shard_*.npz`` (per episode: cloud1 [E, N, 3], theta1, thetaT, asset_index,
+object_pose, hinge_origin, hinge_basis; per rollout: episode [R], mode [R] (0 bidirectional,
+1 guided), goal [R] (index into DOOR_RULES or -1), q [R, T, 3], final_angle [R], contact [R])
+and ``DIR/manifest.json`` (config, checkpoint version, counts, complete flag). Shards already
+written are kept, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from experiments.common import execute, gens, hinge_frame, make_episodes, observe_episodes
+from services.models.bundle import ModelBundle
+from services.models.classifiers import DOOR_RULES
+
+ROLLOUT_FORMAT = 1
+GOALS = tuple(DOOR_RULES)
+
+
+@dataclass
+class RolloutConfig:
+    episodes: int = 1000
+    bidirectional: int = 4  # candidates per episode towards its random target
+    guided: int = 4  # candidates per episode towards one random goal
+    scales: tuple[float, ...] = (10.0, 30.0)  # guidance scale drawn per episode
+    sampler: str = "ddim"
+    steps: int = 50  # the harnesses' default fast sampler
+    shard_episodes: int = 50
+    seed: int = 0
+    batch: int = 64
+    # "train" feeds the outcome model; "heldout" only measures it (the tables' episodes use
+    # other seeds on the held-out assets)
+    split: str = "train"
+
+
+def _episode_seed(cfg: RolloutConfig) -> int:
+    # the harnesses' episode seeds are small integers on held-out assets; keep away from them
+    return 1_000 + cfg.seed
+
+
+def collect_rollouts(
+    bundle: ModelBundle, out: str | Path, cfg: RolloutConfig | None = None, progress: bool = True
+) -> dict[str, Any]:
+    from sim.objects.assets import get_assets
+
+    cfg = cfg or RolloutConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    man_path = out / "manifest.json"
+    header = {"format": ROLLOUT_FORMAT, "config": asdict(cfg), "model_version": bundle.version}
+    if man_path.exists():
+        old = json.loads(man_path.read_text())
+        if {k: old.get(k) for k in header} != header:
+            raise ValueError(
+                f"{out} holds rollouts of another configuration or checkpoint "
+                f"({old.get('model_version')}); use a fresh --out"
+            )
+    man_path.write_text(json.dumps({**header, "complete": False}, indent=2))
+    assets = get_assets(cfg.split)
+    index = {a.asset_id: i for i, a in enumerate(assets)}
+    eps = make_episodes(assets, cfg.episodes, _episode_seed(cfg))
+    n_shards = (len(eps) + cfg.shard_episodes - 1) // cfg.shard_episodes
+    t0 = time.time()
+    counts = {"rollouts": 0, "episodes": 0}
+    bar = tqdm(range(n_shards), desc="rollouts", disable=not progress)
+    for s in bar:
+        path = out / f"shard_{s:05d}.npz"
+        if not path.exists():
+            part = eps[s * cfg.shard_episodes : (s + 1) * cfg.shard_episodes]
+            arrays = _shard(bundle, part, index, cfg, s)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **arrays)
+            tmp.replace(path)
+        with np.load(path) as f:
+            counts["rollouts"] += len(f["final_angle"])
+            counts["episodes"] += len(f["theta1"])
+        bar.set_postfix(rollouts=counts["rollouts"])
+    summary = {**header, **counts, "complete": True, "seconds": round(time.time() - t0, 1)}
+    man_path.write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _shard(
+    bundle: ModelBundle, eps: list, index: dict[str, int], cfg: RolloutConfig, shard: int
+) -> dict[str, np.ndarray]:
+    T = bundle.dims.horizon
+    obs = observe_episodes(bundle, eps)
+    z1, zT = obs["z1"], obs["zT"]
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, shard, 0x0C0]))
+    goal = rng.integers(0, len(GOALS), len(eps))
+    scale = rng.choice(np.asarray(cfg.scales, dtype=float), len(eps))
+    rows_ep, rows_mode, rows_goal, qs = [], [], [], []
+    kb, kg = cfg.bidirectional, cfg.guided
+    base = 10_000_000 + 100_000 * shard
+    if kb:
+        Z1, ZT = z1.repeat_interleave(kb, 0), zT.repeat_interleave(kb, 0)
+        g = gens(cfg.seed, len(Z1), base)
+        _, q = _batched_sample(bundle, "bidirectional", Z1, ZT, g, cfg, None)
+        qs.append(q)
+        rows_ep += [i for i in range(len(eps)) for _ in range(kb)]
+        rows_mode += [0] * len(Z1)
+        rows_goal += [-1] * len(Z1)
+    if kg:
+        # one goal and scale per episode, so each guided batch shares its guidance term
+        for gi, name in enumerate(GOALS):
+            for sc in np.unique(scale):
+                sel = [i for i in range(len(eps)) if goal[i] == gi and scale[i] == sc]
+                if not sel:
+                    continue
+                Z1 = z1[sel].repeat_interleave(kg, 0)
+                g = gens(cfg.seed, len(Z1), base + 50_000 + 1_000 * gi + int(sc))
+                _, q = _batched_sample(bundle, "guided", Z1, None, g, cfg, [(name, float(sc))])
+                qs.append(q)
+                rows_ep += [i for i in sel for _ in range(kg)]
+                rows_mode += [1] * len(Z1)
+                rows_goal += [gi] * len(Z1)
+    q_all = torch.cat(qs).numpy().astype(np.float32)
+    final = np.zeros(len(q_all), np.float32)
+    contact = np.zeros(len(q_all), bool)
+    for r, (i, q) in enumerate(zip(rows_ep, q_all, strict=True)):
+        res = execute(eps[i], q[: T - 1])
+        final[r] = res["final_angle"]
+        contact[r] = res["contact"]
+    frames = [hinge_frame(e) for e in eps]
+    return {
+        "cloud1": obs["cloud1"].astype(np.float32),
+        "theta1": np.array([e.theta1 for e in eps], np.float32),
+        "thetaT": np.array([e.thetaT for e in eps], np.float32),
+        "asset_index": np.array([index[e.asset.asset_id] for e in eps], np.int32),
+        "object_pose": np.stack([e.pose for e in eps]).astype(np.float32),
+        "hinge_origin": np.stack([f[0] for f in frames]).astype(np.float32),
+        "hinge_basis": np.stack([f[1] for f in frames]).astype(np.float32),
+        "episode": np.array(rows_ep, np.int32),
+        "mode": np.array(rows_mode, np.int8),
+        "goal": np.array(rows_goal, np.int8),
+        "q": q_all,
+        "final_angle": final,
+        "contact": contact,
+    }
+
+
+def _batched_sample(bundle, mode, Z1, ZT, g, cfg: RolloutConfig, guidance):
+    from experiments.common import batched
+
+    return batched(
+        lambda a, b: bundle.sample_trajectories(
+            mode,
+            Z1[a:b],
+            None if ZT is None else ZT[a:b],
+            g[a:b],
+            steps=cfg.steps,
+            sampler=cfg.sampler,
+            guidance=guidance or (),
+        ),
+        len(Z1),
+        cfg.batch,
+    )

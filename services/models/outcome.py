@@ -1,0 +1,107 @@
+"""PushOutcome: where a push leaves the door, p(theta_final | z_1, q_1..q_{T-1}) as a Gaussian.
+
+DiffPush samples z_2..z_T jointly with q, and about one in five sampled pushes does not do what
+its own z_T says (measured on Table II: the door goes the other way while the classifier likes
+the sampled z_T). A sampler cannot check itself, so this small MLP, trained on rollouts of
+DiffPush's own samples executed in simulation, predicts the executed outcome of a candidate
+push; the harnesses (and a planner) keep the candidate whose predicted outcome best meets the
+goal. It reads q in the door frame its own head predicts from z_1, like the other models.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from services.models.checkpoint import PretrainedMixin
+from services.models.door_frame import frame_head_for, to_door
+
+
+@dataclass
+class OutcomeConfig:
+    d_z: int = 256
+    d_q: int = 3
+    horizon: int = 8
+    hidden: int = 512
+    q_frame: str = "door"
+    frame_hidden: int = 256
+    frame_uncertainty: bool = False
+    # lower bound of the predicted standard deviation (rad): the simulator's own repeatability
+    # is ~0.01 rad, a model claiming more certainty only over-ranks lucky candidates
+    min_std: float = 0.01
+
+
+class PushOutcome(nn.Module, PretrainedMixin):
+    config_class = OutcomeConfig
+    kind = "outcome"
+
+    def __init__(self, cfg: OutcomeConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or OutcomeConfig()
+        n_q = (cfg.horizon - 1) * cfg.d_q
+        self.register_buffer("z_mean", torch.zeros(cfg.d_z))
+        self.register_buffer("z_std", torch.ones(cfg.d_z))
+        self.register_buffer("q_mean", torch.zeros(cfg.d_q))
+        self.register_buffer("q_std", torch.ones(cfg.d_q))
+        h = cfg.hidden
+        self.net = nn.Sequential(
+            nn.Linear(cfg.d_z + n_q, h),
+            nn.SiLU(),
+            nn.Linear(h, h),
+            nn.SiLU(),
+            nn.Linear(h, h),
+            nn.SiLU(),
+            nn.Linear(h, 2),
+        )
+        self.frame_head = frame_head_for(
+            cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
+        )
+
+    def door_q(self, z1: Tensor, q: Tensor) -> Tensor:
+        """World waypoints [B, >=T-1, 3] -> the model's q frame (first T-1 waypoints)."""
+        q = q[:, : self.cfg.horizon - 1]
+        if self.frame_head is None:
+            return q
+        return to_door(q, self.frame_head(z1))
+
+    def forward_frame(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
+        """(mean, std) [B] of the final angle from z_1 and q already in the model's frame."""
+        if q_frame.shape[1:] != (self.cfg.horizon - 1, self.cfg.d_q):
+            raise ValueError(
+                f"q must be [B, {self.cfg.horizon - 1}, {self.cfg.d_q}], got {list(q_frame.shape)}"
+            )
+        zn = (z1 - self.z_mean) / self.z_std
+        qn = ((q_frame - self.q_mean) / self.q_std).flatten(1)
+        out = self.net(torch.cat([zn, qn], -1))
+        std = nn.functional.softplus(out[:, 1]) + self.cfg.min_std
+        return out[:, 0], std
+
+    def forward(self, z1: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:
+        """(mean, std) [B] of the final door angle (rad) after executing world q_1..q_{T-1}."""
+        if q.dim() != 3 or q.shape[1] < self.cfg.horizon - 1 or q.shape[2] != self.cfg.d_q:
+            raise ValueError(
+                f"q must be [B, >={self.cfg.horizon - 1}, {self.cfg.d_q}], got {list(q.shape)}"
+            )
+        return self.forward_frame(z1, self.door_q(z1, q))
+
+    def loss(self, z1: Tensor, q_frame: Tensor, final: Tensor) -> Tensor:
+        """Gaussian negative log-likelihood of the executed final angles."""
+        mu, std = self.forward_frame(z1, q_frame)
+        return (torch.log(std) + 0.5 * ((final - mu) / std) ** 2).mean()
+
+
+def normal_cdf(x: Tensor) -> Tensor:
+    return 0.5 * (1 + torch.erf(x / math.sqrt(2.0)))
+
+
+def rule_probability(mu: Tensor, std: Tensor, op: str, threshold: float) -> Tensor:
+    """P(theta op threshold) under N(mu, std^2); op is "<" or ">" (classifiers.DOOR_RULES)."""
+    p_below = normal_cdf((threshold - mu) / std)
+    if op == "<":
+        return p_below
+    if op == ">":
+        return 1 - p_below
+    raise ValueError(f"unknown comparison {op!r} (<, >)")

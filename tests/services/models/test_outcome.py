@@ -1,0 +1,65 @@
+"""PushOutcome: shapes, the Gaussian rule probability, bundle calls and their errors."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from services.models.bundle import ModelBundle
+from services.models.outcome import OutcomeConfig, PushOutcome, rule_probability
+from shared_schemas import ModelDims
+
+
+def test_rule_probability_matches_the_normal_cdf() -> None:
+    mu, std = torch.tensor([1.0, 1.0]), torch.tensor([0.1, 0.1])
+    above = rule_probability(mu, std, ">", 1.1)
+    assert torch.allclose(above, torch.full((2,), 1 - 0.5 * (1 + math.erf(1 / math.sqrt(2)))))
+    assert torch.allclose(rule_probability(mu, std, "<", 1.1) + above, torch.ones(2))
+    with pytest.raises(ValueError, match="comparison"):
+        rule_probability(mu, std, "=", 1.0)
+
+
+def test_forward_shapes_std_floor_and_roundtrip(tmp_path) -> None:
+    torch.manual_seed(0)
+    m = PushOutcome(OutcomeConfig(d_z=16, hidden=32, frame_hidden=16, min_std=0.02)).eval()
+    z, q = torch.randn(5, 16), torch.randn(5, 8, 3)
+    mu, std = m(z, q)
+    assert mu.shape == (5,) and std.shape == (5,) and (std >= 0.02).all()
+    # the retreat waypoint q_T is not executed, so it cannot change the prediction
+    q2 = q.clone()
+    q2[:, -1] += 1.0
+    assert torch.equal(m(z, q2)[0], mu)
+    with pytest.raises(ValueError, match="q must be"):
+        m(z, torch.randn(5, 6, 3))
+    m.save_pretrained(tmp_path / "outcome")
+    back = PushOutcome.from_pretrained(tmp_path / "outcome")
+    assert torch.equal(back(z, q)[0], mu)
+
+
+def test_loss_prefers_the_true_outcome() -> None:
+    torch.manual_seed(0)
+    m = PushOutcome(OutcomeConfig(d_z=8, hidden=16, q_frame="world"))
+    z, qf = torch.randn(4, 8), torch.randn(4, 7, 3)
+    with torch.no_grad():
+        mu, _ = m.forward_frame(z, qf)
+        assert m.loss(z, qf, mu) < m.loss(z, qf, mu + 1.0)
+
+
+def test_bundle_outcome_calls_and_errors() -> None:
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    z, q = torch.randn(3, 16), torch.randn(3, 8, 3)
+    mu, std = b.predict_outcome(z, q)
+    assert mu.shape == (3,) and (std > 0).all()
+    p = b.outcome_probability(z, q, "fully_open")
+    assert ((p >= 0) & (p <= 1)).all()
+    with pytest.raises(KeyError):
+        b.outcome_probability(z, q, "ajar")
+    with pytest.raises(ValueError, match="q must be"):
+        b.predict_outcome(z, q[:2])
+    with pytest.raises(ValueError, match="z1 must be"):
+        b.predict_outcome(torch.randn(3, 15), q)
+    del b.models["outcome"]
+    with pytest.raises(ValueError, match="no push-outcome model"):
+        b.predict_outcome(z, q)
