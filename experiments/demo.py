@@ -167,7 +167,10 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                     sampler=cfg.sampler,
                 )
                 ms = 1e3 * (time.perf_counter() - t0)
-                probs = np.asarray((s.final_probabilities or {}).get(GOAL, [0.0] * len(s.q)))
+                # rank by what executing each sample is predicted to do when the service has a
+                # push-outcome model, else by the classifier on the sampled final state
+                ranked = s.outcome_probabilities or s.final_probabilities or {}
+                probs = np.asarray(ranked.get(GOAL, [0.0] * len(s.q)))
                 best = int(np.argmax(probs))
                 final = _execute(asset, pose, theta0, s.q[best])
                 result.episodes.append(

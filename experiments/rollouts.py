@@ -32,6 +32,7 @@ from services.models.classifiers import DOOR_RULES
 
 ROLLOUT_FORMAT = 1
 GOALS = tuple(DOOR_RULES)
+SAMPLING_COMPONENTS = ("encoder", "diffpush", "door_classifiers")
 
 
 @dataclass
@@ -64,14 +65,22 @@ def collect_rollouts(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     man_path = out / "manifest.json"
-    header = {"format": ROLLOUT_FORMAT, "config": asdict(cfg), "model_version": bundle.version}
+    # what the rollouts depend on: the models that sample and observe, not the whole bundle
+    # (training the outcome model on them changes the bundle's version, not the rollouts)
+    samplers = {n: bundle.checksums[n] for n in SAMPLING_COMPONENTS}
+    header = {"format": ROLLOUT_FORMAT, "config": asdict(cfg), "samplers": samplers}
     if man_path.exists():
+        # more episodes extend a run (episode i and shard s do not depend on the total)
         old = json.loads(man_path.read_text())
-        if {k: old.get(k) for k in header} != header:
+        same = json.loads(json.dumps({**header, "config": {**asdict(cfg), "episodes": None}}))
+        was = {k: old.get(k) for k in header}
+        was["config"] = {**(was["config"] or {}), "episodes": None}
+        if was != same:
             raise ValueError(
                 f"{out} holds rollouts of another configuration or checkpoint "
                 f"({old.get('model_version')}); use a fresh --out"
             )
+    header["model_version"] = bundle.version
     man_path.write_text(json.dumps({**header, "complete": False}, indent=2))
     assets = get_assets(cfg.split)
     index = {a.asset_id: i for i, a in enumerate(assets)}
@@ -82,19 +91,26 @@ def collect_rollouts(
     bar = tqdm(range(n_shards), desc="rollouts", disable=not progress)
     for s in bar:
         path = out / f"shard_{s:05d}.npz"
-        if not path.exists():
-            part = eps[s * cfg.shard_episodes : (s + 1) * cfg.shard_episodes]
+        part = eps[s * cfg.shard_episodes : (s + 1) * cfg.shard_episodes]
+        if not path.exists() or _episodes_in(path) != len(part):  # new, or a shorter run's last
             arrays = _shard(bundle, part, index, cfg, s)
-            tmp = path.with_suffix(".tmp.npz")
+            tmp = out / f".{path.stem}.partial.npz"  # not matched by shard_*.npz
             np.savez(tmp, **arrays)
             tmp.replace(path)
         with np.load(path) as f:
             counts["rollouts"] += len(f["final_angle"])
             counts["episodes"] += len(f["theta1"])
         bar.set_postfix(rollouts=counts["rollouts"])
+    for extra in sorted(out.glob("shard_*.npz"))[n_shards:]:  # a longer run's surplus
+        extra.unlink()
     summary = {**header, **counts, "complete": True, "seconds": round(time.time() - t0, 1)}
     man_path.write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _episodes_in(path: Path) -> int:
+    with np.load(path) as f:
+        return len(f["theta1"])
 
 
 def _shard(

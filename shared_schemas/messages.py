@@ -189,6 +189,20 @@ class TrajectorySamples(_Base):
     final_probabilities: dict[str, list[float]] | None = Field(
         None, description="guided only: each guiding classifier's p(c(z_T)=True) per sample"
     )
+    predicted_final_angle: list[float] | None = Field(
+        None,
+        description="push-outcome model: the door angle (rad) each sample's q_1..q_{T-1} is "
+        "predicted to leave, from z_1 (None when the checkpoint has no outcome model)",
+    )
+    predicted_final_std: list[float] | None = Field(
+        None, description="standard deviation (rad) of predicted_final_angle"
+    )
+    outcome_probabilities: dict[str, list[float]] | None = Field(
+        None,
+        description="guided only, with an outcome model: each guiding predicate's probability "
+        "of holding after executing the sample (rank candidates by this, not by the sampled "
+        "z_T, which a sample can claim without its q achieving it)",
+    )
 
 
 # --- classifiers -----------------------------------------------------------------------------

@@ -113,6 +113,17 @@ def _generators(seed: int, n: int) -> list[torch.Generator]:
     return [torch.Generator().manual_seed(seed + i) for i in range(n)]
 
 
+def _rows(fields: dict[str, Any], a: int, b: int) -> dict[str, Any]:
+    """Rows a:b of per-sample arrays (or of dicts of them) as JSON-ready lists."""
+    out: dict[str, Any] = {}
+    for k, v in fields.items():
+        if isinstance(v, dict):
+            out[k] = {n: [float(x) for x in arr[a:b]] for n, arr in v.items()}
+        else:
+            out[k] = [float(x) for x in v[a:b]]
+    return out
+
+
 def _fresh_seed() -> int:
     # Leaves headroom so seed + i stays below 2**63 for every row.
     return secrets.randbits(62)
@@ -331,6 +342,7 @@ class SamplerEngine:
                     mode, z1, zT, gens, steps=steps, sampler=first.sampler
                 )
             final = {}
+        pred = self._predicted_outcomes(bundle, z[:, 0], q, [g for g, _ in guidance])
         zn, qn = _numpy(z), _numpy(q)
         out: list[BaseModel] = []
         for (a, b), r, s in zip(
@@ -347,8 +359,32 @@ class SamplerEngine:
                     final_probabilities=(
                         {k: [float(x) for x in v[a:b]] for k, v in final.items()} if final else None
                     ),
+                    **_rows(pred, a, b),
                 )
             )
+        return out
+
+    @staticmethod
+    def _predicted_outcomes(
+        bundle: Bundle, z1: torch.Tensor, q: torch.Tensor, goals: list[str]
+    ) -> dict[str, Any]:
+        """The push-outcome model's prediction for each sample, when the bundle has one."""
+        if getattr(bundle, "outcome", None) is None:
+            return {}
+        from services.models.classifiers import DOOR_RULES
+        from services.models.outcome import rule_probability
+
+        with torch.no_grad():
+            mu, std = bundle.predict_outcome(z1.detach(), q.detach())  # type: ignore[attr-defined]
+        out: dict[str, Any] = {
+            "predicted_final_angle": _numpy(mu),
+            "predicted_final_std": _numpy(std),
+        }
+        known = [g for g in goals if g in DOOR_RULES]
+        if known:
+            out["outcome_probabilities"] = {
+                g: _numpy(rule_probability(mu, std, *DOOR_RULES[g])) for g in known
+            }
         return out
 
     def _classify(self, bundle: Bundle, reqs: Sequence[ClassifyRequest]) -> list[BaseModel]:

@@ -91,7 +91,12 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
         ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
         "outcome": OutcomeConfig(
-            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64, frame_hidden=32
+            d_z=dims.d_z,
+            d_q=dims.d_q,
+            horizon=dims.horizon,
+            hidden=64,
+            frame_hidden=32,
+            ensemble=2,
         ),
     }
 
@@ -130,7 +135,9 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
             frame_uncertainty=True,
         ),
         "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
-        "outcome": OutcomeConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "outcome": OutcomeConfig(
+            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=256, ensemble=5
+        ),
     }
 
 

@@ -26,6 +26,9 @@ class OutcomeConfig:
     d_q: int = 3
     horizon: int = 8
     hidden: int = 512
+    # independently initialised members; their disagreement adds to the predicted variance
+    # (a single net was over-confident on held-out assets: 47 % of errors within 1 std)
+    ensemble: int = 1
     q_frame: str = "door"
     frame_hidden: int = 256
     frame_uncertainty: bool = False
@@ -47,14 +50,17 @@ class PushOutcome(nn.Module, PretrainedMixin):
         self.register_buffer("q_mean", torch.zeros(cfg.d_q))
         self.register_buffer("q_std", torch.ones(cfg.d_q))
         h = cfg.hidden
-        self.net = nn.Sequential(
-            nn.Linear(cfg.d_z + n_q, h),
-            nn.SiLU(),
-            nn.Linear(h, h),
-            nn.SiLU(),
-            nn.Linear(h, h),
-            nn.SiLU(),
-            nn.Linear(h, 2),
+        self.members = nn.ModuleList(
+            nn.Sequential(
+                nn.Linear(cfg.d_z + n_q, h),
+                nn.SiLU(),
+                nn.Linear(h, h),
+                nn.SiLU(),
+                nn.Linear(h, h),
+                nn.SiLU(),
+                nn.Linear(h, 2),
+            )
+            for _ in range(max(1, cfg.ensemble))
         )
         self.frame_head = frame_head_for(
             cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
@@ -67,17 +73,24 @@ class PushOutcome(nn.Module, PretrainedMixin):
             return q
         return to_door(q, self.frame_head(z1))
 
-    def forward_frame(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
-        """(mean, std) [B] of the final angle from z_1 and q already in the model's frame."""
+    def member_outputs(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
+        """Each member's (mean, std) [M, B] from z_1 and q already in the model's frame."""
         if q_frame.shape[1:] != (self.cfg.horizon - 1, self.cfg.d_q):
             raise ValueError(
                 f"q must be [B, {self.cfg.horizon - 1}, {self.cfg.d_q}], got {list(q_frame.shape)}"
             )
         zn = (z1 - self.z_mean) / self.z_std
         qn = ((q_frame - self.q_mean) / self.q_std).flatten(1)
-        out = self.net(torch.cat([zn, qn], -1))
-        std = nn.functional.softplus(out[:, 1]) + self.cfg.min_std
-        return out[:, 0], std
+        x = torch.cat([zn, qn], -1)
+        out = torch.stack([m(x) for m in self.members])
+        return out[..., 0], nn.functional.softplus(out[..., 1]) + self.cfg.min_std
+
+    def forward_frame(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
+        """(mean, std) [B] of the final angle: the members' mixture, moment-matched."""
+        mu, std = self.member_outputs(z1, q_frame)
+        mean = mu.mean(0)
+        var = (std**2 + mu**2).mean(0) - mean**2
+        return mean, var.clamp_min(self.cfg.min_std**2).sqrt()
 
     def forward(self, z1: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:
         """(mean, std) [B] of the final door angle (rad) after executing world q_1..q_{T-1}."""
@@ -88,8 +101,9 @@ class PushOutcome(nn.Module, PretrainedMixin):
         return self.forward_frame(z1, self.door_q(z1, q))
 
     def loss(self, z1: Tensor, q_frame: Tensor, final: Tensor) -> Tensor:
-        """Gaussian negative log-likelihood of the executed final angles."""
-        mu, std = self.forward_frame(z1, q_frame)
+        """Gaussian negative log-likelihood of the executed final angles, per member (each
+        member is a full model; the ensemble's spread comes from their initialisations)."""
+        mu, std = self.member_outputs(z1, q_frame)
         return (torch.log(std) + 0.5 * ((final - mu) / std) ** 2).mean()
 
 

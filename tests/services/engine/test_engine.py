@@ -77,6 +77,12 @@ def test_every_operation_shapes(engine: SamplerEngine, z: np.ndarray) -> None:
     )
     assert guided.final_probabilities is not None
     assert len(guided.final_probabilities["fully_open"]) == 2
+    # the bundle has a push-outcome model: every sample carries its predicted outcome, and
+    # guided ones the goal's probability under it
+    assert guided.predicted_final_angle is not None and len(guided.predicted_final_angle) == 2
+    assert all(s > 0 for s in guided.predicted_final_std or [])
+    p_open = (guided.outcome_probabilities or {})["fully_open"]
+    assert len(p_open) == 2 and all(0 <= p <= 1 for p in p_open)
     cls = engine.run(Operation.CLASSIFY, ClassifyRequest(latents=np.stack([z, z])))
     assert set(cls.probabilities) == {"fully_closed", "fully_open", "half_closed", "half_open"}
     assert all(len(v) == 2 for v in cls.labels.values())
