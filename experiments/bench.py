@@ -38,6 +38,21 @@ def latency(
     }
 
 
+def outcome_latency(bundle: ModelBundle, batch: int, repeats: int = 5) -> dict | None:
+    """Cost of ranking `batch` candidates with the push-outcome model (None without one)."""
+    if bundle.outcome is None:
+        return None
+    z = torch.randn(batch, bundle.dims.d_z) * bundle.diffpush.z_std + bundle.diffpush.z_mean
+    q = torch.randn(batch, bundle.dims.horizon, bundle.dims.d_q) * 0.1
+    bundle.predict_outcome(z, q)  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        bundle.predict_outcome(z, q)
+        ts.append(time.perf_counter() - t0)
+    return {"batch": batch, "latency_ms": round(1e3 * float(np.median(ts)), 3)}
+
+
 def reconstruction_quality(
     bundle: ModelBundle, data_dir: Path, sampler: str, steps: int | None, n: int = 64, seed: int = 0
 ) -> dict:
@@ -146,6 +161,7 @@ def run(
             res["latency"].append(
                 latency(bundle, sampler, steps, b, repeats=1 if sampler == "ddpm" else 2)
             )
+    res["outcome_scoring"] = [outcome_latency(bundle, b) for b in (8, 256)]
     if data_dir is not None and (Path(data_dir) / "heldout").exists():
         res["quality"] = [
             reconstruction_quality(bundle, Path(data_dir), s, st) for s, st in configs

@@ -186,6 +186,8 @@ def bench(
             f"{r['mean_angle_error_rad']:.3f} +- {r['stderr']:.3f} rad "
             f"(median {r['median_angle_error_rad']:.3f}, {r['episodes']} episodes)"
         )
+    for r in filter(None, res.get("outcome_scoring", [])):
+        lines.append(f"outcome scoring of {r['batch']} candidates: {r['latency_ms']:.2f} ms")
     if "collision" in res:
         lines.append(f"collision: {res['collision']}")
     lines.append(f"diversity: {res['diversity']}")

@@ -90,6 +90,8 @@ def test_open_goal_feasibility() -> None:
 def test_bench_latency(bundle: ModelBundle) -> None:
     r = bench.latency(bundle, "ddim", 3, 2, repeats=1)
     assert r["samples_per_s"] > 0 and r["batch"] == 2
+    o = bench.outcome_latency(bundle, 8, repeats=1)
+    assert o is not None and o["batch"] == 8 and o["latency_ms"] > 0
 
 
 @pytest.mark.slow
