@@ -58,6 +58,7 @@ def run(
     batch: int = 64,
     retries: int = 0,
     at_target_tol: float = 0.06,
+    outcome_scale: float = 0.0,
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
@@ -84,7 +85,7 @@ def run(
         if method == "diffusion":
             zs, q = _candidates(
                 bundle, z1, zT, obs["cloud1"], gens(seed, len(eps) * candidates), sampler,
-                steps, batch, candidates, select,
+                steps, batch, candidates, select, outcome_scale,
             )  # fmt: skip
         elif method == "regression":
             with torch.no_grad():
@@ -111,7 +112,7 @@ def run(
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
                 bundle, eps, zT, rows, retries, seed, sampler, steps, at_target_tol, batch,
-                candidates, select,
+                candidates, select, outcome_scale,
             )  # fmt: skip
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
@@ -132,6 +133,7 @@ def run(
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": candidates,
         "selection": SELECTIONS[select] if candidates > 1 else "single sample",
+        "outcome_guidance_scale": outcome_scale,
         "assets": sorted({e.asset.asset_id for e in eps}),
         "model_version": bundle.version,
         "results": results,
@@ -153,13 +155,19 @@ def _candidates(
     batch: int,
     k: int,
     select: str,
+    outcome_scale: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """k bidirectional samples per row of (z1, zT) (generators: k per row); returns the chosen
+    """k bidirectional samples per row of (z1, zT) (generators: k per row), guided towards the
+    angle read from z_T by the push-outcome model when outcome_scale > 0; returns the chosen
     one's (zs [n, T, d_z], q [n, T, 3])."""
     n, T = len(z1), bundle.dims.horizon
+    target = None
+    if outcome_scale > 0:
+        target = (_target_angle(bundle, zT).repeat_interleave(k, 0), outcome_scale)
     zs, qs = _bidirectional(
-        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, sampler, steps, batch
-    )
+        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, sampler, steps, batch,
+        target,
+    )  # fmt: skip
     zs, qs = zs.view(n, k, T, -1), qs.view(n, k, T, -1)
     if k == 1:
         pick = [0] * n
@@ -175,15 +183,20 @@ def _candidates(
     return zs[rows, idx], qs[rows, idx]
 
 
-def _outcome_score(bundle: ModelBundle, z1, zT, qs: torch.Tensor) -> np.ndarray:
-    """Minus the expected squared error (mean error^2 + variance) between the push-outcome
-    model's predicted final angle of each candidate [n, k] and the angle read from z_T."""
+def _target_angle(bundle: ModelBundle, zT: torch.Tensor) -> torch.Tensor:
+    """The encoder's learned angle read-out of the target latents [n]."""
     head = bundle.encoder.angle_head
     if head is None:
         raise ValueError("outcome selection needs an encoder with an angle head (aux_angle)")
-    n, k = qs.shape[:2]
     with torch.no_grad():
-        aT = head(zT).squeeze(-1)
+        return head(zT).squeeze(-1)
+
+
+def _outcome_score(bundle: ModelBundle, z1, zT, qs: torch.Tensor) -> np.ndarray:
+    """Minus the expected squared error (mean error^2 + variance) between the push-outcome
+    model's predicted final angle of each candidate [n, k] and the angle read from z_T."""
+    n, k = qs.shape[:2]
+    aT = _target_angle(bundle, zT)
     mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
     err2 = (mu.view(n, k) - aT[:, None]) ** 2 + std.view(n, k) ** 2
     return (-err2).cpu().numpy()
@@ -197,8 +210,10 @@ def _bidirectional(
     sampler: str,
     steps: int | None,
     batch: int,
+    target: tuple[torch.Tensor, float] | None = None,
 ) -> list[torch.Tensor]:
-    """(zs, qs) of bidirectional samples for each row of (z1, zT), in batches."""
+    """(zs, qs) of bidirectional samples for each row of (z1, zT), in batches (optionally
+    guided towards target = (angles [rows], scale) by the push-outcome model)."""
     return batched(
         lambda a, b: bundle.sample_trajectories(
             "bidirectional",
@@ -207,6 +222,7 @@ def _bidirectional(
             g[a:b],
             steps=steps,
             sampler=sampler,  # type: ignore[arg-type]
+            outcome_target=None if target is None else (target[0][a:b], target[1]),
         ),
         len(z1),
         batch,
@@ -226,6 +242,7 @@ def _closed_loop(
     batch: int,
     k: int = 1,
     select: str = "clearance",
+    outcome_scale: float = 0.0,
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
     viewpoint, test "at target" with the encoder's learned angle read-out (|a(z') - a(z_T)| <
@@ -260,8 +277,9 @@ def _closed_loop(
         idx = [todo[m] for m in replan]
         g = gens(seed, len(idx) * k, 5_000_000 + 100_000 * rnd)
         _, q = _candidates(
-            bundle, z[replan], zT[idx], clouds[replan], g, sampler, steps, batch, k, select
-        )
+            bundle, z[replan], zT[idx], clouds[replan], g, sampler, steps, batch, k, select,
+            outcome_scale,
+        )  # fmt: skip
         for m, i in enumerate(idx):
             theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
             attempts[i] += 1
@@ -283,7 +301,7 @@ def format_table(res: dict[str, Any]) -> str:
     lines = [
         f"Table I  episodes={res['episodes']} seed={res['seed']} "
         f"sampler={res['sampler']}/{res['steps']} "
-        f"candidates={res['candidates']}",
+        f"candidates={res['candidates']} outcome guidance={res.get('outcome_guidance_scale', 0):g}",
         f"{'method':12s} {'mean err (rad)':>15s} {'stderr':>8s} {'median':>8s} {'<0.1':>6s}",
     ]
     for k, v in res["results"].items():

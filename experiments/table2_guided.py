@@ -60,6 +60,7 @@ def run(
     batch: int = 64,
     retries: int = 0,
     select: str = "auto",
+    outcome_scale: float = 0.0,
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
@@ -74,7 +75,7 @@ def run(
     obs = observe_episodes(bundle, eps, target=False)
     zs, qs, p, pick = _guided_samples(
         bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, sampler, steps, candidates, batch,
-        select,
+        select, outcome_scale,
     )  # fmt: skip
     k = candidates
     rows = []
@@ -101,8 +102,9 @@ def run(
                 r["states"],
             )
     closed = _closed_loop(
-        bundle, goal, eps, rows, retries, seed, scale, sampler, steps, candidates, batch, select
-    )
+        bundle, goal, eps, rows, retries, seed, scale, sampler, steps, candidates, batch, select,
+        outcome_scale,
+    )  # fmt: skip
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
     feasible = _feasible(goal, rows)
@@ -116,6 +118,7 @@ def run(
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": candidates,
         "selection": SELECTIONS[select] if k > 1 else "single sample",
+        "outcome_guidance_scale": outcome_scale,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -169,9 +172,11 @@ def _guided_samples(
     k: int,
     batch: int,
     select: str = "classifier",
+    outcome_scale: float = 0.0,
 ):
-    """k guided samples per row of z1; among those whose q_1 is clear of the observed cloud,
-    picks the one the selection rule (SELECTIONS) scores best.
+    """k guided samples per row of z1 (classifier guidance on z_T, plus outcome guidance on q
+    when outcome_scale > 0); among those whose q_1 is clear of the observed cloud, picks the
+    one the selection rule (SELECTIONS) scores best.
     Returns (zs, qs [n, k, T, .], p [n, k] (the score), pick [n])."""
     T = bundle.dims.horizon
     n = len(z1)
@@ -186,6 +191,7 @@ def _guided_samples(
             steps=steps,
             sampler=sampler,
             guidance=[(goal, scale)],  # type: ignore[arg-type]
+            outcome_guidance=[(goal, outcome_scale)] if outcome_scale > 0 else (),
         ),
         len(Z1),
         batch,
@@ -218,6 +224,7 @@ def _closed_loop(
     k: int,
     batch: int,
     select: str = "classifier",
+    outcome_scale: float = 0.0,
 ) -> dict[str, Any] | None:
     """Re-observe, check the goal with the learned classifier, re-plan from the observed state."""
     if retries <= 0:
@@ -244,7 +251,7 @@ def _closed_loop(
         rows_r = [todo.index(i) for i in replan]
         _, qs, _, pick = _guided_samples(
             bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, sampler, steps, k, batch,
-            select,
+            select, outcome_scale,
         )  # fmt: skip
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])

@@ -177,6 +177,15 @@ class GuidedDiffPushRequest(_LatentCondition):
 
     z1: Tensor = Field(description="[d_z] initial latent state")
     guidance: list[GuidanceTerm] = Field(min_length=1, max_length=8)
+    outcome_scale: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e4,
+        description="also guide the waypoints by the push-outcome model's log-probability that "
+        "each guiding predicate holds after the push (0 = off; needs a checkpoint with an "
+        "outcome model). Raises single-sample success most; when ranking many samples by "
+        "outcome_probabilities it adds little",
+    )
 
 
 class TrajectorySamples(_Base):

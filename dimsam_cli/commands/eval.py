@@ -59,6 +59,12 @@ def bidirectional(
         "learned angle read-out, re-plan up to N times (0 = the paper's open loop only)",
     ),
     at_target_tol: float = typer.Option(0.06, "--at-target-tol", help="rad, closed loop"),
+    outcome_scale: float = typer.Option(
+        0.0,
+        "--outcome-scale",
+        help="guide the waypoints towards pushes the push-outcome model expects to land within "
+        "0.05 rad of the angle read from z_T (0 = off)",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -84,6 +90,7 @@ def bidirectional(
         plots=plots,
         retries=retries,
         at_target_tol=at_target_tol,
+        outcome_scale=outcome_scale,
     )
     _dump(res, out, as_json, t1.format_table(res))
 
@@ -111,6 +118,12 @@ def guided(
         "--select",
         help="outcome: the push-outcome model's probability of the goal; classifier: the "
         "clean classifier on the sampled z_T; auto: outcome when the checkpoint has it",
+    ),
+    outcome_scale: float = typer.Option(
+        0.0,
+        "--outcome-scale",
+        help="also guide the waypoints by the push-outcome model's log-probability of the goal "
+        "(beside classifier guidance on z_T at --scale; 0 = off)",
     ),
     retries: int = typer.Option(
         0,
@@ -149,6 +162,7 @@ def guided(
             plots=plots,
             retries=retries,
             select=select,
+            outcome_scale=outcome_scale,
         )
         for g in goals
     ]

@@ -166,8 +166,10 @@ class SamplerClientBase(ABC):
         steps: int | None = None,
         sampler: str = "ddpm",
         object_type: str | None = None,
+        outcome_scale: float = 0.0,
     ) -> TrajectorySamples:
-        """p(... | o, z_1, c(z_T) = True) for each (classifier, scale) in ``guidance``."""
+        """p(... | o, z_1, c(z_T) = True) for each (classifier, scale) in ``guidance``;
+        ``outcome_scale`` > 0 also guides the waypoints by the service's push-outcome model."""
         return self._sample(
             Operation.DIFFPUSH_GUIDED,
             GuidedDiffPushRequest,
@@ -178,6 +180,7 @@ class SamplerClientBase(ABC):
             steps=steps,
             sampler=sampler,
             object_type=object_type,
+            outcome_scale=outcome_scale,
         )
 
     def classify(

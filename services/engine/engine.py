@@ -207,6 +207,11 @@ class SamplerEngine:
                         f"unknown classifier {term.classifier!r}; available: {sorted(names)}",
                         f"guidance.{i}.classifier",
                     )
+            if req.outcome_scale > 0 and getattr(bundle, "outcome", None) is None:
+                raise ContractError(
+                    "this checkpoint has no push-outcome model; send outcome_scale 0",
+                    "outcome_scale",
+                )
         if isinstance(req, EncodeRequest) and req.points.shape[1] < 1:
             raise ContractError("empty point cloud", "points")
 
@@ -221,6 +226,7 @@ class SamplerEngine:
             steps = req.steps if req.steps is not None else self.default_steps(bundle)
             guidance = (
                 tuple((g.classifier, float(g.scale)) for g in req.guidance)
+                + (("outcome", float(req.outcome_scale)),)
                 if isinstance(req, GuidedDiffPushRequest)
                 else ()
             )
@@ -324,13 +330,17 @@ class SamplerEngine:
             return self._tensor(rep)
 
         guidance: list[tuple[str, float]] = []
+        outcome: list[tuple[str, float]] = []
         if isinstance(first, GuidedDiffPushRequest):
             guidance = [(g.classifier, float(g.scale)) for g in first.guidance]
+            if first.outcome_scale > 0:
+                outcome = [(g.classifier, float(first.outcome_scale)) for g in first.guidance]
         z1, zT = cond("z1"), cond("zT")
         if mode == "guided":
             # classifier guidance differentiates through the classifiers: autograd stays on.
+            kw = {"outcome_guidance": outcome} if outcome else {}
             z, q = bundle.sample_trajectories(
-                mode, z1, None, gens, steps=steps, sampler=first.sampler, guidance=guidance
+                mode, z1, None, gens, steps=steps, sampler=first.sampler, guidance=guidance, **kw
             )
             z = z.detach()
             with torch.no_grad():

@@ -17,11 +17,13 @@ from services.models.classifiers import DOOR_RULES, DoorClassifierConfig, DoorCl
 from services.models.collision import CollisionConfig, PairwiseCollision
 from services.models.decoder import DecoderConfig, FoldingDecoder
 from services.models.diffpush import DiffPush, DiffPushConfig
+from services.models.door_frame import from_door
 from services.models.encoder import EncoderConfig, PointNet2Encoder
-from services.models.outcome import OutcomeConfig, PushOutcome, rule_probability
+from services.models.outcome import OutcomeConfig, PushOutcome, normal_cdf, rule_probability
 from shared_schemas import ModelDims, ModelInfo
 
 MANIFEST = "manifest.json"
+TARGET_BAND = 0.05  # rad, outcome-target guidance (see ModelBundle.outcome_guidance_fn)
 BUNDLE_FORMAT = 1
 
 # component name -> class; the directory under the bundle is the component name
@@ -343,6 +345,53 @@ class ModelBundle:
 
         return fn
 
+    def outcome_guidance_fn(
+        self,
+        z1: Tensor,
+        zT: Tensor | None,
+        goals: Sequence[tuple[str, float]] = (),
+        target: tuple[Tensor, float] | None = None,
+    ):
+        """Gradient w.r.t. x_t of what executing the sample's q is predicted to do: for each
+        (predicate, s), s log P(predicate after the push); for target = (angles [B], s),
+        s log N(angle | predicted outcome). The push-outcome model reads the world q of the
+        predicted clean x_0 (eps treated as constant, like the clean classifiers), from the
+        given z1; classifier guidance steers z_T, this steers the waypoints themselves."""
+        oc = self.outcome
+        if oc is None:
+            raise ValueError("outcome guidance needs a push-outcome model (`dimsam train outcome`)")
+        terms = [(DOOR_RULES[n], float(s)) for n, s in goals]  # KeyError(name) on unknown
+        dp = self.diffpush
+        d = dp.x_dz
+        z1 = z1.to(self.device).float()
+        frame = (
+            dp.predict_frame(z1, zT.to(z1) if zT is not None else None) if dp.door_frame else None
+        )
+        tgt = None if target is None else (target[0].to(z1).view(-1), float(target[1]))
+
+        def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
+            x = x.detach().requires_grad_(True)
+            a = dp.schedule.abar(t).to(x).view(-1, 1, 1)
+            x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
+            q = x0[..., d:] * dp.q_std + dp.q_mean
+            if frame is not None:
+                q = from_door(q, frame)
+            mu, std = oc(z1, q)
+            obj = torch.zeros_like(mu)
+            for (op, thr), s in terms:
+                z = (thr - mu) / std
+                obj = obj + s * torch.special.log_ndtr(z if op == "<" else -z)
+            if tgt is not None:
+                # log P(|theta - target| < TARGET_BAND): flat once the push is predicted to
+                # land inside the band, so it only moves samples that would miss
+                hi = normal_cdf((tgt[0] + TARGET_BAND - mu) / std)
+                lo = normal_cdf((tgt[0] - TARGET_BAND - mu) / std)
+                obj = obj + tgt[1] * torch.log((hi - lo).clamp_min(1e-6))
+            (g,) = torch.autograd.grad(obj.sum(), x)
+            return g
+
+        return fn
+
     def sample_trajectories(
         self,
         mode: Literal["forward", "backward", "bidirectional", "guided"],
@@ -353,14 +402,26 @@ class ModelBundle:
         sampler: Literal["ddpm", "ddim"] = "ddpm",
         guidance: Sequence[tuple[str, float]] = (),
         use_noisy_classifiers: bool | None = None,
+        outcome_guidance: Sequence[tuple[str, float]] = (),
+        outcome_target: tuple[Tensor, float] | None = None,
     ) -> tuple[Tensor, Tensor]:
-        if mode == "guided" and not guidance:
+        """`outcome_guidance` / `outcome_target` (needs z1 and a push-outcome model) add the
+        gradients of `outcome_guidance_fn` to classifier guidance."""
+        if mode == "guided" and not guidance and not outcome_guidance:
             raise ValueError("mode 'guided' needs at least one (classifier, scale) term")
         if z1 is not None:
             self._check_latents(z1, "z1", len(generators))
         if zT is not None:
             self._check_latents(zT, "zT", len(generators))
-        gfn = self.guidance_fn(guidance, use_noisy_classifiers)
+        gfns = [self.guidance_fn(guidance, use_noisy_classifiers)]
+        if outcome_guidance or outcome_target is not None:
+            if z1 is None:
+                raise ValueError("outcome guidance needs z1")
+            if outcome_target is not None and outcome_target[0].numel() != len(generators):
+                raise ValueError("outcome_target needs one angle per row")
+            gfns.append(self.outcome_guidance_fn(z1, zT, outcome_guidance, outcome_target))
+        active = [f for f in gfns if f is not None]
+        gfn = active[0] if len(active) == 1 else _sum_guidance(active) if active else None
         return self.diffpush.sample(
             mode, z1, zT, generators, steps=steps, sampler=sampler, guidance=gfn
         )
@@ -405,6 +466,13 @@ class ModelBundle:
             raise ValueError(f"{what} must be [B, {self.dims.d_z}], got {list(z.shape)}")
         if rows is not None and z.shape[0] != rows:
             raise ValueError(f"{what} has {z.shape[0]} rows but {rows} generators were given")
+
+
+def _sum_guidance(fns: list):
+    def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
+        return sum(f(x, t, eps) for f in fns)
+
+    return fn
 
 
 def _jsonable(cfg: Any) -> dict[str, Any]:

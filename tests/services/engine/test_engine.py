@@ -250,3 +250,26 @@ def test_incomplete_checkpoint_is_refused(tmp_path: Path) -> None:
     manifest_path.write_text(json.dumps(manifest))
     with pytest.raises(CheckpointNotFound, match="incomplete"):
         load_bundles(ServiceSettings(checkpoints=tmp_path, device="cpu"))
+
+
+def test_outcome_guidance_over_the_contract(engine: SamplerEngine, z: np.ndarray) -> None:
+    op = Operation.DIFFPUSH_GUIDED
+
+    def req(scale: float) -> GuidedDiffPushRequest:
+        return GuidedDiffPushRequest.model_validate(
+            {"z1": z, "guidance": [{"classifier": "fully_open", "scale": 1.0}],
+             "outcome_scale": scale, "steps": 3, "num_samples": 4, "seed": 5}
+        )  # fmt: skip
+
+    plain, guided = engine.run(op, req(0.0)), engine.run(op, req(300.0))
+    assert not np.allclose(plain.q, guided.q)  # the waypoints moved
+    p0 = np.mean((plain.outcome_probabilities or {})["fully_open"])
+    p1 = np.mean((guided.outcome_probabilities or {})["fully_open"])
+    assert p1 > p0
+    # different outcome scales never share a forward pass
+    assert engine.batch_key(op, req(0.0)) != engine.batch_key(op, req(1.0))
+    bare = ModelBundle.random_init(DIMS, 0)
+    del bare.models["outcome"]
+    with pytest.raises(ContractError) as info:
+        SamplerEngine({"microwave": bare}).validate(op, req(1.0))
+    assert info.value.field == "outcome_scale"

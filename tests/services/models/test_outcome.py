@@ -63,3 +63,39 @@ def test_bundle_outcome_calls_and_errors() -> None:
     del b.models["outcome"]
     with pytest.raises(ValueError, match="no push-outcome model"):
         b.predict_outcome(z, q)
+
+
+def _sample(b, **kw):
+    z = torch.randn(16, b.dims.d_z, generator=torch.Generator().manual_seed(3))
+    g = [torch.Generator().manual_seed(i) for i in range(16)]
+    zz, q = b.sample_trajectories("guided" if "zT" not in kw else "bidirectional", z,
+                                  kw.pop("zT", None), g, steps=8, sampler="ddim", **kw)  # fmt: skip
+    return z, q
+
+
+def test_outcome_guidance_raises_the_predicted_goal_probability() -> None:
+    torch.manual_seed(0)
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    z, q0 = _sample(b, guidance=[("fully_open", 1.0)])
+    _, q1 = _sample(b, guidance=[("fully_open", 1.0)], outcome_guidance=[("fully_open", 300.0)])
+    p0 = b.outcome_probability(z, q0, "fully_open").mean()
+    p1 = b.outcome_probability(z, q1, "fully_open").mean()
+    assert p1 > 1.5 * p0  # an untrained model: small probabilities, but guidance doubles them
+    # outcome guidance alone is a valid guided request
+    _sample(b, outcome_guidance=[("fully_open", 1.0)])
+
+
+def test_outcome_target_guidance_moves_predictions_towards_the_target() -> None:
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    zT = torch.randn(16, 16, generator=torch.Generator().manual_seed(4))
+    target = torch.full((16,), 1.2)
+    z, q0 = _sample(b, zT=zT)
+    _, q1 = _sample(b, zT=zT, outcome_target=(target, 30.0))
+    e0 = (b.predict_outcome(z, q0)[0] - target).abs().mean()
+    e1 = (b.predict_outcome(z, q1)[0] - target).abs().mean()
+    assert e1 < e0
+    with pytest.raises(ValueError, match="one angle per row"):
+        _sample(b, zT=zT, outcome_target=(target[:3], 1.0))
+    del b.models["outcome"]
+    with pytest.raises(ValueError, match="push-outcome model"):
+        _sample(b, guidance=[("fully_open", 1.0)], outcome_guidance=[("fully_open", 1.0)])
