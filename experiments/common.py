@@ -99,6 +99,18 @@ def observe_episodes(bundle: ModelBundle, eps: list[Episode], target: bool = Tru
     return out
 
 
+def resolve_selection(bundle: ModelBundle, select: str, choices: dict, fallback: str) -> str:
+    """'auto' -> "outcome" when the bundle has a push-outcome model, else `fallback`; checks
+    that the selection exists and that outcome selection has its model."""
+    if select == "auto":
+        select = "outcome" if bundle.outcome is not None else fallback
+    if select not in choices:
+        raise ValueError(f"select must be auto or one of {sorted(choices)}, got {select!r}")
+    if select == "outcome" and bundle.outcome is None:
+        raise ValueError("--select outcome needs a checkpoint with a push-outcome model")
+    return select
+
+
 # the pre-contact waypoint must leave room for the tool tip (sim.robot.gripper.TIP_RADIUS)
 # plus this much sensor noise; this is what a robot can check on the cloud it has
 START_MARGIN_M = 0.008

@@ -26,7 +26,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from experiments.common import execute, gens, hinge_frame, make_episodes, observe_episodes
+from experiments.common import (
+    batched,
+    execute,
+    gens,
+    hinge_frame,
+    make_episodes,
+    observe_episodes,
+)
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
 
@@ -173,8 +180,6 @@ def _shard(
 
 
 def _batched_sample(bundle, mode, Z1, ZT, g, cfg: RolloutConfig, guidance):
-    from experiments.common import batched
-
     return batched(
         lambda a, b: bundle.sample_trajectories(
             mode,

@@ -26,6 +26,7 @@ from experiments.common import (
     observe_episodes,
     pick_clear_start,
     plot_trajectory,
+    resolve_selection,
 )
 from services.models.bundle import ModelBundle
 
@@ -62,12 +63,7 @@ def run(
 ) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
-    if select == "auto":
-        select = "outcome" if bundle.outcome is not None else "clearance"
-    if select not in SELECTIONS:
-        raise ValueError(f"select must be one of {sorted(SELECTIONS)}, got {select!r}")
-    if select == "outcome" and bundle.outcome is None:
-        raise ValueError("--select outcome needs a checkpoint with a push-outcome model")
+    select = resolve_selection(bundle, select, SELECTIONS, "clearance")
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]

@@ -28,6 +28,7 @@ from experiments.common import (
     observe_episodes,
     pick_clear_start,
     plot_trajectory,
+    resolve_selection,
 )
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
@@ -65,12 +66,7 @@ def run(
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
-    if select == "auto":
-        select = "outcome" if bundle.outcome is not None else "classifier"
-    if select not in SELECTIONS:
-        raise ValueError(f"select must be one of {sorted(SELECTIONS)}, got {select!r}")
-    if select == "outcome" and bundle.outcome is None:
-        raise ValueError("--select outcome needs a checkpoint with a push-outcome model")
+    select = resolve_selection(bundle, select, SELECTIONS, "classifier")
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
     zs, qs, p, pick = _guided_samples(

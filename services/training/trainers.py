@@ -759,7 +759,9 @@ def outcome_metrics(model: PushOutcome, ro: RolloutData, z1: Tensor, q_world: Te
     return res
 
 
-def train_outcome(data: TrajectoryData, z: np.ndarray, data_dir: Path, out: Path, cfg: TrainConfig):
+def train_outcome(
+    data: TrajectoryData, z: np.ndarray, data_dir: Path, out: Path, cfg: TrainConfig
+) -> dict:
     """PushOutcome on the scripted pushes plus executed DiffPush samples (`dimsam rollouts`);
     10 % of the rollout episodes are held back, and rollouts on held-out assets (when present)
     measure the model."""
@@ -780,11 +782,12 @@ def train_outcome(data: TrajectoryData, z: np.ndarray, data_dir: Path, out: Path
     # scripted pushes: z_1 and q in the labelled door frame, executed final angle
     if data.final_angle is None:
         raise ValueError("the outcome stage needs the dataset's final_angle (re-run collect)")
+    door = model.frame_head is not None
     zs = Z[:, 0]
-    qs = (door_coordinates(data, _t(data.q, dev)) if model.frame_head else _t(data.q, dev))[:, :T1]
+    qs = (door_coordinates(data, _t(data.q, dev)) if door else _t(data.q, dev))[:, :T1]
     fs = _t(data.final_angle, dev)
     ro, zr, qr, fr = _rollout_rows(out, rdir, cfg, dev)
-    qr = qr[:, :T1] if model.frame_head else _t(ro.q, dev)[:, :T1]
+    qr = (qr if door else _t(ro.q, dev))[:, :T1]
     # hold back whole episodes, so validation candidates share no initial cloud with training
     n_ep = len(ro.theta1)
     val_ep = torch.from_numpy(
