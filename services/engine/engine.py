@@ -224,13 +224,10 @@ class SamplerEngine:
         if op in _MODES:
             bundle = self.bundle_for(req.object_type)
             steps = req.steps if req.steps is not None else self.default_steps(bundle)
-            guidance = (
-                tuple((g.classifier, float(g.scale)) for g in req.guidance)
-                + (("outcome", float(req.outcome_scale)),)
-                if isinstance(req, GuidedDiffPushRequest)
-                else ()
-            )
-            return (op, req.object_type, int(steps), req.sampler, guidance)
+            guided = isinstance(req, GuidedDiffPushRequest)
+            guidance = tuple((g.classifier, float(g.scale)) for g in req.guidance) if guided else ()
+            outcome = float(req.outcome_scale) if guided else 0.0
+            return (op, req.object_type, int(steps), req.sampler, guidance, outcome)
         if op is Operation.CLASSIFY:
             names = req.classifiers
             return (op, req.object_type, tuple(names) if names is not None else None)

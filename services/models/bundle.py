@@ -354,9 +354,9 @@ class ModelBundle:
     ):
         """Gradient w.r.t. x_t of what executing the sample's q is predicted to do: for each
         (predicate, s), s log P(predicate after the push); for target = (angles [B], s),
-        s log N(angle | predicted outcome). The push-outcome model reads the world q of the
-        predicted clean x_0 (eps treated as constant, like the clean classifiers), from the
-        given z1; classifier guidance steers z_T, this steers the waypoints themselves."""
+        s log P(|theta_final - angle| < TARGET_BAND). The push-outcome model reads the world q
+        of the predicted clean x_0 (eps treated as constant, like the clean classifiers), from
+        the given z1; classifier guidance steers z_T, this steers the waypoints themselves."""
         oc = self.outcome
         if oc is None:
             raise ValueError("outcome guidance needs a push-outcome model (`dimsam train outcome`)")
