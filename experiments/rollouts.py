@@ -10,8 +10,9 @@ only; rollouts on held-out assets measure it.
 Layout: ``DIR/shard_*.npz`` (per episode: cloud1 [E, N, 3], theta1, thetaT, asset_index,
 object_pose, hinge_origin, hinge_basis; per rollout: episode [R], mode [R] (0 bidirectional,
 1 guided), goal [R] (index into DOOR_RULES or -1), q [R, T, 3], final_angle [R], contact [R])
-and ``DIR/manifest.json`` (config, checkpoint version, counts, complete flag). Shards already
-written are kept, so an interrupted run resumes.
+and ``DIR/manifest.json`` (config, checksums of the sampling models, counts, complete flag).
+Shards already written are kept, so an interrupted run resumes and a larger --episodes
+extends a run.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ SAMPLING_COMPONENTS = ("encoder", "diffpush", "door_classifiers")
 
 @dataclass
 class RolloutConfig:
-    episodes: int = 1000
+    episodes: int = 2400  # the committed outcome model's data (~18 min on 2 cores)
     bidirectional: int = 4  # candidates per episode towards its random target
     guided: int = 4  # candidates per episode towards one random goal
     scales: tuple[float, ...] = (10.0, 30.0)  # guidance scale drawn per episode

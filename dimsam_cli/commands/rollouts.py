@@ -13,7 +13,7 @@ def rollouts(
     checkpoint: Path = typer.Option(
         None, "--checkpoint", help="bundle dir (default checkpoints/microwave)"
     ),
-    episodes: int = typer.Option(1200, "--episodes"),
+    episodes: int = typer.Option(2400, "--episodes"),
     bidirectional: int = typer.Option(4, "--bidirectional", help="candidates per episode"),
     guided: int = typer.Option(4, "--guided", help="guided candidates per episode"),
     split: str = typer.Option("train", "--split", help="train (outcome data) or heldout"),
