@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from dimsam_cli.main import app
@@ -39,3 +40,33 @@ def test_help_does_not_import_torch() -> None:
     code = "import sys; from dimsam_cli.main import app; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+@pytest.mark.slow
+def test_models_pipeline_glue(tmp_path: Path) -> None:
+    """The CLI chain `make models` runs (train all -> rollouts -> train outcome), tiny."""
+    pytest.importorskip("pybullet")
+    data, ck = tmp_path / "data", tmp_path / "ck"
+    common = ["--size", "small", "--d-z", "16"]
+    r = runner.invoke(
+        app,
+        ["train", "all", "--synthetic", "24", "--steps-scale", "0.01", "--data", str(data),
+         "--out", str(ck), *common],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    for split, n, out in (("train", "3", "rollouts"), ("heldout", "2", "rollouts_heldout")):
+        r = runner.invoke(
+            app,
+            ["rollouts", "--checkpoint", str(ck), "--out", str(data / out), "--episodes", n,
+             "--split", split, "--steps", "2", "--no-progress", "--threads", "1"],
+        )  # fmt: skip
+        assert r.exit_code == 0, r.output
+    r = runner.invoke(
+        app,
+        ["train", "outcome", "--data", str(data), "--out", str(ck), "--steps-scale", "0.05",
+         "--json", *common],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((ck / "manifest.json").read_text())
+    assert "outcome" in manifest["models"]
+    assert manifest["metrics"]["components"]["outcome"]["heldout_assets"]["n"] == 2 * 8
