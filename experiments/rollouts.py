@@ -57,6 +57,11 @@ class RolloutConfig:
     # "train" feeds the outcome model; "heldout" only measures it (the tables' episodes use
     # other seeds on the held-out assets)
     split: str = "train"
+    # a second round: sample the way a bundle *with* an outcome model does, with outcome
+    # guidance on the guided candidates (goal) and the bidirectional ones (the angle read
+    # from z_T), so the model also learns where its own guidance misleads it
+    outcome_scale: float = 0.0
+    target_scale: float = 0.0
 
 
 def _episode_seed(cfg: RolloutConfig) -> int:
@@ -136,7 +141,12 @@ def _shard(
     if kb:
         Z1, ZT = z1.repeat_interleave(kb, 0), zT.repeat_interleave(kb, 0)
         g = gens(cfg.seed, len(Z1), base)
-        _, q = _batched_sample(bundle, "bidirectional", Z1, ZT, g, cfg, None)
+        target = None
+        if cfg.target_scale > 0:
+            assert bundle.encoder.angle_head is not None
+            with torch.no_grad():
+                target = (bundle.encoder.angle_head(ZT).squeeze(-1), cfg.target_scale)
+        _, q = _batched_sample(bundle, "bidirectional", Z1, ZT, g, cfg, None, target=target)
         qs.append(q)
         rows_ep += [i for i in range(len(eps)) for _ in range(kb)]
         rows_mode += [0] * len(Z1)
@@ -150,7 +160,10 @@ def _shard(
                     continue
                 Z1 = z1[sel].repeat_interleave(kg, 0)
                 g = gens(cfg.seed, len(Z1), base + 50_000 + 1_000 * gi + int(sc))
-                _, q = _batched_sample(bundle, "guided", Z1, None, g, cfg, [(name, float(sc))])
+                og = [(name, cfg.outcome_scale)] if cfg.outcome_scale > 0 else []
+                _, q = _batched_sample(
+                    bundle, "guided", Z1, None, g, cfg, [(name, float(sc))], outcome=og
+                )
                 qs.append(q)
                 rows_ep += [i for i in sel for _ in range(kg)]
                 rows_mode += [1] * len(Z1)
@@ -180,7 +193,7 @@ def _shard(
     }
 
 
-def _batched_sample(bundle, mode, Z1, ZT, g, cfg: RolloutConfig, guidance):
+def _batched_sample(bundle, mode, Z1, ZT, g, cfg: RolloutConfig, guidance, outcome=(), target=None):
     return batched(
         lambda a, b: bundle.sample_trajectories(
             mode,
@@ -190,6 +203,8 @@ def _batched_sample(bundle, mode, Z1, ZT, g, cfg: RolloutConfig, guidance):
             steps=cfg.steps,
             sampler=cfg.sampler,
             guidance=guidance or (),
+            outcome_guidance=outcome,
+            outcome_target=None if target is None else (target[0][a:b], target[1]),
         ),
         len(Z1),
         cfg.batch,

@@ -38,6 +38,7 @@ def _run(
     as_json: bool,
     stage_steps: str | None = None,
     budget: str | None = None,
+    rollouts: str | None = None,
 ) -> None:
     from services.training.trainers import TrainConfig, train
 
@@ -69,6 +70,8 @@ def _run(
     for item in filter(None, (budget or "").split(",")):
         k, v = item.split("=")
         cfg.time_budgets_s[k] = float(v)
+    if rollouts:
+        cfg.outcome_rollouts = tuple(r.strip() for r in rollouts.split(",") if r.strip())
     res = train(stage, data, out, cfg)
     if as_json:
         typer.echo(json.dumps(res, indent=2, default=str))
@@ -102,6 +105,12 @@ def _make(stage: str):
         budget: str = typer.Option(
             None, "--budget", help="per-stage wall-clock caps in s, e.g. encoder=600,diffpush=600"
         ),
+        rollouts: str = typer.Option(
+            None,
+            "--rollouts",
+            help="outcome stage: rollout directories under --data, comma-separated "
+            "(default: rollouts)",
+        ),
         as_json: bool = typer.Option(False, "--json"),
     ) -> None:
         _run(
@@ -117,6 +126,7 @@ def _make(stage: str):
             as_json,
             stage_steps,
             budget,
+            rollouts,
         )
 
     cmd.__doc__ = {

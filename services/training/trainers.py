@@ -91,6 +91,8 @@ class TrainConfig:
     baseline_steps: int = 2000
     ebm_steps: int = 300  # ~0.75 s / step on 2 CPU cores (negative sampling)
     outcome_steps: int = 4000
+    # rollout directories under --data the outcome stage trains on (`dimsam rollouts`)
+    outcome_rollouts: tuple[str, ...] = (ROLLOUTS_DIR,)
     batch: int = 128
     threads: int = 2
     work_dir: str | None = None  # resume state + latent cache; default <out>/_work
@@ -762,18 +764,20 @@ def outcome_metrics(model: PushOutcome, ro: RolloutData, z1: Tensor, q_world: Te
 def train_outcome(
     data: TrajectoryData, z: np.ndarray, data_dir: Path, out: Path, cfg: TrainConfig
 ) -> dict:
-    """PushOutcome on the scripted pushes plus executed DiffPush samples (`dimsam rollouts`);
-    10 % of the rollout episodes are held back, and rollouts on held-out assets (when present)
-    measure the model."""
+    """PushOutcome on the scripted pushes plus executed DiffPush samples (`dimsam rollouts`,
+    the directories cfg.outcome_rollouts under data_dir); 10 % of each directory's episodes
+    are held back, and rollouts on held-out assets (when present) measure the model."""
     dev = pick_device()
     dims = _dims(cfg, data)
     torch.manual_seed(cfg.seed + 7)
     model = PushOutcome(cfg.configs(dims)["outcome"]).to(dev)
-    rdir = data_dir / ROLLOUTS_DIR
-    if not (rdir / "manifest.json").exists():
-        raise FileNotFoundError(
-            f"{rdir} has no rollouts: run `dimsam rollouts --checkpoint {out} --out {rdir}` first"
-        )
+    rdirs = [data_dir / d for d in cfg.outcome_rollouts]
+    for rdir in rdirs:
+        if not (rdir / "manifest.json").exists():
+            raise FileNotFoundError(
+                f"{rdir} has no rollouts: run `dimsam rollouts --checkpoint {out} --out {rdir}`"
+                " first"
+            )
     Z = _t(z, dev)
     frame_m = None
     if model.frame_head is not None:
@@ -785,18 +789,20 @@ def train_outcome(
     door = model.frame_head is not None
     zs = Z[:, 0]
     qs = (door_coordinates(data, _t(data.q, dev)) if door else _t(data.q, dev))[:, :T1]
-    fs = _t(data.final_angle, dev)
-    ro, zr, qr, fr = _rollout_rows(out, rdir, cfg, dev)
-    qr = (qr if door else _t(ro.q, dev))[:, :T1]
-    # hold back whole episodes, so validation candidates share no initial cloud with training
-    n_ep = len(ro.theta1)
-    val_ep = torch.from_numpy(
-        np.random.default_rng(cfg.seed).permutation(n_ep)[: max(1, n_ep // 10)]
-    )
-    is_val = torch.isin(torch.from_numpy(ro.episode), val_ep).to(dev)
-    Zt = torch.cat([zs, zr[~is_val]])
-    Qt = torch.cat([qs, qr[~is_val]])
-    Ft = torch.cat([fs, fr[~is_val]])
+    parts_z, parts_q, parts_f = [zs], [qs], [_t(data.final_angle, dev)]
+    held: list[tuple[str, RolloutData, Tensor, Tensor]] = []
+    for rdir in rdirs:
+        ro, zr, qr, fr = _rollout_rows(out, rdir, cfg, dev)
+        qr = (qr if door else _t(ro.q, dev))[:, :T1]
+        # hold back whole episodes: validation candidates share no initial cloud with training
+        n_ep = len(ro.theta1)
+        val_ep = np.random.default_rng(cfg.seed).permutation(n_ep)[: max(1, n_ep // 10)]
+        is_val = torch.isin(torch.from_numpy(ro.episode), torch.from_numpy(val_ep)).to(dev)
+        parts_z.append(zr[~is_val])
+        parts_q.append(qr[~is_val])
+        parts_f.append(fr[~is_val])
+        held.append((rdir.name, _subset(ro, is_val.cpu().numpy()), zr[is_val], is_val))
+    Zt, Qt, Ft = torch.cat(parts_z), torch.cat(parts_q), torch.cat(parts_f)
     model.z_mean.copy_(Zt.mean(0))
     model.z_std.copy_(Zt.std(0).clamp_min(1e-3))
     model.q_mean.copy_(Qt.reshape(-1, Qt.shape[-1]).mean(0))
@@ -820,12 +826,11 @@ def train_outcome(
         weight_decay=1e-4,
     )
     m = {k: v for k, v in m.items() if k != "loss_curve"}
-    m["train_rows"] = {"scripted": len(zs), "rollouts": int((~is_val).sum())}
-    m["rollouts_sha256"] = rollouts_sha256(rdir)
+    m["train_rows"] = {"scripted": len(zs), "rollouts": int(n - len(zs))}
+    m["rollouts_sha256"] = {d.name: rollouts_sha256(d) for d in rdirs}
     model.eval()
     # metrics on world q through the model's own predicted frame, as it is used
-    sub = _subset(ro, is_val.cpu().numpy())
-    m["val"] = outcome_metrics(model, sub, zr[is_val], _t(sub.q, dev))
+    m["val"] = {name: outcome_metrics(model, sub, zv, _t(sub.q, dev)) for name, sub, zv, _ in held}
     hdir = data_dir / f"{ROLLOUTS_DIR}_heldout"
     if (hdir / "manifest.json").exists():
         rh, zh, _, _ = _rollout_rows(out, hdir, cfg, dev)

@@ -142,8 +142,8 @@ def test_outcome_stage_learns_the_rollout_rule(trained) -> None:
     ro = load_rollouts(root / "rollouts")
     spread = float(np.abs(ro.final_angle - ro.final_angle.mean()).mean())
     # held-back episodes: far better than the best constant guess
-    assert m["val"]["mae_rad"] < 0.6 * spread
-    sel = m["val"]["bidirectional_selection"]
+    assert m["val"]["rollouts"]["mae_rad"] < 0.6 * spread
+    sel = m["val"]["rollouts"]["bidirectional_selection"]
     assert sel["best_in_hindsight_err_rad"] <= sel["picked_by_outcome_err_rad"]
     assert sel["picked_by_outcome_err_rad"] < sel["first_candidate_err_rad"]
     b = ModelBundle.from_pretrained(out)
