@@ -19,6 +19,12 @@ def rollouts(
     split: str = typer.Option("train", "--split", help="train (outcome data) or heldout"),
     seed: int = typer.Option(0, "--seed"),
     steps: int = typer.Option(50, "--steps", help="DDIM steps"),
+    outcome_scale: float = typer.Option(
+        0.0, "--outcome-scale", help="second round: outcome guidance on the guided candidates"
+    ),
+    target_scale: float = typer.Option(
+        0.0, "--target-scale", help="second round: outcome-target guidance, bidirectional"
+    ),
     threads: int = typer.Option(2, "--threads"),
     progress: bool = typer.Option(True, "--progress/--no-progress"),
 ) -> None:
@@ -38,6 +44,8 @@ def rollouts(
         split=split,
         seed=seed,
         steps=steps,
+        outcome_scale=outcome_scale,
+        target_scale=target_scale,
     )
     res = collect_rollouts(ModelBundle.from_pretrained(checkpoint), out, cfg, progress=progress)
     typer.echo(json.dumps({k: v for k, v in res.items() if k != "config"}))
