@@ -105,8 +105,9 @@ class World:
 
     def _configure_body(self, la: LoadedAsset) -> None:
         c = self.client
-        c.changeDynamics(la.body, la.door_index, jointDamping=la.asset.door_damping,
-                         linearDamping=0.0)  # fmt: skip
+        c.changeDynamics(
+            la.body, la.door_index, jointDamping=la.asset.door_damping, linearDamping=0.0
+        )
         for link in la.door_links:
             c.changeDynamics(la.body, link, lateralFriction=0.4)
 

@@ -379,7 +379,7 @@ class SamplerEngine:
         if getattr(bundle, "outcome", None) is None:
             return {}
         from services.models.classifiers import DOOR_RULES
-        from services.models.outcome import rule_probability
+        from services.models.outcome import goal_probability
 
         with torch.no_grad():
             mu, std = bundle.predict_outcome(z1.detach(), q.detach())  # type: ignore[attr-defined]
@@ -389,9 +389,7 @@ class SamplerEngine:
         }
         known = [g for g in goals if g in DOOR_RULES]
         if known:
-            out["outcome_probabilities"] = {
-                g: _numpy(rule_probability(mu, std, *DOOR_RULES[g])) for g in known
-            }
+            out["outcome_probabilities"] = {g: _numpy(goal_probability(mu, std, g)) for g in known}
         return out
 
     def _classify(self, bundle: Bundle, reqs: Sequence[ClassifyRequest]) -> list[BaseModel]:

@@ -19,7 +19,13 @@ from services.models.decoder import DecoderConfig, FoldingDecoder
 from services.models.diffpush import DiffPush, DiffPushConfig
 from services.models.door_frame import from_door
 from services.models.encoder import EncoderConfig, PointNet2Encoder
-from services.models.outcome import OutcomeConfig, PushOutcome, normal_cdf, rule_probability
+from services.models.outcome import (
+    OutcomeConfig,
+    PushOutcome,
+    goal_log_probability,
+    goal_probability,
+    normal_cdf,
+)
 from shared_schemas import ModelDims, ModelInfo
 
 MANIFEST = "manifest.json"
@@ -360,7 +366,9 @@ class ModelBundle:
         oc = self.outcome
         if oc is None:
             raise ValueError("outcome guidance needs a push-outcome model (`dimsam train outcome`)")
-        terms = [(DOOR_RULES[n], float(s)) for n, s in goals]  # KeyError(name) on unknown
+        terms = [(n, float(s)) for n, s in goals]
+        for n, _ in terms:
+            DOOR_RULES[n]  # KeyError(name) on unknown, before any sampling
         dp = self.diffpush
         d = dp.x_dz
         z1 = z1.to(self.device).float()
@@ -378,9 +386,8 @@ class ModelBundle:
                 q = from_door(q, frame)
             mu, std = oc(z1, q)
             obj = torch.zeros_like(mu)
-            for (op, thr), s in terms:
-                z = (thr - mu) / std
-                obj = obj + s * torch.special.log_ndtr(z if op == "<" else -z)
+            for name, s in terms:
+                obj = obj + s * goal_log_probability(mu, std, name)
             if tgt is not None:
                 # log P(|theta - target| < TARGET_BAND): flat once the push is predicted to
                 # land inside the band, so it only moves samples that would miss
@@ -449,9 +456,9 @@ class ModelBundle:
 
     def outcome_probability(self, z1: Tensor, q: Tensor, name: str) -> Tensor:
         """P(door predicate `name` holds after executing q) [B] under the predicted outcome."""
-        op, thr = DOOR_RULES[name]  # KeyError(name) on unknown
+        DOOR_RULES[name]  # KeyError(name) on unknown, before running the model
         mu, std = self.predict_outcome(z1, q)
-        return rule_probability(mu, std, op, thr)
+        return goal_probability(mu, std, name)
 
     @torch.no_grad()
     def collision(self, latents: Tensor, obstacle_pose: Tensor, obstacle_size: Tensor) -> Tensor:

@@ -17,6 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
+from services.models.classifiers import DOOR_RULES
 from services.models.door_frame import frame_head_for, to_door
 
 
@@ -119,3 +120,22 @@ def rule_probability(mu: Tensor, std: Tensor, op: str, threshold: float) -> Tens
     if op == ">":
         return 1 - p_below
     raise ValueError(f"unknown comparison {op!r} (<, >)")
+
+
+def rule_log_probability(mu: Tensor, std: Tensor, op: str, threshold: float) -> Tensor:
+    """log P(theta op threshold) under N(mu, std^2), stable far in the tails (guidance)."""
+    z = (threshold - mu) / std
+    if op == "<":
+        return torch.special.log_ndtr(z)
+    if op == ">":
+        return torch.special.log_ndtr(-z)
+    raise ValueError(f"unknown comparison {op!r} (<, >)")
+
+
+def goal_probability(mu: Tensor, std: Tensor, name: str) -> Tensor:
+    """P(door predicate `name` holds) under N(mu, std^2); KeyError(name) on unknown names."""
+    return rule_probability(mu, std, *DOOR_RULES[name])
+
+
+def goal_log_probability(mu: Tensor, std: Tensor, name: str) -> Tensor:
+    return rule_log_probability(mu, std, *DOOR_RULES[name])

@@ -329,20 +329,23 @@ def load_latents(
     """Frozen-encoder latents of a split, cached in the work dir (not the committed checkpoint
     directory) keyed by the encoder and data sha256."""
     data = load_trajectories(data_dir, split)
+    key = f"latents_{split}_{data_manifest_sha256(data_dir, split)[:12]}"
+    return data, cached_latents(out, cfg, key, data.clouds)
+
+
+def cached_latents(out: Path, cfg: TrainConfig, key: str, clouds: np.ndarray) -> np.ndarray:
+    """The checkpoint encoder's latents of `clouds`, cached in the work dir under `key` and
+    the encoder's sha256 (a retrained encoder never reads stale latents)."""
     enc_sha = sha256_file(out / "encoder" / "model.safetensors")
-    cache = (
-        work(out, cfg)
-        / "cache"
-        / f"latents_{split}_{enc_sha[:12]}_{data_manifest_sha256(data_dir, split)[:12]}.npz"
-    )
+    cache = work(out, cfg) / "cache" / f"{key}_{enc_sha[:12]}.npz"
     if cache.exists():
         with np.load(cache) as f:
-            return data, f["z"]
+            return f["z"]
     enc = PointNet2Encoder.from_pretrained(out / "encoder", pick_device())
-    z = encode_clouds(enc, data.clouds, progress=cfg.progress)
+    z = encode_clouds(enc, clouds, progress=cfg.progress)
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(cache, z=z)
-    return data, z
+    return z
 
 
 # --- door frame ------------------------------------------------------------------------------
@@ -699,26 +702,12 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
 # --- push outcome ----------------------------------------------------------------------------
 
 
-def _rollout_latents(out: Path, d: Path, ro: RolloutData, cfg: TrainConfig) -> np.ndarray:
-    """Latents of the rollouts' initial clouds, cached like `load_latents`."""
-    enc_sha = sha256_file(out / "encoder" / "model.safetensors")
-    cache = work(out, cfg) / "cache" / f"rollouts_{enc_sha[:12]}_{rollouts_sha256(d)[:12]}.npz"
-    if cache.exists():
-        with np.load(cache) as f:
-            return f["z"]
-    enc = PointNet2Encoder.from_pretrained(out / "encoder", pick_device())
-    z = encode_clouds(enc, ro.cloud1, progress=cfg.progress)
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(cache, z=z)
-    return z
-
-
 def _rollout_rows(
     out: Path, d: Path, cfg: TrainConfig, dev: torch.device
 ) -> tuple[RolloutData, Tensor, Tensor, Tensor]:
     """(rollouts, z_1 [R, d_z], door-frame q [R, T, 3] in the labelled frame, final [R])."""
     ro = load_rollouts(d)
-    ze = _t(_rollout_latents(out, d, ro, cfg), dev)
+    ze = _t(cached_latents(out, cfg, f"rollouts_{rollouts_sha256(d)[:12]}", ro.cloud1), dev)
     ep = torch.from_numpy(ro.episode).to(dev)
     frame = orthonormal_frame(
         frame_features(_t(ro.hinge_origin, dev)[ep], _t(ro.hinge_basis, dev)[ep])
