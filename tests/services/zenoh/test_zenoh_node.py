@@ -237,11 +237,20 @@ def test_replicas_behind_a_router_share_the_load(server_factory: Any) -> None:
             outs = [c.forward(Z, seed=5, steps=2) for _ in range(6)]
             for out in outs[1:]:
                 np.testing.assert_array_equal(out.z, outs[0].z)  # same model, same seed
-        served = [
-            srv.service.metrics.requests.labels("diffpush/forward", "zenoh", "ok")._value.get()
-            for srv in reps
-        ]
-        assert sum(served) == 6 and min(served) >= 2, served  # round robin (3/3 when steady)
+
+        def served() -> list[float]:
+            return [
+                srv.service.metrics.requests.labels("diffpush/forward", "zenoh", "ok")._value.get()
+                for srv in reps
+            ]
+
+        # a replica counts a request just after sending its reply, so under CPU load the
+        # last count can trail the client's answer by a moment: wait for it, bounded
+        deadline = time.monotonic() + 10
+        while sum(served()) < 6 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        counts = served()
+        assert sum(counts) == 6 and min(counts) >= 2, counts  # round robin (3/3 when steady)
     finally:
         router.close()
 
