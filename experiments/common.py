@@ -169,6 +169,19 @@ def mean_se(x: list[float] | np.ndarray) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else 0.0
 
 
+@dataclass(frozen=True)
+class SamplingSpec:
+    """How a harness draws DiffPush samples and picks the one it executes, the same for the
+    open-loop push and every closed-loop retry."""
+
+    sampler: str = "ddpm"
+    steps: int | None = None  # None: the model's own number of diffusion steps
+    candidates: int = 1  # samples per decision; `select` picks the executed one
+    select: str = "auto"  # a key of the table's SELECTIONS (resolved before sampling)
+    outcome_scale: float = 0.0  # push-outcome guidance on q (0: none)
+    batch: int = 64  # rows per sampling call
+
+
 def batched(fn, n: int, batch: int):
     outs = [fn(i, min(n, i + batch)) for i in range(0, n, batch)]
     return [torch.cat([o[k] for o in outs]) for k in range(len(outs[0]))]

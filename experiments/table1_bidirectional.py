@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from experiments.common import (
+    SamplingSpec,
     batched,
     execute,
     frame_report,
@@ -64,6 +65,7 @@ def run(
     t0 = time.time()
     T = bundle.dims.horizon
     select = resolve_selection(bundle, select, SELECTIONS, "clearance")
+    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch)
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
@@ -79,10 +81,8 @@ def run(
         ts = time.time()
         zs = None
         if method == "diffusion":
-            zs, q = _candidates(
-                bundle, z1, zT, obs["cloud1"], gens(seed, len(eps) * candidates), sampler,
-                steps, batch, candidates, select, outcome_scale,
-            )  # fmt: skip
+            g = gens(seed, len(eps) * candidates)
+            zs, q = _candidates(bundle, z1, zT, obs["cloud1"], g, spec)
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
@@ -107,9 +107,8 @@ def run(
         per[method] = rows
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
-                bundle, eps, zT, rows, retries, seed, sampler, steps, at_target_tol, batch,
-                candidates, select, outcome_scale,
-            )  # fmt: skip
+                bundle, eps, zT, rows, retries, seed, at_target_tol, spec
+            )
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
                 plot_trajectory(
@@ -146,30 +145,24 @@ def _candidates(
     zT: torch.Tensor,
     clouds: np.ndarray,
     g: list[torch.Generator],
-    sampler: str,
-    steps: int | None,
-    batch: int,
-    k: int,
-    select: str,
-    outcome_scale: float = 0.0,
+    spec: SamplingSpec,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """k bidirectional samples per row of (z1, zT) (generators: k per row), guided towards the
-    angle read from z_T by the push-outcome model when outcome_scale > 0; returns the chosen
-    one's (zs [n, T, d_z], q [n, T, 3])."""
-    n, T = len(z1), bundle.dims.horizon
+    """spec.candidates bidirectional samples per row of (z1, zT) (generators: that many per
+    row), guided towards the angle read from z_T by the push-outcome model when
+    spec.outcome_scale > 0; returns the chosen one's (zs [n, T, d_z], q [n, T, 3])."""
+    n, T, k = len(z1), bundle.dims.horizon, spec.candidates
     target = None
-    if outcome_scale > 0:
-        target = (_target_angle(bundle, zT).repeat_interleave(k, 0), outcome_scale)
+    if spec.outcome_scale > 0:
+        target = (_target_angle(bundle, zT).repeat_interleave(k, 0), spec.outcome_scale)
     zs, qs = _bidirectional(
-        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, sampler, steps, batch,
-        target,
-    )  # fmt: skip
+        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec, target
+    )
     zs, qs = zs.view(n, k, T, -1), qs.view(n, k, T, -1)
     if k == 1:
         pick = [0] * n
-    elif select == "medoid":
+    elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
-    elif select == "outcome":
+    elif spec.select == "outcome":
         score = _outcome_score(bundle, z1, zT, qs)
         pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
@@ -203,9 +196,7 @@ def _bidirectional(
     z1: torch.Tensor,
     zT: torch.Tensor,
     g: list[torch.Generator],
-    sampler: str,
-    steps: int | None,
-    batch: int,
+    spec: SamplingSpec,
     target: tuple[torch.Tensor, float] | None = None,
 ) -> list[torch.Tensor]:
     """(zs, qs) of bidirectional samples for each row of (z1, zT), in batches (optionally
@@ -216,12 +207,12 @@ def _bidirectional(
             z1[a:b],
             zT[a:b],
             g[a:b],
-            steps=steps,
-            sampler=sampler,  # type: ignore[arg-type]
+            steps=spec.steps,
+            sampler=spec.sampler,  # type: ignore[arg-type]
             outcome_target=None if target is None else (target[0][a:b], target[1]),
         ),
         len(z1),
-        batch,
+        spec.batch,
     )
 
 
@@ -232,13 +223,8 @@ def _closed_loop(
     rows: list[dict[str, Any]],
     retries: int,
     seed: int,
-    sampler: str,
-    steps: int | None,
     tol: float,
-    batch: int,
-    k: int = 1,
-    select: str = "clearance",
-    outcome_scale: float = 0.0,
+    spec: SamplingSpec,
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
     viewpoint, test "at target" with the encoder's learned angle read-out (|a(z') - a(z_T)| <
@@ -271,11 +257,8 @@ def _closed_loop(
         if not replan:
             break
         idx = [todo[m] for m in replan]
-        g = gens(seed, len(idx) * k, 5_000_000 + 100_000 * rnd)
-        _, q = _candidates(
-            bundle, z[replan], zT[idx], clouds[replan], g, sampler, steps, batch, k, select,
-            outcome_scale,
-        )  # fmt: skip
+        g = gens(seed, len(idx) * spec.candidates, 5_000_000 + 100_000 * rnd)
+        _, q = _candidates(bundle, z[replan], zT[idx], clouds[replan], g, spec)
         for m, i in enumerate(idx):
             theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
             attempts[i] += 1

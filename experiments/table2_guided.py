@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from experiments.common import (
+    SamplingSpec,
     batched,
     execute,
     gens,
@@ -67,13 +68,10 @@ def run(
     T = bundle.dims.horizon
     bundle.door.index(goal)
     select = resolve_selection(bundle, select, SELECTIONS, "classifier")
+    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
-    zs, qs, p, pick = _guided_samples(
-        bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, sampler, steps, candidates, batch,
-        select, outcome_scale,
-    )  # fmt: skip
-    k = candidates
+    zs, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
     rows = []
     for i, e in enumerate(eps):
         j = int(pick[i])
@@ -97,10 +95,7 @@ def run(
                 f"success={r['success']}",
                 r["states"],
             )
-    closed = _closed_loop(
-        bundle, goal, eps, rows, retries, seed, scale, sampler, steps, candidates, batch, select,
-        outcome_scale,
-    )  # fmt: skip
+    closed = _closed_loop(bundle, goal, eps, rows, retries, seed, scale, spec)
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
     feasible = _feasible(goal, rows)
@@ -113,7 +108,7 @@ def run(
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": candidates,
-        "selection": SELECTIONS[select] if k > 1 else "single sample",
+        "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "outcome_guidance_scale": outcome_scale,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
@@ -163,19 +158,14 @@ def _guided_samples(
     seed: int,
     round_: int,
     scale: float,
-    sampler: str,
-    steps: int | None,
-    k: int,
-    batch: int,
-    select: str = "classifier",
-    outcome_scale: float = 0.0,
+    spec: SamplingSpec,
 ):
-    """k guided samples per row of z1 (classifier guidance on z_T, plus outcome guidance on q
-    when outcome_scale > 0); among those whose q_1 is clear of the observed cloud, picks the
-    one the selection rule (SELECTIONS) scores best.
+    """k = spec.candidates guided samples per row of z1 (classifier guidance on z_T at
+    `scale`, plus outcome guidance on q when spec.outcome_scale > 0); among those whose q_1 is
+    clear of the observed cloud, picks the one the selection rule (SELECTIONS) scores best.
     Returns (zs, qs [n, k, T, .], p [n, k] (the score), pick [n])."""
-    T = bundle.dims.horizon
-    n = len(z1)
+    T, n, k = bundle.dims.horizon, len(z1), spec.candidates
+    og = spec.outcome_scale
     Z1 = z1.repeat_interleave(k, 0)
     g = gens(seed, len(Z1), 3_000_000 + 100_000 * round_)
     zs, qs = batched(
@@ -184,17 +174,17 @@ def _guided_samples(
             Z1[a:b],
             None,
             g[a:b],
-            steps=steps,
-            sampler=sampler,
-            guidance=[(goal, scale)],  # type: ignore[arg-type]
-            outcome_guidance=[(goal, outcome_scale)] if outcome_scale > 0 else (),
+            steps=spec.steps,
+            sampler=spec.sampler,  # type: ignore[arg-type]
+            guidance=[(goal, scale)],
+            outcome_guidance=[(goal, og)] if og > 0 else (),
         ),
         len(Z1),
-        batch,
+        spec.batch,
     )
     zs = zs.view(n, k, T, -1)
     qs = qs.view(n, k, T, -1)
-    if select == "outcome":
+    if spec.select == "outcome":
         # what executing each candidate is predicted to do, not what it claims to do
         p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal).view(n, k)
     else:
@@ -215,12 +205,7 @@ def _closed_loop(
     retries: int,
     seed: int,
     scale: float,
-    sampler: str,
-    steps: int | None,
-    k: int,
-    batch: int,
-    select: str = "classifier",
-    outcome_scale: float = 0.0,
+    spec: SamplingSpec,
 ) -> dict[str, Any] | None:
     """Re-observe, check the goal with the learned classifier, re-plan from the observed state."""
     if retries <= 0:
@@ -246,9 +231,8 @@ def _closed_loop(
             break
         rows_r = [todo.index(i) for i in replan]
         _, qs, _, pick = _guided_samples(
-            bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, sampler, steps, k, batch,
-            select, outcome_scale,
-        )  # fmt: skip
+            bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, spec
+        )
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -10,7 +12,12 @@ pytest.importorskip("pybullet")
 import numpy as np  # noqa: E402
 
 from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
-from experiments.common import cloud_clearance, pick_clear_start, start_clearance_m  # noqa: E402
+from experiments.common import (  # noqa: E402
+    SamplingSpec,
+    cloud_clearance,
+    pick_clear_start,
+    start_clearance_m,
+)
 from services.models.bundle import ModelBundle  # noqa: E402
 from shared_schemas import ModelDims  # noqa: E402
 
@@ -120,13 +127,14 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
     def g():  # generators are consumed by sampling: a fresh, identical set per call
         return [torch.Generator().manual_seed(i) for i in range(n * k)]
 
+    spec = SamplingSpec("ddim", 2, candidates=k)
     _, qs_all = table1_bidirectional._bidirectional(
-        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g(), "ddim", 2, 64
+        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g(), spec
     )
     qs_all = qs_all.view(n, k, *qs_all.shape[1:])
     for select, j in (("outcome", 1), ("clearance", 0)):
         _, q = table1_bidirectional._candidates(
-            bundle, z1, zT, _far_cloud(n), g(), "ddim", 2, 64, k, select
+            bundle, z1, zT, _far_cloud(n), g(), replace(spec, select=select)
         )
         assert torch.equal(q, qs_all[:, j]), select
 
@@ -136,8 +144,9 @@ def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypa
     z1 = torch.randn(n, bundle.dims.d_z)
     probs = torch.tensor([0.2, 0.9, 0.5, 0.7, 0.1, 0.8])
     monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal: probs)
+    spec = SamplingSpec("ddim", 2, candidates=k, select="outcome")
     _, _, p, pick = table2_guided._guided_samples(
-        bundle, "fully_open", z1, _far_cloud(n), 0, 0, 1.0, "ddim", 2, k, 64, "outcome"
+        bundle, "fully_open", z1, _far_cloud(n), 0, 0, 1.0, spec
     )
     assert pick.tolist() == [1, 2] and torch.equal(p, probs.view(n, k))
     with pytest.raises(ValueError, match="select"):
