@@ -353,6 +353,7 @@ class ModelBundle:
 
     def outcome_guidance_fn(
         self,
+        mode: str,
         z1: Tensor,
         zT: Tensor | None,
         goals: Sequence[tuple[str, float]] = (),
@@ -361,8 +362,9 @@ class ModelBundle:
         """Gradient w.r.t. x_t of what executing the sample's q is predicted to do: for each
         (predicate, s), s log P(predicate after the push); for target = (angles [B], s),
         s log P(|theta_final - angle| < TARGET_BAND). The push-outcome model reads the world q
-        of the predicted clean x_0 (eps treated as constant, like the clean classifiers), from
-        the given z1; classifier guidance steers z_T, this steers the waypoints themselves."""
+        of the predicted clean x_0 (eps treated as constant, like the clean classifiers), in
+        the door frame `mode`'s samples use, from z1; classifier guidance steers z_T, this
+        steers the waypoints themselves."""
         oc = self.outcome
         if oc is None:
             raise ValueError("outcome guidance needs a push-outcome model (`dimsam train outcome`)")
@@ -372,9 +374,8 @@ class ModelBundle:
         dp = self.diffpush
         d = dp.x_dz
         z1 = z1.to(self.device).float()
-        frame = (
-            dp.predict_frame(z1, zT.to(z1) if zT is not None else None) if dp.door_frame else None
-        )
+        c1, cT = dp.conditioning(mode, z1, None if zT is None else zT.to(z1))
+        frame = dp.predict_frame(c1, cT) if dp.door_frame else None
         tgt = None if target is None else (target[0].to(z1).view(-1), float(target[1]))
 
         def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
@@ -426,7 +427,7 @@ class ModelBundle:
                 raise ValueError("outcome guidance needs z1")
             if outcome_target is not None and outcome_target[0].numel() != len(generators):
                 raise ValueError("outcome_target needs one angle per row")
-            gfns.append(self.outcome_guidance_fn(z1, zT, outcome_guidance, outcome_target))
+            gfns.append(self.outcome_guidance_fn(mode, z1, zT, outcome_guidance, outcome_target))
         active = [f for f in gfns if f is not None]
         gfn = active[0] if len(active) == 1 else _sum_guidance(active) if active else None
         return self.diffpush.sample(

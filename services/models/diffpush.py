@@ -94,6 +94,22 @@ class DiffPush(nn.Module, PretrainedMixin):
     def door_frame(self) -> bool:
         return self.cfg.q_frame == "door"
 
+    @staticmethod
+    def conditioning(
+        mode: str, z1: Tensor | None, zT: Tensor | None
+    ) -> tuple[Tensor | None, Tensor | None]:
+        """The latents `mode` conditions on, (z1 or None, zT or None); a mode's sampled q is in
+        the door frame predicted from exactly these (anything else passed is ignored)."""
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
+        need1 = mode in ("forward", "bidirectional", "guided")
+        needT = mode in ("backward", "bidirectional")
+        if need1 and z1 is None:
+            raise ValueError(f"mode {mode!r} needs z1")
+        if needT and zT is None:
+            raise ValueError(f"mode {mode!r} needs zT")
+        return (z1 if need1 else None), (zT if needT else None)
+
     def predict_frame(self, z1: Tensor | None, zT: Tensor | None) -> Frame:
         """Door frame from the given latents (both: the average of the two estimates)."""
         assert self.frame_head is not None
@@ -245,14 +261,8 @@ class DiffPush(nn.Module, PretrainedMixin):
         guidance: GuidanceFn | None = None,
         obj: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        if mode not in MODES:
-            raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
-        need1 = mode in ("forward", "bidirectional", "guided")
-        needT = mode in ("backward", "bidirectional")
-        if need1 and z1 is None:
-            raise ValueError(f"mode {mode!r} needs z1")
-        if needT and zT is None:
-            raise ValueError(f"mode {mode!r} needs zT")
+        z1, zT = self.conditioning(mode, z1, zT)
+        need1, needT = z1 is not None, zT is not None
         b = len(generators)
         dev = self.z_mean.device
         T, d, k = self.cfg.horizon, self.cfg.d_z, self.x_dz
@@ -282,7 +292,7 @@ class DiffPush(nn.Module, PretrainedMixin):
         z, q = self.unnormalize(x)
         if self.door_frame:
             if need1 or needT:
-                frame = self.predict_frame(z1 if need1 else None, zT if needT else None)
+                frame = self.predict_frame(z1, zT)
             else:  # unconditional samples carry their own z_1
                 frame = self.predict_frame(z[:, 0], None)
             q = from_door(q, (frame[0].to(q), frame[1].to(q)))

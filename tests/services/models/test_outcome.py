@@ -99,3 +99,25 @@ def test_outcome_target_guidance_moves_predictions_towards_the_target() -> None:
     del b.models["outcome"]
     with pytest.raises(ValueError, match="push-outcome model"):
         _sample(b, guidance=[("fully_open", 1.0)], outcome_guidance=[("fully_open", 1.0)])
+
+
+def test_outcome_guidance_reads_q_in_the_frame_the_mode_samples_in() -> None:
+    """Guided sampling ignores a zT it is given (its q is in z_1's door frame), so outcome
+    guidance must too: the gradient is the same with or without that zT, and differs in
+    bidirectional mode, whose frame also uses zT."""
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    assert b.diffpush.door_frame
+    g = torch.Generator().manual_seed(5)
+    z1, zT = torch.randn(4, 16, generator=g), torch.randn(4, 16, generator=g)
+    x = torch.randn(4, 8, b.diffpush.x_dz + 3, generator=g)
+    t, eps = torch.full((4,), 10), torch.randn(x.shape, generator=g)
+    goals = [("fully_open", 1.0)]
+
+    def grad(mode: str, zt: torch.Tensor | None) -> torch.Tensor:
+        return b.outcome_guidance_fn(mode, z1, zt, goals)(x, t, eps)
+
+    assert torch.equal(grad("guided", zT), grad("guided", None))
+    assert not torch.allclose(grad("bidirectional", zT), grad("guided", None))
+    assert b.diffpush.conditioning("guided", z1, zT) == (z1, None)
+    with pytest.raises(ValueError, match="needs zT"):
+        b.diffpush.conditioning("bidirectional", z1, None)
