@@ -45,6 +45,8 @@ models: $(STAMP)
 	$(BIN)/dimsam collect --out data --split heldout --trajectories 200 --seed 0
 	rm -rf runs/train_work  # resume state of earlier runs would otherwise be picked up
 	$(BIN)/dimsam train all --data data --out checkpoints/microwave
+	# a copy of the encoder fine-tuned on the door angle (target readings, closed loops)
+	$(BIN)/dimsam train angle --data data --out checkpoints/microwave
 	# the push-outcome model learns from the trained DiffPush's own executed samples
 	rm -rf data/rollouts data/rollouts_heldout
 	$(BIN)/dimsam rollouts --checkpoint checkpoints/microwave --out data/rollouts --episodes 2400

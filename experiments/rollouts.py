@@ -81,6 +81,8 @@ def collect_rollouts(
     # what the rollouts depend on: the models that sample and observe, not the whole bundle
     # (training the outcome model on them changes the bundle's version, not the rollouts)
     samplers = {n: bundle.checksums[n] for n in SAMPLING_COMPONENTS}
+    if cfg.target_scale > 0 and bundle.angle_estimator is not None:  # it reads the targets
+        samplers["angle_estimator"] = bundle.checksums["angle_estimator"]
     header = {"format": ROLLOUT_FORMAT, "config": asdict(cfg), "samplers": samplers}
     if man_path.exists():
         # more episodes extend a run (episode i and shard s do not depend on the total)
@@ -143,9 +145,8 @@ def _shard(
         g = gens(cfg.seed, len(Z1), base)
         target = None
         if cfg.target_scale > 0:
-            assert bundle.encoder.angle_head is not None
-            with torch.no_grad():
-                target = (bundle.encoder.angle_head(ZT).squeeze(-1), cfg.target_scale)
+            aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]))
+            target = (aT.repeat_interleave(kb, 0), cfg.target_scale)
         _, q = _batched_sample(bundle, "bidirectional", Z1, ZT, g, cfg, None, target=target)
         qs.append(q)
         rows_ep += [i for i in range(len(eps)) for _ in range(kb)]

@@ -69,6 +69,8 @@ def run(
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
+    # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
+    aT = bundle.read_angle(torch.from_numpy(obs["cloudT"])).cpu()
     results: dict[str, Any] = {}
     per: dict[str, list[dict]] = {}
     for method in methods:
@@ -82,7 +84,7 @@ def run(
         zs = None
         if method == "diffusion":
             g = gens(seed, len(eps) * candidates)
-            zs, q = _candidates(bundle, z1, zT, obs["cloud1"], g, spec)
+            zs, q = _candidates(bundle, z1, zT, aT, obs["cloud1"], g, spec)
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
@@ -107,7 +109,7 @@ def run(
         per[method] = rows
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
-                bundle, eps, zT, rows, retries, seed, at_target_tol, spec
+                bundle, eps, zT, aT, rows, retries, seed, at_target_tol, spec
             )
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
@@ -129,6 +131,10 @@ def run(
         "candidates": candidates,
         "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "outcome_guidance_scale": outcome_scale,
+        "angle_reader": _reader_name(bundle),
+        # how far the angle read from the target cloud is from the true target: no push
+        # aimed at the reading can do better on average
+        "target_reading_error": float(np.mean(np.abs(aT.numpy() - [e.thetaT for e in eps]))),
         "assets": sorted({e.asset.asset_id for e in eps}),
         "model_version": bundle.version,
         "results": results,
@@ -143,17 +149,19 @@ def _candidates(
     bundle: ModelBundle,
     z1: torch.Tensor,
     zT: torch.Tensor,
+    aT: torch.Tensor,
     clouds: np.ndarray,
     g: list[torch.Generator],
     spec: SamplingSpec,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """spec.candidates bidirectional samples per row of (z1, zT) (generators: that many per
-    row), guided towards the angle read from z_T by the push-outcome model when
-    spec.outcome_scale > 0; returns the chosen one's (zs [n, T, d_z], q [n, T, 3])."""
+    row), guided by the push-outcome model towards the target angles aT (read from the target
+    clouds) when spec.outcome_scale > 0; returns the chosen one's (zs [n, T, d_z],
+    q [n, T, 3])."""
     n, T, k = len(z1), bundle.dims.horizon, spec.candidates
     target = None
     if spec.outcome_scale > 0:
-        target = (_target_angle(bundle, zT).repeat_interleave(k, 0), spec.outcome_scale)
+        target = (aT.repeat_interleave(k, 0), spec.outcome_scale)
     zs, qs = _bidirectional(
         bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec, target
     )
@@ -163,7 +171,7 @@ def _candidates(
     elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
     elif spec.select == "outcome":
-        score = _outcome_score(bundle, z1, zT, qs)
+        score = _outcome_score(bundle, z1, aT, qs)
         pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
         pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
@@ -172,20 +180,15 @@ def _candidates(
     return zs[rows, idx], qs[rows, idx]
 
 
-def _target_angle(bundle: ModelBundle, zT: torch.Tensor) -> torch.Tensor:
-    """The encoder's learned angle read-out of the target latents [n]."""
-    head = bundle.encoder.angle_head
-    if head is None:
-        raise ValueError("outcome selection needs an encoder with an angle head (aux_angle)")
-    with torch.no_grad():
-        return head(zT).squeeze(-1)
+def _reader_name(bundle: ModelBundle) -> str:
+    return "angle estimator" if bundle.angle_estimator is not None else "encoder angle head"
 
 
-def _outcome_score(bundle: ModelBundle, z1, zT, qs: torch.Tensor) -> np.ndarray:
+def _outcome_score(bundle: ModelBundle, z1, aT: torch.Tensor, qs: torch.Tensor) -> np.ndarray:
     """Minus the expected squared error (mean error^2 + variance) between the push-outcome
-    model's predicted final angle of each candidate [n, k] and the angle read from z_T."""
+    model's predicted final angle of each candidate [n, k] and the target angles aT [n]."""
     n, k = qs.shape[:2]
-    aT = _target_angle(bundle, zT)
+    aT = aT.to(bundle.device)
     mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
     err2 = (mu.view(n, k) - aT[:, None]) ** 2 + std.view(n, k) ** 2
     return (-err2).cpu().numpy()
@@ -220,6 +223,7 @@ def _closed_loop(
     bundle: ModelBundle,
     eps: list,
     zT: torch.Tensor,
+    aT: torch.Tensor,
     rows: list[dict[str, Any]],
     retries: int,
     seed: int,
@@ -227,16 +231,11 @@ def _closed_loop(
     spec: SamplingSpec,
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
-    viewpoint, test "at target" with the encoder's learned angle read-out (|a(z') - a(z_T)| <
-    tol), and if not, sample again bidirectionally from (z', z_T) (k candidates, the same
-    selection) and execute from there. The true angle is only used to score the end result."""
-    head = bundle.encoder.angle_head
-    if head is None:
-        raise ValueError("the closed loop needs an encoder with an angle head (aux_angle)")
+    viewpoint, test "at target" with the learned angle reading (|a(cloud') - aT| < tol, aT read
+    from the target clouds), and if not, sample again bidirectionally from (z', z_T) (the same
+    candidates and selection) and execute from there. The true angle only scores the result."""
     T = bundle.dims.horizon
     n_pts = bundle.dims.n_points
-    with torch.no_grad():
-        aT = head(zT).squeeze(-1)
     theta = [r["final_angle"] for r in rows]
     attempts = [1] * len(eps)
     done = [False] * len(eps)
@@ -249,8 +248,7 @@ def _closed_loop(
             [observe_cloud(eps[i], theta[i], v, n_pts) for i, v in zip(todo, views, strict=True)]
         )
         z = bundle.encode(torch.from_numpy(clouds))
-        with torch.no_grad():
-            ok = ((head(z).squeeze(-1) - aT[todo]).abs() < tol).tolist()
+        ok = ((bundle.read_angle(torch.from_numpy(clouds)).cpu() - aT[todo]).abs() < tol).tolist()
         replan = [m for m, o in enumerate(ok) if not o]
         for m, o in enumerate(ok):
             done[todo[m]] = bool(o)
@@ -258,7 +256,7 @@ def _closed_loop(
             break
         idx = [todo[m] for m in replan]
         g = gens(seed, len(idx) * spec.candidates, 5_000_000 + 100_000 * rnd)
-        _, q = _candidates(bundle, z[replan], zT[idx], clouds[replan], g, spec)
+        _, q = _candidates(bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec)
         for m, i in enumerate(idx):
             theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
             attempts[i] += 1
@@ -301,6 +299,11 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(
             f"DiffPush door frame from (z_1, z_T): origin {100 * fe['origin_m']:.1f} cm, "
             f"e_r {fe['e_r_deg']:.1f} deg, side flips {100 * fe['side_flips']:.0f} %"
+        )
+    if "target_reading_error" in res:
+        lines.append(
+            f"target angle read by the {res['angle_reader']}: mean error "
+            f"{res['target_reading_error']:.3f} rad (what a push aimed at the reading cannot beat)"
         )
     lines.append("paper: diffusion 0.094 (0.009), regression 0.127 (0.021), EBM 0.191 (0.021)")
     return "\n".join(lines)

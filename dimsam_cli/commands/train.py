@@ -1,4 +1,4 @@
-"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome}`.
+"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome,angle}`.
 
 Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
 The encoder is trained first; its frozen latents feed every other stage.
@@ -22,6 +22,7 @@ STAGES = [
     "all",
     "frames",
     "outcome",
+    "angle",
 ]
 
 
@@ -57,6 +58,7 @@ def _run(
         "baseline_steps",
         "ebm_steps",
         "outcome_steps",
+        "angle_steps",
     ):
         setattr(cfg, name, max(1, int(getattr(cfg, name) * steps_scale)))
     for item in filter(None, (stage_steps or "").split(",")):
@@ -134,6 +136,8 @@ def _make(stage: str):
         "frames": "Refit the door-frame heads of a trained checkpoint (not part of 'all').",
         "outcome": "Train the push-outcome model on DATA/rollouts (`dimsam rollouts`; not part "
         "of 'all', it needs a trained DiffPush).",
+        "angle": "Fine-tune a copy of the trained encoder as the door-angle estimator (not part "
+        "of 'all'; z and every other model are untouched).",
     }.get(stage, f"Train stage '{stage}'.")
     return cmd
 

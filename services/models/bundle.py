@@ -11,6 +11,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
+from services.models.angle_estimator import DoorAngleEstimator
 from services.models.baselines import EBMConfig, EnergyModel, RegressionConfig, RegressionModel
 from services.models.checkpoint import ChecksumError, state_sha256
 from services.models.classifiers import DOOR_RULES, DoorClassifierConfig, DoorClassifiers
@@ -42,6 +43,7 @@ COMPONENTS: dict[str, type] = {
     "regression": RegressionModel,
     "ebm": EnergyModel,
     "outcome": PushOutcome,
+    "angle_estimator": DoorAngleEstimator,
 }
 REQUIRED = ("encoder", "decoder", "diffpush", "door_classifiers", "collision")
 
@@ -201,6 +203,11 @@ class ModelBundle:
         return self.models.get("outcome")  # type: ignore[return-value]
 
     @property
+    def angle_estimator(self) -> DoorAngleEstimator | None:
+        """The door-angle estimator, when the checkpoint has one (optional component)."""
+        return self.models.get("angle_estimator")  # type: ignore[return-value]
+
+    @property
     def device(self) -> torch.device:
         return self.diffpush.z_mean.device
 
@@ -319,6 +326,19 @@ class ModelBundle:
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
         return self.encoder(points.to(self.device).float())
+
+    @torch.no_grad()
+    def read_angle(self, points: Tensor) -> Tensor:
+        """Door angles [B] (rad) read from partial clouds [B, N, 3]: by the angle estimator when
+        the checkpoint has one, else by the encoder's angle head on z."""
+        if points.dim() != 3 or points.shape[-1] != 3 or points.shape[0] == 0:
+            raise ValueError(f"points must be [B>0, N, 3], got {list(points.shape)}")
+        x = points.to(self.device).float()
+        if self.angle_estimator is not None:
+            return self.angle_estimator.read(x)
+        if self.encoder.angle_head is None:
+            raise ValueError("no angle read-out: no angle estimator and no encoder angle head")
+        return self.encoder.angle_head(self.encoder(x)).squeeze(-1)
 
     @torch.no_grad()
     def decode(

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from services.models.angle_estimator import DoorAngleEstimator
 from services.models.baselines import EnergyModel, RegressionModel
 from services.models.bundle import (
     COMPONENTS,
@@ -62,7 +63,8 @@ STAGES = ("encoder", "diffpush", "classifiers", "collision", "baselines")
 # stages that `all` does not run: "frames" refits the door-frame heads of a trained
 # checkpoint (DiffPush, regression; collision is retrained, its MLP reads its head's output)
 # "outcome" needs rollouts of a trained DiffPush (`dimsam rollouts`, run after `all`)
-EXTRA_STAGES = ("frames", "outcome")
+# "angle" fine-tunes a copy of the trained encoder as the door-angle estimator
+EXTRA_STAGES = ("frames", "outcome", "angle")
 ROLLOUTS_DIR = "rollouts"  # under --data; "rollouts_heldout" beside it only measures
 
 
@@ -91,6 +93,10 @@ class TrainConfig:
     baseline_steps: int = 2000
     ebm_steps: int = 300  # ~0.75 s / step on 2 CPU cores (negative sampling)
     outcome_steps: int = 4000
+    # door-angle estimator (a fine-tuned copy of the encoder, ~0.12 s / step on 2 cores)
+    angle_steps: int = 6000
+    angle_batch: int = 64
+    angle_lr: float = 3e-4
     # rollout directories under --data the outcome stage trains on (`dimsam rollouts`)
     outcome_rollouts: tuple[str, ...] = (ROLLOUTS_DIR,)
     batch: int = 128
@@ -241,6 +247,78 @@ def train_encoder(
         out / "decoder", extra={"metrics": {"chamfer_val": m.get("val", {}).get("chamfer")}}
     )
     return m
+
+
+# --- door-angle estimator --------------------------------------------------------------------
+
+
+def train_angle_estimator(
+    data: TrajectoryData, out: Path, cfg: TrainConfig, val: TrajectoryData | None = None
+) -> dict:
+    """Fine-tune a copy of the checkpoint's encoder on the door angle alone (L1, random point
+    subsets like the encoder's training); the encoder and z are untouched."""
+    dev = pick_device()
+    enc_dir = out / "encoder"
+    if not (enc_dir / CONFIG_NAME).exists():
+        raise FileNotFoundError(f"{enc_dir}: the angle stage starts from a trained encoder")
+    enc = PointNet2Encoder.from_pretrained(enc_dir, dev)
+    est = DoorAngleEstimator.from_encoder(enc)
+    est.train()
+    clouds = _t(data.clouds.reshape(-1, *data.clouds.shape[2:]), dev)
+    angles = _t(data.angles.reshape(-1), dev)
+    n, n_in, bs = clouds.shape[0], min(clouds.shape[1], est.cfg.n_points), cfg.angle_batch
+
+    def loss_fn(g: torch.Generator) -> Tensor:
+        idx = torch.randint(0, n, (bs,), generator=g).to(dev)
+        sub = torch.rand(bs, clouds.shape[1], generator=g).argsort(1)[:, :n_in].to(dev)
+        x = torch.gather(clouds[idx], 1, sub.unsqueeze(-1).expand(-1, -1, 3))
+        return (est(x, resample=False) - angles[idx]).abs().mean()
+
+    m = fit(
+        est,
+        loss_fn,
+        cfg.angle_steps,
+        lr=cfg.angle_lr,
+        seed=cfg.seed + 11,
+        state_dir=work(out, cfg) / "state" / "angle",
+        desc="angle",
+        time_budget_s=cfg.time_budgets_s.get("angle"),
+        progress=cfg.progress,
+        weight_decay=1e-4,
+    )
+    m = {k: v for k, v in m.items() if k != "loss_curve"}
+    m["encoder_sha256"] = sha256_file(enc_dir / "model.safetensors")
+    if val is not None:
+        m["val"] = angle_metrics(est, enc, val)
+    est.save_pretrained(out / "angle_estimator", extra={"metrics": m})
+    return m
+
+
+@torch.no_grad()
+def angle_metrics(
+    est: DoorAngleEstimator, enc: PointNet2Encoder, val: TrajectoryData, n: int = 1024
+) -> dict:
+    """Mean / median absolute angle error on held-out clouds: the estimator against the
+    encoder's angle head on the same clouds."""
+    est.eval()
+    enc.eval()
+    M, T = val.angles.shape
+    pick = np.random.default_rng(0).choice(M * T, size=min(n, M * T), replace=False)
+    dev = next(est.parameters()).device
+    clouds = _t(val.clouds.reshape(M * T, *val.clouds.shape[2:])[pick], dev)
+    truth = val.angles.reshape(-1)[pick]
+    res: dict[str, Any] = {"n": len(pick)}
+    readers = {"estimator": est.read}
+    if enc.angle_head is not None:
+        head = enc.angle_head
+        readers["encoder_head"] = lambda x: torch.cat(
+            [head(enc(x[i : i + 256])).squeeze(-1) for i in range(0, len(x), 256)]
+        )
+    for name, read in readers.items():
+        err = np.abs(read(clouds).cpu().numpy() - truth)
+        res[f"{name}_mae_rad"] = float(err.mean())
+        res[f"{name}_median_ae_rad"] = float(np.median(err))
+    return res
 
 
 @torch.no_grad()
@@ -868,6 +946,9 @@ def train(
         if s == "encoder":
             val = load_trajectories(data_dir, "heldout") if has_val else None
             results[s] = train_encoder(data, out, cfg, val)
+        elif s == "angle":  # reads clouds, not latents
+            val = load_trajectories(data_dir, "heldout") if has_val else None
+            results[s] = train_angle_estimator(data, out, cfg, val)
         else:
             data, z = load_latents(out, data_dir, "train", cfg)
             if s == "diffpush":
@@ -883,6 +964,7 @@ def train(
                 results[s] = refit_frame_heads(data, z, data_dir, out, cfg, dims)
             elif s == "outcome":
                 results[s] = train_outcome(data, z, data_dir, out, cfg)
+
         timings[s] = round(time.time() - t0, 1)
         write_manifest(out, dims, data_manifest_sha256(data_dir, "train"))
     log = out / "train_log.json"

@@ -44,7 +44,7 @@ def test_help_does_not_import_torch() -> None:
 
 @pytest.mark.slow
 def test_models_pipeline_glue(tmp_path: Path) -> None:
-    """The CLI chain `make models` runs (train all -> rollouts -> train outcome), tiny."""
+    """The CLI chain `make models` runs (train all -> angle -> rollouts -> outcome), tiny."""
     pytest.importorskip("pybullet")
     data, ck = tmp_path / "data", tmp_path / "ck"
     common = ["--size", "small", "--d-z", "16"]
@@ -52,6 +52,12 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
         app,
         ["train", "all", "--synthetic", "24", "--steps-scale", "0.01", "--data", str(data),
          "--out", str(ck), *common],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(
+        app,
+        ["train", "angle", "--data", str(data), "--out", str(ck), "--stage-steps", "angle=3",
+         *common],
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     for split, n, out in (("train", "3", "rollouts"), ("heldout", "2", "rollouts_heldout")):
@@ -68,5 +74,5 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     manifest = json.loads((ck / "manifest.json").read_text())
-    assert "outcome" in manifest["models"]
+    assert {"outcome", "angle_estimator"} <= set(manifest["models"])
     assert manifest["metrics"]["components"]["outcome"]["heldout_assets"]["n"] == 2 * 8

@@ -114,8 +114,7 @@ def _far_cloud(n: int) -> np.ndarray:
 def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatch) -> None:
     n, k = 2, 4
     z1, zT = torch.randn(n, bundle.dims.d_z), torch.randn(n, bundle.dims.d_z)
-    with torch.no_grad():
-        aT = bundle.encoder.angle_head(zT).squeeze(-1)
+    aT = torch.tensor([0.4, 1.1])
     # predicted outcomes: candidate j of row i ends at aT_i + offsets[j]
     offsets = torch.tensor([0.3, -0.05, 0.2, -0.4])
 
@@ -134,7 +133,7 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
     qs_all = qs_all.view(n, k, *qs_all.shape[1:])
     for select, j in (("outcome", 1), ("clearance", 0)):
         _, q = table1_bidirectional._candidates(
-            bundle, z1, zT, _far_cloud(n), g(), replace(spec, select=select)
+            bundle, z1, zT, aT, _far_cloud(n), g(), replace(spec, select=select)
         )
         assert torch.equal(q, qs_all[:, j]), select
 
@@ -151,3 +150,22 @@ def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypa
     assert pick.tolist() == [1, 2] and torch.equal(p, probs.view(n, k))
     with pytest.raises(ValueError, match="select"):
         table2_guided.run(bundle, "fully_open", episodes=1, select="vote")
+
+
+def test_table1_reads_targets_with_the_angle_estimator(bundle: ModelBundle, monkeypatch) -> None:
+    """Target angles and the closed loop's at-target test come from bundle.read_angle (the
+    estimator when present); the result reports the reader and its error on the targets."""
+    from services.models.angle_estimator import DoorAngleEstimator
+
+    kw = dict(episodes=2, seed=0, steps=2, sampler="ddim", methods=("diffusion",), retries=1)
+    res = table1_bidirectional.run(bundle, **kw)
+    assert res["angle_reader"] == "encoder angle head" and res["target_reading_error"] >= 0
+    b = ModelBundle(bundle.dims, dict(bundle.models), metrics={})
+    b.models["angle_estimator"] = DoorAngleEstimator.from_encoder(bundle.encoder)
+    calls: list[int] = []
+    read = b.read_angle
+    monkeypatch.setattr(b, "read_angle", lambda x: calls.append(len(x)) or read(x))
+    res = table1_bidirectional.run(b, **kw)
+    assert res["angle_reader"] == "angle estimator"
+    assert calls[0] == 2 and len(calls) >= 2  # the targets, then each closed-loop check
+    assert "angle estimator" in table1_bidirectional.format_table(res)

@@ -149,3 +149,24 @@ def test_outcome_stage_learns_the_rollout_rule(trained) -> None:
     b = ModelBundle.from_pretrained(out)
     assert b.outcome is not None
     assert json.loads((out / "manifest.json").read_text())["models"]["outcome"]["sha256"]
+
+
+def test_angle_stage_fine_tunes_a_copy_of_the_encoder(trained, tmp_path) -> None:
+    root, out, _ = trained
+    cfg = TrainConfig(
+        d_z=16, size="small", angle_steps=150, angle_batch=32, angle_lr=1e-3, progress=False,
+        threads=1,
+    )  # fmt: skip
+    with pytest.raises(FileNotFoundError, match="trained encoder"):
+        train("angle", root, tmp_path / "empty", cfg)
+    enc_sha = json.loads((out / "manifest.json").read_text())["models"]["encoder"]["sha256"]
+    m = train("angle", root, out, cfg)["angle"]
+    # on held-out clouds the fine-tuned copy reads the angle better than the head it started as
+    v = m["val"]
+    assert v["estimator_mae_rad"] < v["encoder_head_mae_rad"], v
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["models"]["encoder"]["sha256"] == enc_sha == m["encoder_sha256"]
+    b = ModelBundle.from_pretrained(out)
+    assert b.angle_estimator is not None
+    clouds = torch.from_numpy(load_trajectories(root, "heldout").clouds[:, 0])
+    assert torch.equal(b.read_angle(clouds), b.angle_estimator.read(clouds))
