@@ -171,6 +171,14 @@ def _t(x: np.ndarray, dev: torch.device) -> Tensor:
 # --- encoder ---------------------------------------------------------------------------------
 
 
+def random_points(points: Tensor, k: int, g: torch.Generator) -> Tensor:
+    """k points of each cloud [B, N, 3], drawn uniformly without replacement from `g` (CPU
+    generator, so a seeded run draws the same subsets on any device)."""
+    b, n, _ = points.shape
+    sub = torch.rand(b, n, generator=g).argsort(1)[:, :k].to(points.device)
+    return torch.gather(points, 1, sub.unsqueeze(-1).expand(-1, -1, 3))
+
+
 def train_encoder(
     data: TrajectoryData, out: Path, cfg: TrainConfig, val: TrajectoryData | None = None
 ) -> dict:
@@ -208,14 +216,8 @@ def train_encoder(
     def loss_fn(g: torch.Generator) -> Tensor:
         idx = torch.randint(0, n, (cfg.encoder_batch,), generator=g).to(dev)
         # random subset of the partial cloud (augmentation), then the encoder's own FPS
-        sub = (
-            torch.rand(cfg.encoder_batch, clouds.shape[1], generator=g).argsort(1)[:, :n_in].to(dev)
-        )
-        x = torch.gather(clouds[idx], 1, sub.unsqueeze(-1).expand(-1, -1, 3))
-        tsub = (
-            torch.rand(cfg.encoder_batch, full.shape[1], generator=g).argsort(1)[:, :k_out].to(dev)
-        )
-        target = enc.normalize(torch.gather(full[idx], 1, tsub.unsqueeze(-1).expand(-1, -1, 3)))
+        x = random_points(clouds[idx], n_in, g)
+        target = enc.normalize(random_points(full[idx], k_out, g))
         z = enc(x, resample=False)
         seeds = torch.rand(cfg.encoder_batch, k_out, dec.cfg.seed_dim, generator=g).to(dev)
         loss = chamfer(dec(z, seeds), target).mean()
@@ -270,8 +272,7 @@ def train_angle_estimator(
 
     def loss_fn(g: torch.Generator) -> Tensor:
         idx = torch.randint(0, n, (bs,), generator=g).to(dev)
-        sub = torch.rand(bs, clouds.shape[1], generator=g).argsort(1)[:, :n_in].to(dev)
-        x = torch.gather(clouds[idx], 1, sub.unsqueeze(-1).expand(-1, -1, 3))
+        x = random_points(clouds[idx], n_in, g)
         return (est(x, resample=False) - angles[idx]).abs().mean()
 
     m = fit(
