@@ -39,12 +39,8 @@ class DoorAngleEstimator(PointNet2Encoder):
 
     def forward(self, points: Tensor, resample: bool = True) -> Tensor:  # type: ignore[override]
         """World-frame partial clouds [B, N, 3] -> door angles [B] (rad)."""
-        return self.angle_of(super().forward(points, resample))
-
-    def angle_of(self, features: Tensor) -> Tensor:
-        """The angle head on backbone features [B, d_z] (training calls it on `_encode`)."""
         assert self.angle_head is not None
-        return self.angle_head(features).squeeze(-1)
+        return self.angle_head(super().forward(points, resample)).squeeze(-1)
 
     @classmethod
     def from_encoder(cls, enc: PointNet2Encoder) -> DoorAngleEstimator:
