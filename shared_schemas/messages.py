@@ -96,6 +96,11 @@ class EncodeRequest(Request):
 class EncodeResponse(_Base):
     latents: Tensor = Field(description="[B, d_z]")
     model_version: str
+    door_angles: list[float] | None = Field(
+        None,
+        description="door angle (rad) read from each cloud: by the checkpoint's door-angle "
+        "estimator, else by the encoder's angle head on z (None when it has neither)",
+    )
 
 
 class DecodeRequest(Request):

@@ -283,11 +283,19 @@ class SamplerEngine:
         return out
 
     def _encode(self, bundle: Bundle, reqs: Sequence[EncodeRequest]) -> list[BaseModel]:
+        points = self._tensor([r.points for r in reqs])
         with torch.no_grad():
-            z = _numpy(bundle.encode(self._tensor([r.points for r in reqs])))
+            z = _numpy(bundle.encode(points))
+        angles = None
+        if getattr(bundle, "reads_angle", False):  # an optional ModelBundle capability
+            angles = _numpy(bundle.read_angle(points)).tolist()  # type: ignore[attr-defined]
         sizes = [int(r.points.shape[0]) for r in reqs]
         return [
-            EncodeResponse(latents=z[a:b], model_version=bundle.version)
+            EncodeResponse(
+                latents=z[a:b],
+                model_version=bundle.version,
+                door_angles=None if angles is None else angles[a:b],
+            )
             for a, b in self._splits(sizes)
         ]
 

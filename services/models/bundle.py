@@ -327,6 +327,11 @@ class ModelBundle:
             raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
         return self.encoder(points.to(self.device).float())
 
+    @property
+    def reads_angle(self) -> bool:
+        """Whether read_angle works: an angle estimator, or an encoder with an angle head."""
+        return self.angle_estimator is not None or self.encoder.angle_head is not None
+
     @torch.no_grad()
     def read_angle(self, points: Tensor) -> Tensor:
         """Door angles [B] (rad) read from partial clouds [B, N, 3]: by the angle estimator when

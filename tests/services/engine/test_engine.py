@@ -273,3 +273,32 @@ def test_outcome_guidance_over_the_contract(engine: SamplerEngine, z: np.ndarray
     with pytest.raises(ContractError) as info:
         SamplerEngine({"microwave": bare}).validate(op, req(1.0))
     assert info.value.field == "outcome_scale"
+
+
+def test_encode_returns_door_angles_per_request() -> None:
+    """Encode answers the door angle of each cloud (read_angle: the estimator when present),
+    split per request when requests share a forward pass."""
+    import torch
+
+    from services.models.angle_estimator import DoorAngleEstimator
+
+    b = ModelBundle.random_init(DIMS, 0)
+    eng = SamplerEngine({"microwave": b})
+    rng = np.random.default_rng(3)
+    reqs = [EncodeRequest(points=rng.random((n, 64, 3))) for n in (2, 1)]
+    outs = eng.execute(Operation.ENCODE, reqs)
+    for r, o in zip(reqs, outs, strict=True):
+        want = b.read_angle(torch.from_numpy(r.points.astype(np.float32)))
+        assert o.door_angles is not None and len(o.door_angles) == len(r.points)
+        np.testing.assert_allclose(o.door_angles, want.numpy(), rtol=1e-5, atol=1e-6)
+    est = DoorAngleEstimator.from_encoder(b.encoder)
+    with torch.no_grad():
+        for p in est.angle_head.parameters():  # type: ignore[union-attr]
+            p.add_(0.1)
+    b.models["angle_estimator"] = est.eval()
+    o = eng.run(Operation.ENCODE, reqs[1])
+    want = est.read(torch.from_numpy(reqs[1].points.astype(np.float32)))
+    np.testing.assert_allclose(o.door_angles, want.numpy(), rtol=1e-5, atol=1e-6)
+    b.encoder.angle_head = None
+    del b.models["angle_estimator"]
+    assert eng.run(Operation.ENCODE, reqs[1]).door_angles is None

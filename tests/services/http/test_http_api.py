@@ -96,7 +96,9 @@ def test_accept_header_picks_the_reply_form(http: httpx.Client) -> None:
         "/v1/encode", json=BODIES[Operation.ENCODE], headers={"Accept": BINARY_CONTENT_TYPE}
     )
     assert r.headers["content-type"] == BINARY_CONTENT_TYPE
-    assert from_wire(EncodeResponse, r.content).latents.shape == (1, DIMS.d_z)
+    enc = from_wire(EncodeResponse, r.content)
+    assert enc.latents.shape == (1, DIMS.d_z)
+    assert enc.door_angles is not None and len(enc.door_angles) == 1  # through the binary form
     req = EncodeRequest.model_validate(BODIES[Operation.ENCODE])
     r = http.post(
         "/v1/encode",
