@@ -145,7 +145,7 @@ def _shard(
         g = gens(cfg.seed, len(Z1), base)
         target = None
         if cfg.target_scale > 0:
-            aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]))
+            aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]), latents=zT)
             target = (aT.repeat_interleave(kb, 0), cfg.target_scale)
         _, q = _batched_sample(bundle, "bidirectional", Z1, ZT, g, cfg, None, target=target)
         qs.append(q)

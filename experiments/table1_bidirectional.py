@@ -70,7 +70,7 @@ def run(
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
     # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
-    aT = bundle.read_angle(torch.from_numpy(obs["cloudT"])).cpu()
+    aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]), latents=zT).cpu()
     results: dict[str, Any] = {}
     per: dict[str, list[dict]] = {}
     for method in methods:
@@ -248,7 +248,8 @@ def _closed_loop(
             [observe_cloud(eps[i], theta[i], v, n_pts) for i, v in zip(todo, views, strict=True)]
         )
         z = bundle.encode(torch.from_numpy(clouds))
-        ok = ((bundle.read_angle(torch.from_numpy(clouds)).cpu() - aT[todo]).abs() < tol).tolist()
+        a = bundle.read_angle(torch.from_numpy(clouds), latents=z).cpu()
+        ok = ((a - aT[todo]).abs() < tol).tolist()
         replan = [m for m, o in enumerate(ok) if not o]
         for m, o in enumerate(ok):
             done[todo[m]] = bool(o)

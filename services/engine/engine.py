@@ -285,10 +285,12 @@ class SamplerEngine:
     def _encode(self, bundle: Bundle, reqs: Sequence[EncodeRequest]) -> list[BaseModel]:
         points = self._tensor([r.points for r in reqs])
         with torch.no_grad():
-            z = _numpy(bundle.encode(points))
+            zt = bundle.encode(points)
+        z = _numpy(zt)
         angles = None
         if getattr(bundle, "reads_angle", False):  # an optional ModelBundle capability
-            angles = _numpy(bundle.read_angle(points)).tolist()  # type: ignore[attr-defined]
+            read = bundle.read_angle  # type: ignore[attr-defined]
+            angles = _numpy(read(points, latents=zt)).tolist()  # the head reuses z
         sizes = [int(r.points.shape[0]) for r in reqs]
         return [
             EncodeResponse(

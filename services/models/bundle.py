@@ -333,17 +333,23 @@ class ModelBundle:
         return self.angle_estimator is not None or self.encoder.angle_head is not None
 
     @torch.no_grad()
-    def read_angle(self, points: Tensor) -> Tensor:
+    def read_angle(self, points: Tensor, latents: Tensor | None = None) -> Tensor:
         """Door angles [B] (rad) read from partial clouds [B, N, 3]: by the angle estimator when
-        the checkpoint has one, else by the encoder's angle head on z."""
+        the checkpoint has one, else by the encoder's angle head on z (`latents`, the clouds'
+        own encodings when the caller has them, saves encoding them again)."""
         if points.dim() != 3 or points.shape[-1] != 3 or points.shape[0] == 0:
             raise ValueError(f"points must be [B>0, N, 3], got {list(points.shape)}")
-        x = points.to(self.device).float()
         if self.angle_estimator is not None:
-            return self.angle_estimator.read(x)
+            return self.angle_estimator.read(points.to(self.device).float())
         if self.encoder.angle_head is None:
             raise ValueError("no angle read-out: no angle estimator and no encoder angle head")
-        return self.encoder.angle_head(self.encoder(x)).squeeze(-1)
+        if latents is None:
+            latents = self.encode(points)
+        elif latents.shape != (points.shape[0], self.dims.d_z):
+            raise ValueError(
+                f"latents must be [{points.shape[0]}, {self.dims.d_z}], got {list(latents.shape)}"
+            )
+        return self.encoder.angle_head(latents.to(self.device).float()).squeeze(-1)
 
     @torch.no_grad()
     def decode(

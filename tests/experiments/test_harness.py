@@ -164,7 +164,9 @@ def test_table1_reads_targets_with_the_angle_estimator(bundle: ModelBundle, monk
     b.models["angle_estimator"] = DoorAngleEstimator.from_encoder(bundle.encoder)
     calls: list[int] = []
     read = b.read_angle
-    monkeypatch.setattr(b, "read_angle", lambda x: calls.append(len(x)) or read(x))
+    monkeypatch.setattr(
+        b, "read_angle", lambda x, latents=None: calls.append(len(x)) or read(x, latents)
+    )
     res = table1_bidirectional.run(b, **kw)
     assert res["angle_reader"] == "angle estimator"
     assert calls[0] == 2 and len(calls) >= 2  # the targets, then each closed-loop check

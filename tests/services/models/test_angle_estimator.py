@@ -52,3 +52,11 @@ def test_roundtrip_and_bundle_prefers_the_estimator(bundle: ModelBundle, tmp_pat
 def test_read_angle_rejects_bad_clouds(bundle: ModelBundle, shape: tuple[int, ...]) -> None:
     with pytest.raises(ValueError, match="points"):
         bundle.read_angle(torch.zeros(shape))
+
+
+def test_read_angle_reuses_given_latents(bundle: ModelBundle) -> None:
+    x = _clouds()
+    z = bundle.encode(x)
+    assert torch.equal(bundle.read_angle(x, latents=z), bundle.read_angle(x))
+    with pytest.raises(ValueError, match="latents"):
+        bundle.read_angle(x, latents=z[:2])
