@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
 from services.models.door_frame import frame_head_for
+from services.models.encoder import mlp
 
 
 @dataclass
@@ -41,15 +42,7 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
             cfg.obstacle_frame, "obstacle_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
         h = cfg.hidden
-        self.net = nn.Sequential(
-            nn.Linear(cfg.d_z + 3 + 2 + 3, h),
-            nn.ReLU(),
-            nn.Linear(h, h),
-            nn.ReLU(),
-            nn.Linear(h, h),
-            nn.ReLU(),
-            nn.Linear(h, 1),
-        )
+        self.net = mlp([cfg.d_z + 3 + 2 + 3, h, h, h, 1], last_act=False)
 
     def obstacle_coordinates(self, z: Tensor, pose: Tensor) -> Tensor:
         """Obstacle (x, y, z, yaw) [B, 4] in the model's frame (world, or the door frame)."""

@@ -75,12 +75,13 @@ def knn(query: Tensor, xyz: Tensor, k: int) -> Tensor:
     return d.topk(k, dim=-1, largest=False).indices
 
 
-def mlp(sizes: list[int], last_act: bool = True) -> nn.Sequential:
+def mlp(sizes: list[int], last_act: bool = True, act: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    """Linear layers of `sizes` with `act` between them (and after the last if last_act)."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         if i < len(sizes) - 2 or last_act:
-            layers.append(nn.ReLU())
+            layers.append(act())
     return nn.Sequential(*layers)
 
 

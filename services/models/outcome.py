@@ -19,6 +19,7 @@ from torch import Tensor, nn
 from services.models.checkpoint import PretrainedMixin
 from services.models.classifiers import DOOR_RULES
 from services.models.door_frame import frame_head_for, to_door
+from services.models.encoder import mlp
 
 
 @dataclass
@@ -52,15 +53,7 @@ class PushOutcome(nn.Module, PretrainedMixin):
         self.register_buffer("q_std", torch.ones(cfg.d_q))
         h = cfg.hidden
         self.members = nn.ModuleList(
-            nn.Sequential(
-                nn.Linear(cfg.d_z + n_q, h),
-                nn.SiLU(),
-                nn.Linear(h, h),
-                nn.SiLU(),
-                nn.Linear(h, h),
-                nn.SiLU(),
-                nn.Linear(h, 2),
-            )
+            mlp([cfg.d_z + n_q, h, h, h, 2], last_act=False, act=nn.SiLU)
             for _ in range(max(1, cfg.ensemble))
         )
         self.frame_head = frame_head_for(
