@@ -33,7 +33,7 @@ from services.models.bundle import ModelBundle
 
 SELECTIONS = {
     "outcome": "among candidates whose q_1 is clear of the observed initial cloud, the one the "
-    "push-outcome model expects to end nearest the angle read from z_T",
+    "push-outcome model expects to end nearest the angle read from the target cloud",
     "clearance": "first candidate whose q_1 is clear of the observed initial cloud",
     "medoid": "medoid of candidates' q",
 }

@@ -63,7 +63,7 @@ def bidirectional(
         0.0,
         "--outcome-scale",
         help="guide the waypoints towards pushes the push-outcome model expects to land within "
-        "0.05 rad of the angle read from z_T (0 = off)",
+        "0.05 rad of the angle read from the target cloud (0 = off)",
     ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
