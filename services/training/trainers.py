@@ -306,17 +306,14 @@ def angle_metrics(
     M, T = val.angles.shape
     pick = np.random.default_rng(0).choice(M * T, size=min(n, M * T), replace=False)
     dev = next(est.parameters()).device
-    clouds = _t(val.clouds.reshape(M * T, *val.clouds.shape[2:])[pick], dev)
+    clouds = val.clouds.reshape(M * T, *val.clouds.shape[2:])[pick]
     truth = val.angles.reshape(-1)[pick]
     res: dict[str, Any] = {"n": len(pick)}
-    readers = {"estimator": est.read}
+    readings = {"estimator": est.read(_t(clouds, dev))}
     if enc.angle_head is not None:
-        head = enc.angle_head
-        readers["encoder_head"] = lambda x: torch.cat(
-            [head(enc(x[i : i + 256])).squeeze(-1) for i in range(0, len(x), 256)]
-        )
-    for name, read in readers.items():
-        err = np.abs(read(clouds).cpu().numpy() - truth)
+        readings["encoder_head"] = enc.angle_head(_t(encode_clouds(enc, clouds), dev)).squeeze(-1)
+    for name, a in readings.items():
+        err = np.abs(a.cpu().numpy() - truth)
         res[f"{name}_mae_rad"] = float(err.mean())
         res[f"{name}_median_ae_rad"] = float(np.median(err))
     return res
@@ -858,7 +855,7 @@ def train_outcome(
     zs = Z[:, 0]
     qs = (door_coordinates(data, _t(data.q, dev)) if door else _t(data.q, dev))[:, :T1]
     parts_z, parts_q, parts_f = [zs], [qs], [_t(data.final_angle, dev)]
-    held: list[tuple[str, RolloutData, Tensor, Tensor]] = []
+    held: list[tuple[str, RolloutData, Tensor]] = []
     for rdir in rdirs:
         ro, zr, qr, fr = _rollout_rows(out, rdir, cfg, dev)
         qr = (qr if door else _t(ro.q, dev))[:, :T1]
@@ -869,7 +866,7 @@ def train_outcome(
         parts_z.append(zr[~is_val])
         parts_q.append(qr[~is_val])
         parts_f.append(fr[~is_val])
-        held.append((rdir.name, _subset(ro, is_val.cpu().numpy()), zr[is_val], is_val))
+        held.append((rdir.name, _subset(ro, is_val.cpu().numpy()), zr[is_val]))
     Zt, Qt, Ft = torch.cat(parts_z), torch.cat(parts_q), torch.cat(parts_f)
     model.z_mean.copy_(Zt.mean(0))
     model.z_std.copy_(Zt.std(0).clamp_min(1e-3))
@@ -898,7 +895,7 @@ def train_outcome(
     m["rollouts_sha256"] = {d.name: rollouts_sha256(d) for d in rdirs}
     model.eval()
     # metrics on world q through the model's own predicted frame, as it is used
-    m["val"] = {name: outcome_metrics(model, sub, zv, _t(sub.q, dev)) for name, sub, zv, _ in held}
+    m["val"] = {name: outcome_metrics(model, sub, zv, _t(sub.q, dev)) for name, sub, zv in held}
     hdir = data_dir / f"{ROLLOUTS_DIR}_heldout"
     if (hdir / "manifest.json").exists():
         rh, zh, _, _ = _rollout_rows(out, hdir, cfg, dev)
