@@ -1,4 +1,5 @@
-"""`dimsam eval {bidirectional,guided,bench}`: the paper's Table I / II and a sampler benchmark."""
+"""`dimsam eval {bidirectional,guided,ranking,bench}`: the paper's Table I / II, an audit of
+Table I's candidate ranking, and a sampler benchmark."""
 
 from __future__ import annotations
 
@@ -55,8 +56,9 @@ def bidirectional(
     retries: int = typer.Option(
         0,
         "--retries",
-        help="also report a closed loop: re-observe, test 'at target' with the encoder's "
-        "learned angle read-out, re-plan up to N times (0 = the paper's open loop only)",
+        help="also report a closed loop: re-observe, test 'at target' with the learned angle "
+        "reading (the angle estimator, else the encoder's head), re-plan up to N times "
+        "(0 = the paper's open loop only)",
     ),
     at_target_tol: float = typer.Option(0.06, "--at-target-tol", help="rad, closed loop"),
     outcome_scale: float = typer.Option(
@@ -93,6 +95,48 @@ def bidirectional(
         outcome_scale=outcome_scale,
     )
     _dump(res, out, as_json, t1.format_table(res))
+
+
+@app.command("ranking")
+def ranking(
+    episodes: int = typer.Option(100, "--episodes"),
+    seed: int = typer.Option(0, "--seed"),
+    asset: list[str] = typer.Option(None, "--asset"),
+    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    sampler: str = typer.Option("ddim", "--sampler"),
+    steps: int = typer.Option(50, "--steps"),
+    candidates: int = typer.Option(8, "--candidates"),
+    kinematic: bool = typer.Option(
+        True, "--kinematic/--no-kinematic", help="also rank by a kinematic door fed true geometry"
+    ),
+    save: Path = typer.Option(None, "--save", help="npz of every candidate and its outcome"),
+    plot: Path = typer.Option(
+        Path("outputs/eval/ranking.png"), "--plot", help="predicted vs executed (PNG)"
+    ),
+    out: Path = typer.Option(None, "--out"),
+    threads: int = typer.Option(2, "--threads"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Execute all of Table I's candidates: how much of its error is the ranking."""
+    from experiments import ranking as rk
+
+    b = _bundle(checkpoint, threads)
+    try:
+        res = rk.run(
+            b,
+            episodes,
+            seed,
+            asset or None,
+            sampler,
+            steps,
+            candidates,
+            kinematic=kinematic,
+            save=save,
+            plot=plot,
+        )
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    _dump(res, out, as_json, rk.format_table(res))
 
 
 @app.command("guided")

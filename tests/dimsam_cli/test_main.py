@@ -76,3 +76,14 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     manifest = json.loads((ck / "manifest.json").read_text())
     assert {"outcome", "angle_estimator"} <= set(manifest["models"])
     assert manifest["metrics"]["components"]["outcome"]["heldout_assets"]["n"] == 2 * 8
+    # the ranking audit runs on what the chain made, and refuses a single candidate by name
+    r = runner.invoke(
+        app,
+        ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--candidates", "2",
+         "--steps", "2", "--threads", "1", "--plot", str(tmp_path / "r.png"), "--json"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output[r.output.index("{") :])
+    assert res["candidates"] == 2 and "best_in_hindsight" in res["errors"]
+    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--candidates", "1"])
+    assert r.exit_code != 0 and "candidates" in r.output

@@ -1,0 +1,225 @@
+"""Ranking audit: how much of Table I's error is the choice among DiffPush's candidates.
+
+Table I executes one of K bidirectional candidates per episode: among those whose q_1 clears
+the observed cloud, the one the push-outcome model expects to end nearest the angle read from
+the target cloud. This harness draws the same candidates (same episodes, generators and
+sampler as `table1_bidirectional.run`), executes *all* of them in PyBullet and splits the open
+loop's error into its parts:
+
+- `picked_by_outcome`: Table I's open-loop figure (same choice, same execution);
+- `picked_with_true_target`: the same model aimed at the true target (reading error removed);
+- `best_in_hindsight`: the best executed candidate (what a perfect ranking would give);
+- `first_clear`: no ranking at all;
+- `target_reading`: |reading - target|, the floor of any push aimed at the reading;
+- `kinematic_true_geometry`: candidates ranked by a kinematic door fed the simulator's true
+  geometry (experiments/kinematic_push.py), what ranking buys when geometry is known.
+
+With `save` it writes every candidate's waypoints, predictions and executed outcome (npz), so
+other selection rules can be studied offline without executing again.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from experiments.common import (
+    SamplingSpec,
+    cloud_clearance,
+    execute,
+    gens,
+    load_assets,
+    make_episodes,
+    mean_se,
+    observe_episodes,
+    pick_clear_start,
+    start_clearance_m,
+)
+from experiments.kinematic_push import sweep_final_angle, true_geometry
+from experiments.table1_bidirectional import _bidirectional, _outcome_score
+from services.models.bundle import ModelBundle
+
+# a candidate that leaves the door within this of where it was did not move it
+MOVED_RAD = 0.02
+
+
+def run(
+    bundle: ModelBundle,
+    episodes: int = 100,
+    seed: int = 0,
+    assets: list[str] | None = None,
+    sampler: str = "ddim",
+    steps: int | None = 50,
+    candidates: int = 8,
+    batch: int = 64,
+    kinematic: bool = True,
+    save: Path | None = None,
+    plot: Path | None = None,
+) -> dict[str, Any]:
+    if bundle.outcome is None:
+        raise ValueError("the ranking audit needs a checkpoint with a push-outcome model")
+    if candidates < 2:
+        raise ValueError(f"candidates must be >= 2 to rank, got {candidates}")
+    t0 = time.time()
+    T, k = bundle.dims.horizon, candidates
+    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch)
+    eps = make_episodes(load_assets(assets), episodes, seed)
+    n = len(eps)
+    obs = observe_episodes(bundle, eps)
+    z1, zT = obs["z1"], obs["zT"]
+    aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]), latents=zT).cpu()
+    g = gens(seed, n * k)  # Table I's generators: row i's candidates are i*k .. i*k+k-1
+    _, qs = _bidirectional(bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec)
+    qs = qs.view(n, k, T, -1)
+    with torch.no_grad():
+        mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
+    mu, std = mu.view(n, k).cpu().numpy(), std.view(n, k).cpu().numpy()
+    score = _outcome_score(bundle, z1, aT, qs)
+    tT = np.array([e.thetaT for e in eps])
+    t1 = np.array([e.theta1 for e in eps])
+    clear = np.stack(
+        [cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) >= start_clearance_m() for i in range(n)]
+    )
+    final = np.zeros((n, k))
+    kin = np.full((n, k), np.nan)
+    for i, e in enumerate(tqdm(eps, desc="execute candidates", leave=False)):
+        geom = true_geometry(e.asset, e.pose) if kinematic else None
+        for j in range(k):
+            q = qs[i, j, : T - 1].numpy()
+            final[i, j] = execute(e, q)["final_angle"]
+            if geom is not None:
+                kin[i, j] = sweep_final_angle(q, geom, e.theta1)
+
+    def chosen(s: np.ndarray | None) -> np.ndarray:
+        idx = [
+            pick_clear_start(qs[i], obs["cloud1"][i], None if s is None else s[i]) for i in range(n)
+        ]
+        return np.abs(final[np.arange(n), idx] - tT)
+
+    def summary(err: np.ndarray) -> dict[str, float]:
+        m, se = mean_se(err)
+        return {"mean": m, "stderr": se, "median": float(np.median(err))}
+
+    exp_err = -((mu - tT[:, None]) ** 2 + std**2)
+    errors = {
+        "picked_by_outcome": summary(chosen(score)),
+        "picked_with_true_target": summary(chosen(exp_err)),
+        "best_in_hindsight": summary(np.abs(final - tT[:, None]).min(1)),
+        "first_clear": summary(chosen(None)),
+        "target_reading": summary(np.abs(aT.numpy() - tT)),
+    }
+    moved = np.abs(final - t1[:, None]) > MOVED_RAD
+    pred_err = np.abs(mu - final)
+    prediction = {
+        "mae": float(pred_err.mean()),
+        "median_ae": float(np.median(pred_err)),
+        "within_1std": float((pred_err < std).mean()),
+        "unmoved_candidates": float((~moved).mean()),
+        # the failure that costs most: a push that never moves the door, predicted to move it
+        "unmoved_predicted_to_move": float(
+            (np.abs(mu - t1[:, None])[~moved] > 0.1).mean() if (~moved).any() else 0.0
+        ),
+    }
+    res: dict[str, Any] = {
+        "table": "ranking audit (Table I candidates, all executed)",
+        "episodes": n,
+        "seed": seed,
+        "sampler": sampler,
+        "steps": steps or bundle.diffpush.cfg.n_steps,
+        "candidates": k,
+        "model_version": bundle.version,
+        "errors": errors,
+        "outcome_prediction": prediction,
+    }
+    if kinematic:
+        errors["kinematic_true_geometry"] = summary(chosen(-np.abs(kin - tT[:, None])))
+        kerr = np.abs(kin - final)
+        res["kinematic_prediction"] = {
+            "mae": float(kerr.mean()),
+            "median_ae": float(np.median(kerr)),
+        }
+    res["seconds"] = round(time.time() - t0, 1)
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            save,
+            qs=qs.numpy(),
+            final=final,
+            mu=mu,
+            std=std,
+            kinematic=kin,
+            clear=clear,
+            theta1=t1,
+            thetaT=tT,
+            aT=aT.numpy(),
+            z1=z1.cpu().numpy(),
+        )
+    if plot is not None:
+        _plot(mu, std, final, kin if kinematic else None, plot)
+    return res
+
+
+def _plot(
+    mu: np.ndarray, std: np.ndarray, final: np.ndarray, kin: np.ndarray | None, path: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = 2 if kin is not None else 1
+    fig, axes = plt.subplots(1, cols, figsize=(5 * cols, 4.6), squeeze=False)
+    ax = axes[0, 0]
+    ax.scatter(final.ravel(), mu.ravel(), s=6, c=std.ravel(), cmap="viridis", alpha=0.7)
+    ax.set_title("push-outcome model (colour: predicted std)")
+    panels = [(ax, mu)]
+    if kin is not None:
+        axes[0, 1].scatter(final.ravel(), kin.ravel(), s=6, alpha=0.7, color="tab:orange")
+        axes[0, 1].set_title("kinematic door, true geometry")
+        panels.append((axes[0, 1], kin))
+    for a, _ in panels:
+        a.plot([0, 1.7], [0, 1.7], "k--", lw=0.8)
+        a.set_xlabel("executed final angle (rad)")
+        a.set_ylabel("predicted final angle (rad)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def format_table(res: dict[str, Any]) -> str:
+    names = {
+        "picked_by_outcome": "picked by outcome (Table I open loop)",
+        "picked_with_true_target": "same model, true target",
+        "kinematic_true_geometry": "kinematic door, true geometry",
+        "best_in_hindsight": "best in hindsight",
+        "first_clear": "first clear candidate",
+        "target_reading": "target reading error (floor)",
+    }
+    lines = [
+        f"Ranking audit: {res['episodes']} episodes, seed {res['seed']}, "
+        f"{res['candidates']} candidates each, all executed ({res['sampler']}-{res['steps']})",
+        f"{'':40s} {'mean':>7s} {'+-se':>7s} {'median':>7s}",
+    ]
+    for key, label in names.items():
+        if key in res["errors"]:
+            e = res["errors"][key]
+            lines.append(f"{label:40s} {e['mean']:7.3f} {e['stderr']:7.3f} {e['median']:7.3f}")
+    p = res["outcome_prediction"]
+    lines.append(
+        f"outcome model on the candidates: MAE {p['mae']:.3f}, median {p['median_ae']:.3f}, "
+        f"within 1 std {100 * p['within_1std']:.0f} %; {100 * p['unmoved_candidates']:.0f} % of "
+        f"candidates leave the door still, {100 * p['unmoved_predicted_to_move']:.0f} % of those "
+        "predicted to move it > 0.1 rad"
+    )
+    if "kinematic_prediction" in res:
+        kp = res["kinematic_prediction"]
+        lines.append(
+            f"kinematic door (true geometry): MAE {kp['mae']:.3f}, median {kp['median_ae']:.3f}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,51 @@
+"""The ranking audit executes Table I's own candidates and splits its error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("pybullet")
+
+from experiments import ranking, table1_bidirectional  # noqa: E402
+from services.models.bundle import ModelBundle  # noqa: E402
+from shared_schemas import ModelDims  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def bundle() -> ModelBundle:
+    torch.set_num_threads(1)
+    return ModelBundle.random_init(ModelDims(d_z=16, n_points=256), seed=0)
+
+
+def test_ranking_reproduces_table1_and_bounds_it(bundle: ModelBundle, tmp_path) -> None:
+    kw = dict(episodes=3, seed=4, sampler="ddim", steps=2, candidates=3)
+    res = ranking.run(bundle, **kw, save=tmp_path / "c.npz", plot=tmp_path / "r.png")
+    t1 = table1_bidirectional.run(bundle, **kw, select="outcome", methods=("diffusion",))
+    e = res["errors"]
+    # the same candidates, the same choice and the same execution as Table I's open loop
+    assert e["picked_by_outcome"]["mean"] == pytest.approx(t1["results"]["diffusion"]["mean_error"])
+    assert e["target_reading"]["mean"] == pytest.approx(t1["target_reading_error"])
+    for key in (
+        "picked_by_outcome",
+        "picked_with_true_target",
+        "first_clear",
+        "kinematic_true_geometry",
+    ):
+        assert e["best_in_hindsight"]["mean"] <= e[key]["mean"] + 1e-12
+    d = np.load(tmp_path / "c.npz")
+    assert d["final"].shape == d["mu"].shape == d["kinematic"].shape == (3, 3)
+    assert d["qs"].shape == (3, 3, bundle.dims.horizon, 3)
+    hind = np.abs(d["final"] - d["thetaT"][:, None]).min(1).mean()
+    assert hind == pytest.approx(e["best_in_hindsight"]["mean"])
+    assert (tmp_path / "r.png").stat().st_size > 0
+    assert "best in hindsight" in ranking.format_table(res)
+
+
+def test_ranking_refuses_what_it_cannot_rank(bundle: ModelBundle) -> None:
+    with pytest.raises(ValueError, match="candidates"):
+        ranking.run(bundle, episodes=1, candidates=1)
+    b = ModelBundle(bundle.dims, {k: v for k, v in bundle.models.items() if k != "outcome"})
+    with pytest.raises(ValueError, match="push-outcome"):
+        ranking.run(b, episodes=1)
