@@ -14,6 +14,10 @@ loop's error into its parts:
 - `kinematic_true_geometry`: candidates ranked by a kinematic door fed the simulator's true
   geometry (experiments/kinematic_push.py), what ranking buys when geometry is known.
 
+`run_guided` does the same for Table II: it executes all of a goal's guided candidates and
+reports the success of the one picked (Table II's open loop), of the first clear one, of any
+(best in hindsight) and of the one a kinematic door with the true geometry would pick.
+
 With `save` it writes every candidate's waypoints, predictions and executed outcome (npz), so
 other selection rules can be studied offline without executing again.
 """
@@ -42,7 +46,9 @@ from experiments.common import (
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
 from experiments.table1_bidirectional import _bidirectional, _outcome_score
+from experiments.table2_guided import _guided_samples, satisfied
 from services.models.bundle import ModelBundle
+from services.models.classifiers import DOOR_RULES
 
 # a candidate that leaves the door within this of where it was did not move it
 MOVED_RAD = 0.02
@@ -164,6 +170,98 @@ def run(
     return res
 
 
+def run_guided(
+    bundle: ModelBundle,
+    goal: str,
+    episodes: int = 100,
+    seed: int = 0,
+    assets: list[str] | None = None,
+    scale: float = 30.0,
+    sampler: str = "ddim",
+    steps: int | None = 50,
+    candidates: int = 8,
+    batch: int = 64,
+    kinematic: bool = True,
+    save: Path | None = None,
+) -> dict[str, Any]:
+    """Table II's candidates for `goal`, all executed (same episodes, generators, guidance)."""
+    if bundle.outcome is None:
+        raise ValueError("the ranking audit needs a checkpoint with a push-outcome model")
+    if candidates < 2:
+        raise ValueError(f"candidates must be >= 2 to rank, got {candidates}")
+    try:
+        bundle.door.index(goal)  # before any work
+    except KeyError:
+        raise ValueError(f"unknown goal {goal!r}; expected one of {list(DOOR_RULES)}") from None
+    t0 = time.time()
+    T, k = bundle.dims.horizon, candidates
+    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch)
+    eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
+    n = len(eps)
+    obs = observe_episodes(bundle, eps, target=False)
+    _, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
+    p = p.numpy()
+    final = np.zeros((n, k))
+    kin = np.full((n, k), np.nan)
+    for i, e in enumerate(tqdm(eps, desc=f"execute {goal} candidates", leave=False)):
+        geom = true_geometry(e.asset, e.pose) if kinematic else None
+        for j in range(k):
+            q = qs[i, j, : T - 1].numpy()
+            final[i, j] = execute(e, q)["final_angle"]
+            if geom is not None:
+                kin[i, j] = sweep_final_angle(q, geom, e.theta1)
+    ok = np.vectorize(lambda a: satisfied(goal, float(a)))(final)
+    rows = np.arange(n)
+    first = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(n)]
+    rates = {
+        "picked_by_outcome": float(ok[rows, pick.numpy()].mean()),
+        "best_in_hindsight": float(ok.any(1).mean()),
+        "first_clear": float(ok[rows, first].mean()),
+    }
+    predicted_ok = p >= 0.5
+    res: dict[str, Any] = {
+        "table": "ranking audit (Table II candidates, all executed)",
+        "goal": goal,
+        "episodes": n,
+        "seed": seed,
+        "scale": scale,
+        "sampler": sampler,
+        "steps": steps or bundle.diffpush.cfg.n_steps,
+        "candidates": k,
+        "model_version": bundle.version,
+        "success": rates,
+        "outcome_prediction": {
+            "candidates_succeeding": float(ok.mean()),
+            "mean_p_goal_of_successes": float(p[ok].mean()) if ok.any() else None,
+            "mean_p_goal_of_failures": float(p[~ok].mean()) if (~ok).any() else None,
+            # how often the model's call (p >= 0.5) matches the executed outcome
+            "accuracy": float((predicted_ok == ok).mean()),
+        },
+    }
+    if kinematic:
+        kin_ok = np.vectorize(lambda a: satisfied(goal, float(a)))(kin)
+        # the first clear candidate the kinematic door says reaches the goal (seed order)
+        kpick = [
+            pick_clear_start(qs[i], obs["cloud1"][i], kin_ok[i].astype(float) - 1e-3 * np.arange(k))
+            for i in range(n)
+        ]
+        rates["kinematic_true_geometry"] = float(ok[rows, kpick].mean())
+        res["kinematic_prediction"] = {"accuracy": float((kin_ok == ok).mean())}
+    res["seconds"] = round(time.time() - t0, 1)
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            save,
+            qs=qs.numpy(),
+            final=final,
+            p_goal=p,
+            picked=pick.numpy(),
+            kinematic=kin,
+            theta1=np.array([e.theta1 for e in eps]),
+        )
+    return res
+
+
 def _plot(
     mu: np.ndarray, std: np.ndarray, final: np.ndarray, kin: np.ndarray | None, path: Path
 ) -> None:
@@ -193,6 +291,8 @@ def _plot(
 
 
 def format_table(res: dict[str, Any]) -> str:
+    if "goal" in res:
+        return _format_guided(res)
     names = {
         "picked_by_outcome": "picked by outcome (Table I open loop)",
         "picked_with_true_target": "same model, true target",
@@ -222,4 +322,26 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(
             f"kinematic door (true geometry): MAE {kp['mae']:.3f}, median {kp['median_ae']:.3f}"
         )
+    return "\n".join(lines)
+
+
+def _format_guided(res: dict[str, Any]) -> str:
+    names = {
+        "picked_by_outcome": "picked by outcome (Table II open loop)",
+        "kinematic_true_geometry": "kinematic door, true geometry",
+        "best_in_hindsight": "any candidate (best in hindsight)",
+        "first_clear": "first clear candidate",
+    }
+    lines = [
+        f"Ranking audit, Table II goal {res['goal']}: {res['episodes']} episodes, seed "
+        f"{res['seed']}, {res['candidates']} candidates each, all executed",
+    ]
+    for key, label in names.items():
+        if key in res["success"]:
+            lines.append(f"{label:40s} {100 * res['success'][key]:6.1f} %")
+    p = res["outcome_prediction"]
+    lines.append(
+        f"{100 * p['candidates_succeeding']:.0f} % of candidates succeed; the outcome model's "
+        f"call (P >= 0.5) matches the execution for {100 * p['accuracy']:.0f} %"
+    )
     return "\n".join(lines)

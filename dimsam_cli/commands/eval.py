@@ -106,6 +106,10 @@ def ranking(
     sampler: str = typer.Option("ddim", "--sampler"),
     steps: int = typer.Option(50, "--steps"),
     candidates: int = typer.Option(8, "--candidates"),
+    goal: list[str] = typer.Option(
+        None, "--goal", help="audit Table II's guided candidates for this goal (repeatable)"
+    ),
+    scale: float = typer.Option(30.0, "--scale", help="Table II guidance scale (with --goal)"),
     kinematic: bool = typer.Option(
         True, "--kinematic/--no-kinematic", help="also rank by a kinematic door fed true geometry"
     ),
@@ -117,26 +121,33 @@ def ranking(
     threads: int = typer.Option(2, "--threads"),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
-    """Execute all of Table I's candidates: how much of its error is the ranking."""
+    """Execute all of Table I's (or, with --goal, Table II's) candidates: what the ranking costs."""
     from experiments import ranking as rk
 
+    for g in goal or []:
+        if g not in GOALS:
+            raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
     b = _bundle(checkpoint, threads)
     try:
-        res = rk.run(
-            b,
-            episodes,
-            seed,
-            asset or None,
-            sampler,
-            steps,
-            candidates,
-            kinematic=kinematic,
-            save=save,
-            plot=plot,
-        )
+        if goal:
+            res = [
+                rk.run_guided(
+                    b, g, episodes, seed, asset or None, scale, sampler, steps, candidates,
+                    kinematic=kinematic,
+                    save=None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}"),
+                )
+                for g in goal
+            ]  # fmt: skip
+            text = "\n\n".join(rk.format_table(r) for r in res)
+        else:
+            res = rk.run(
+                b, episodes, seed, asset or None, sampler, steps, candidates,
+                kinematic=kinematic, save=save, plot=plot,
+            )  # fmt: skip
+            text = rk.format_table(res)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
-    _dump(res, out, as_json, rk.format_table(res))
+    _dump(res, out, as_json, text)
 
 
 @app.command("guided")

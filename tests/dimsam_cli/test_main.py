@@ -87,3 +87,13 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert res["candidates"] == 2 and "best_in_hindsight" in res["errors"]
     r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--candidates", "1"])
     assert r.exit_code != 0 and "candidates" in r.output
+    r = runner.invoke(
+        app,
+        ["eval", "ranking", "--checkpoint", str(ck), "--goal", "fully_closed", "--episodes", "2",
+         "--candidates", "2", "--steps", "2", "--threads", "1", "--json"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output[r.output.index("[\n") :])
+    assert res[0]["goal"] == "fully_closed" and "best_in_hindsight" in res[0]["success"]
+    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--goal", "ajar"])
+    assert r.exit_code != 0 and "ajar" in r.output

@@ -49,3 +49,20 @@ def test_ranking_refuses_what_it_cannot_rank(bundle: ModelBundle) -> None:
     b = ModelBundle(bundle.dims, {k: v for k, v in bundle.models.items() if k != "outcome"})
     with pytest.raises(ValueError, match="push-outcome"):
         ranking.run(b, episodes=1)
+
+
+def test_guided_ranking_reproduces_table2_and_bounds_it(bundle: ModelBundle, tmp_path) -> None:
+    from experiments import table2_guided
+
+    kw = dict(episodes=3, seed=2, scale=1.0, sampler="ddim", steps=2, candidates=3)
+    res = ranking.run_guided(bundle, "fully_closed", **kw, save=tmp_path / "g.npz")
+    t2 = table2_guided.run(bundle, "fully_closed", **kw, select="outcome")
+    s = res["success"]
+    assert s["picked_by_outcome"] == pytest.approx(t2["success_rate"])
+    for key in ("picked_by_outcome", "first_clear", "kinematic_true_geometry"):
+        assert s[key] <= s["best_in_hindsight"]
+    d = np.load(tmp_path / "g.npz")
+    assert d["final"].shape == d["p_goal"].shape == (3, 3)
+    assert "Table II goal fully_closed" in ranking.format_table(res)
+    with pytest.raises(ValueError, match="ajar"):
+        ranking.run_guided(bundle, "ajar", episodes=1)
