@@ -16,8 +16,12 @@ at its limit. Inertia, the body and the handle are ignored.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sim.objects.urdf_asset import ArticulatedAsset
 
 
 @dataclass(frozen=True)
@@ -32,7 +36,7 @@ class DoorGeometry:
     theta_max: float  # the door's upper limit (rad)
 
 
-def true_geometry(asset, pose: np.ndarray) -> DoorGeometry:  # type: ignore[no-untyped-def]
+def true_geometry(asset: ArticulatedAsset, pose: np.ndarray) -> DoorGeometry:
     """The simulator's door geometry of `asset` at `pose` (closed-door frame)."""
     from sim.push.scripted import door_extent
     from sim.world import get_world

@@ -67,10 +67,7 @@ def run(
     save: Path | None = None,
     plot: Path | None = None,
 ) -> dict[str, Any]:
-    if bundle.outcome is None:
-        raise ValueError("the ranking audit needs a checkpoint with a push-outcome model")
-    if candidates < 2:
-        raise ValueError(f"candidates must be >= 2 to rank, got {candidates}")
+    _check_rankable(bundle, candidates)
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
     spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch)
@@ -91,15 +88,7 @@ def run(
     clear = np.stack(
         [cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) >= start_clearance_m() for i in range(n)]
     )
-    final = np.zeros((n, k))
-    kin = np.full((n, k), np.nan)
-    for i, e in enumerate(tqdm(eps, desc="execute candidates", leave=False)):
-        geom = true_geometry(e.asset, e.pose) if kinematic else None
-        for j in range(k):
-            q = qs[i, j, : T - 1].numpy()
-            final[i, j] = execute(e, q)["final_angle"]
-            if geom is not None:
-                kin[i, j] = sweep_final_angle(q, geom, e.theta1)
+    final, kin = _execute_all(eps, qs[:, :, : T - 1], kinematic, "execute candidates")
 
     def chosen(s: np.ndarray | None) -> np.ndarray:
         idx = [
@@ -185,10 +174,7 @@ def run_guided(
     save: Path | None = None,
 ) -> dict[str, Any]:
     """Table II's candidates for `goal`, all executed (same episodes, generators, guidance)."""
-    if bundle.outcome is None:
-        raise ValueError("the ranking audit needs a checkpoint with a push-outcome model")
-    if candidates < 2:
-        raise ValueError(f"candidates must be >= 2 to rank, got {candidates}")
+    _check_rankable(bundle, candidates)
     try:
         bundle.door.index(goal)  # before any work
     except KeyError:
@@ -201,15 +187,7 @@ def run_guided(
     obs = observe_episodes(bundle, eps, target=False)
     _, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
     p = p.numpy()
-    final = np.zeros((n, k))
-    kin = np.full((n, k), np.nan)
-    for i, e in enumerate(tqdm(eps, desc=f"execute {goal} candidates", leave=False)):
-        geom = true_geometry(e.asset, e.pose) if kinematic else None
-        for j in range(k):
-            q = qs[i, j, : T - 1].numpy()
-            final[i, j] = execute(e, q)["final_angle"]
-            if geom is not None:
-                kin[i, j] = sweep_final_angle(q, geom, e.theta1)
+    final, kin = _execute_all(eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates")
     ok = np.vectorize(lambda a: satisfied(goal, float(a)))(final)
     rows = np.arange(n)
     first = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(n)]
@@ -260,6 +238,31 @@ def run_guided(
             theta1=np.array([e.theta1 for e in eps]),
         )
     return res
+
+
+def _check_rankable(bundle: ModelBundle, candidates: int) -> None:
+    if bundle.outcome is None:
+        raise ValueError("the ranking audit needs a checkpoint with a push-outcome model")
+    if candidates < 2:
+        raise ValueError(f"candidates must be >= 2 to rank, got {candidates}")
+
+
+def _execute_all(
+    eps: list, qs: torch.Tensor, kinematic: bool, desc: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Executed final angle of every candidate q_1..q_{T-1} (qs [n, k, T-1, 3]) and, with
+    `kinematic`, the kinematic door's prediction from the true geometry (else NaN)."""
+    n, k = qs.shape[:2]
+    final = np.zeros((n, k))
+    kin = np.full((n, k), np.nan)
+    for i, e in enumerate(tqdm(eps, desc=desc, leave=False)):
+        geom = true_geometry(e.asset, e.pose) if kinematic else None
+        for j in range(k):
+            q = qs[i, j].numpy()
+            final[i, j] = execute(e, q)["final_angle"]
+            if geom is not None:
+                kin[i, j] = sweep_final_angle(q, geom, e.theta1)
+    return final, kin
 
 
 def _plot(
