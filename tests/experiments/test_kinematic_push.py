@@ -63,8 +63,8 @@ def test_it_agrees_with_pybullet_on_scripted_pushes() -> None:
     from sim.world import get_world
 
     world, cfg, rng = get_world(), PushConfig(), np.random.default_rng(3)
-    errors = []
-    for a in get_assets("heldout")[:6]:
+    errors, moved = [], []
+    for a in get_assets("heldout"):
         la = world.load(a)
         pose = sample_object_pose(la, rng)
         _, s, t = sample_angles(rng, cfg, a.theta_max)
@@ -73,5 +73,9 @@ def test_it_agrees_with_pybullet_on_scripted_pushes() -> None:
         q = plan.waypoints[:-1]
         sim_final = execute_waypoints(a, pose, s, q).final_angle
         errors.append(abs(sweep_final_angle(q, true_geometry(a, pose), s) - sim_final))
-    # the model ignores inertia and the body: close, not exact (0.013 rad median on 800 pushes)
-    assert np.median(errors) < 0.05, errors
+        moved.append(abs(sim_final - s))
+    # it ignores inertia and the body: close, not exact (median 0.011-0.014 rad on the 800
+    # DiffPush candidates of a Table I seed, `dimsam eval ranking`)
+    # (the largest misses are doors pushed to closed: the body stops the tool a few cm short)
+    med = np.median(errors)
+    assert med < 0.05 and med < 0.2 * np.median(moved) and max(errors) < 0.15, (errors, moved)
