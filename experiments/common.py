@@ -155,6 +155,7 @@ def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str,
         "contact": bool(r.contact),
         "blocked": bool(r.blocked),
         "max_penetration": float(r.max_penetration),
+        "start_enclosed": bool(r.start_enclosed),
     }
 
 

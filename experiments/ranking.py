@@ -88,13 +88,15 @@ def run(
     clear = np.stack(
         [cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) >= start_clearance_m() for i in range(n)]
     )
-    final, kin = _execute_all(eps, qs[:, :, : T - 1], kinematic, "execute candidates")
+    final, kin, enclosed = _execute_all(eps, qs[:, :, : T - 1], kinematic, "execute candidates")
 
-    def chosen(s: np.ndarray | None) -> np.ndarray:
-        idx = [
+    def picks(s: np.ndarray | None) -> list[int]:
+        return [
             pick_clear_start(qs[i], obs["cloud1"][i], None if s is None else s[i]) for i in range(n)
         ]
-        return np.abs(final[np.arange(n), idx] - tT)
+
+    def chosen(s: np.ndarray | None) -> np.ndarray:
+        return np.abs(final[np.arange(n), picks(s)] - tT)
 
     def summary(err: np.ndarray) -> dict[str, float]:
         m, se = mean_se(err)
@@ -130,6 +132,10 @@ def run(
         "model_version": bundle.version,
         "errors": errors,
         "outcome_prediction": prediction,
+        "enclosed_starts": {
+            "candidates": float(enclosed.mean()),
+            "picked": float(enclosed[np.arange(n), picks(score)].mean()),
+        },
     }
     if kinematic:
         errors["kinematic_true_geometry"] = summary(chosen(-np.abs(kin - tT[:, None])))
@@ -187,7 +193,9 @@ def run_guided(
     obs = observe_episodes(bundle, eps, target=False)
     _, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
     p = p.numpy()
-    final, kin = _execute_all(eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates")
+    final, kin, enclosed = _execute_all(
+        eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates"
+    )
     ok = np.vectorize(lambda a: satisfied(goal, float(a)))(final)
     rows = np.arange(n)
     first = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(n)]
@@ -214,6 +222,11 @@ def run_guided(
             "mean_p_goal_of_failures": float(p[~ok].mean()) if (~ok).any() else None,
             # how often the model's call (p >= 0.5) matches the executed outcome
             "accuracy": float((predicted_ok == ok).mean()),
+        },
+        "enclosed_starts": {
+            "candidates": float(enclosed.mean()),
+            "picked": float(enclosed[rows, pick.numpy()].mean()),
+            "picked_successes": int((enclosed & ok)[rows, pick.numpy()].sum()),
         },
     }
     if kinematic:
@@ -249,20 +262,23 @@ def _check_rankable(bundle: ModelBundle, candidates: int) -> None:
 
 def _execute_all(
     eps: list, qs: torch.Tensor, kinematic: bool, desc: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """Executed final angle of every candidate q_1..q_{T-1} (qs [n, k, T-1, 3]) and, with
-    `kinematic`, the kinematic door's prediction from the true geometry (else NaN)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Executed final angle of every candidate q_1..q_{T-1} (qs [n, k, T-1, 3]), the
+    kinematic door's prediction from the true geometry (NaN without `kinematic`), and whether
+    its start is enclosed behind a nearly closed door (sim.push.reachability)."""
     n, k = qs.shape[:2]
     final = np.zeros((n, k))
     kin = np.full((n, k), np.nan)
+    enclosed = np.zeros((n, k), dtype=bool)
     for i, e in enumerate(tqdm(eps, desc=desc, leave=False)):
         geom = true_geometry(e.asset, e.pose) if kinematic else None
         for j in range(k):
             q = qs[i, j].numpy()
-            final[i, j] = execute(e, q)["final_angle"]
+            r = execute(e, q)
+            final[i, j], enclosed[i, j] = r["final_angle"], r["start_enclosed"]
             if geom is not None:
                 kin[i, j] = sweep_final_angle(q, geom, e.theta1)
-    return final, kin
+    return final, kin, enclosed
 
 
 def _plot(
@@ -320,6 +336,11 @@ def format_table(res: dict[str, Any]) -> str:
         f"candidates leave the door still, {100 * p['unmoved_predicted_to_move']:.0f} % of those "
         "predicted to move it > 0.1 rad"
     )
+    es = res["enclosed_starts"]
+    lines.append(
+        f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
+        f"of candidates, {100 * es['picked']:.0f} % of picks"
+    )
     if "kinematic_prediction" in res:
         kp = res["kinematic_prediction"]
         lines.append(
@@ -346,5 +367,11 @@ def _format_guided(res: dict[str, Any]) -> str:
     lines.append(
         f"{100 * p['candidates_succeeding']:.0f} % of candidates succeed; the outcome model's "
         f"call (P >= 0.5) matches the execution for {100 * p['accuracy']:.0f} %"
+    )
+    es = res["enclosed_starts"]
+    lines.append(
+        f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
+        f"of candidates, {100 * es['picked']:.0f} % of picks ({es['picked_successes']} counted "
+        "as successes)"
     )
     return "\n".join(lines)

@@ -105,6 +105,8 @@ def run(
             "within_0.1rad": float(np.mean([r["error"] < 0.1 for r in rows])),
             "sample_seconds": round(sample_s, 2),
             "contact_rate": float(np.mean([r["contact"] for r in rows])),
+            # q_1 behind a door whose gap is narrower than the tool (teleported there)
+            "enclosed_start_rate": float(np.mean([r["start_enclosed"] for r in rows])),
         }
         per[method] = rows
         if method == "diffusion" and retries > 0:

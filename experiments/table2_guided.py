@@ -116,6 +116,10 @@ def run(
         "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
         "n_infeasible_starts": int((~feasible).sum()),
         "mean_p_goal_sampled": float(np.mean([r["p_goal"] for r in rows])),
+        # executed starts behind a door whose gap is narrower than the tool (teleported
+        # there), and how many of them count as successes
+        "enclosed_start_rate": float(np.mean([r["start_enclosed"] for r in rows])),
+        "enclosed_start_successes": int(sum(r["start_enclosed"] and r["success"] for r in rows)),
         "closed_loop": closed,
         "model_version": bundle.version,
         "seconds": round(time.time() - t0, 1),

@@ -15,6 +15,7 @@ import numpy as np
 
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.perception.observe import observe, observe_full  # re-exported for callers
+from sim.push.reachability import start_enclosed
 from sim.world import TIME_STEP, LoadedAsset, World, get_world
 
 __all__ = [
@@ -58,6 +59,9 @@ class ExecutionResult:
     contact: bool  # the tool touched the object at some point
     sim_steps: int
     blocked: bool = False  # the tip ended a segment further than blocked_tol from its waypoint
+    # the start lies behind a door whose gap is narrower than the tool (sim.push.reachability):
+    # the teleport put the tool where no free-space move reaches
+    start_enclosed: bool = False
     trace: np.ndarray | None = field(default=None, repr=False)  # [S, 4] angle + tool xyz
 
 
@@ -90,6 +94,7 @@ def execute_loaded(
     g.teleport(start)
     cps = c.getClosestPoints(g.body, la.body, 0.0)
     start_in_collision = any(pt[8] < -1e-3 for pt in cps)
+    enclosed = start_enclosed(world, la, initial_angle, start, g.radius)
 
     max_pen = 0.0
     contact = False
@@ -150,6 +155,7 @@ def execute_loaded(
         contact=contact,
         sim_steps=steps,
         blocked=bool(np.any(err > cfg.blocked_tol)),
+        start_enclosed=enclosed,
         trace=np.asarray(trace) if record_trace else None,
     )
 

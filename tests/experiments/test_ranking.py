@@ -41,6 +41,8 @@ def test_ranking_reproduces_table1_and_bounds_it(bundle: ModelBundle, tmp_path) 
     assert hind == pytest.approx(e["best_in_hindsight"]["mean"])
     assert (tmp_path / "r.png").stat().st_size > 0
     assert "best in hindsight" in ranking.format_table(res)
+    es = res["enclosed_starts"]
+    assert 0.0 <= es["picked"] <= 1.0 and 0.0 <= es["candidates"] <= 1.0
 
 
 def test_ranking_refuses_what_it_cannot_rank(bundle: ModelBundle) -> None:
@@ -64,5 +66,6 @@ def test_guided_ranking_reproduces_table2_and_bounds_it(bundle: ModelBundle, tmp
     d = np.load(tmp_path / "g.npz")
     assert d["final"].shape == d["p_goal"].shape == (3, 3)
     assert "Table II goal fully_closed" in ranking.format_table(res)
+    assert res["enclosed_starts"]["picked"] == pytest.approx(t2["enclosed_start_rate"])
     with pytest.raises(ValueError, match="ajar"):
         ranking.run_guided(bundle, "ajar", episodes=1)
