@@ -146,11 +146,11 @@ def run(
         }
     res["seconds"] = round(time.time() - t0, 1)
     if save is not None:
-        save.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
+        _save(
             save,
             qs=qs.numpy(),
             final=final,
+            enclosed=enclosed,
             mu=mu,
             std=std,
             kinematic=kin,
@@ -240,17 +240,29 @@ def run_guided(
         res["kinematic_prediction"] = {"accuracy": float((kin_ok == ok).mean())}
     res["seconds"] = round(time.time() - t0, 1)
     if save is not None:
-        save.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
+        _save(
             save,
             qs=qs.numpy(),
             final=final,
+            enclosed=enclosed,
             p_goal=p,
             picked=pick.numpy(),
             kinematic=kin,
             theta1=np.array([e.theta1 for e in eps]),
         )
     return res
+
+
+def _save(path: Path, **arrays: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+
+
+def _enclosed_line(es: dict[str, Any]) -> str:
+    return (
+        f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
+        f"of candidates, {100 * es['picked']:.0f} % of picks"
+    )
 
 
 def _check_rankable(bundle: ModelBundle, candidates: int) -> None:
@@ -336,11 +348,7 @@ def format_table(res: dict[str, Any]) -> str:
         f"candidates leave the door still, {100 * p['unmoved_predicted_to_move']:.0f} % of those "
         "predicted to move it > 0.1 rad"
     )
-    es = res["enclosed_starts"]
-    lines.append(
-        f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
-        f"of candidates, {100 * es['picked']:.0f} % of picks"
-    )
+    lines.append(_enclosed_line(res["enclosed_starts"]))
     if "kinematic_prediction" in res:
         kp = res["kinematic_prediction"]
         lines.append(
@@ -369,9 +377,5 @@ def _format_guided(res: dict[str, Any]) -> str:
         f"call (P >= 0.5) matches the execution for {100 * p['accuracy']:.0f} %"
     )
     es = res["enclosed_starts"]
-    lines.append(
-        f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
-        f"of candidates, {100 * es['picked']:.0f} % of picks ({es['picked_successes']} counted "
-        "as successes)"
-    )
+    lines.append(f"{_enclosed_line(es)} ({es['picked_successes']} counted as successes)")
     return "\n".join(lines)
