@@ -38,22 +38,22 @@ class DoorGeometry:
 
 def true_geometry(asset: ArticulatedAsset, pose: np.ndarray) -> DoorGeometry:
     """The simulator's door geometry of `asset` at `pose` (closed-door frame)."""
-    from sim.push.scripted import door_extent
+    from sim.push.scripted import door_extent, door_faces
     from sim.world import get_world
 
     world = get_world()
     la = world.activate(asset, pose, 0.0)
     origin, basis = world.door_basis(la)
     length, h_min, h_max = door_extent(la)
-    v = la.door_rvh[:, 1]
+    v_inner, v_outer = door_faces(la)
     return DoorGeometry(
         origin=origin,
         basis=basis,
         length=length,
         h_min=h_min,
         h_max=h_max,
-        v_inner=float(np.quantile(v, 0.01)),
-        v_outer=float(np.quantile(v, 0.99)),
+        v_inner=v_inner,
+        v_outer=v_outer,
         theta_max=float(asset.theta_max),
     )
 

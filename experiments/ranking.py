@@ -45,7 +45,7 @@ from experiments.common import (
     start_clearance_m,
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
-from experiments.table1_bidirectional import _bidirectional, _outcome_score
+from experiments.table1_bidirectional import _bidirectional, expected_error_score
 from experiments.table2_guided import _guided_samples, satisfied
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
@@ -82,7 +82,8 @@ def run(
     with torch.no_grad():
         mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
     mu, std = mu.view(n, k).cpu().numpy(), std.view(n, k).cpu().numpy()
-    score = _outcome_score(bundle, z1, aT, qs)
+    # Table I's own rule, on the predictions above (so the pick is Table I's)
+    score = expected_error_score(mu, std, aT.numpy())
     tT = np.array([e.thetaT for e in eps])
     t1 = np.array([e.theta1 for e in eps])
     clear = np.stack(
@@ -102,10 +103,9 @@ def run(
         m, se = mean_se(err)
         return {"mean": m, "stderr": se, "median": float(np.median(err))}
 
-    exp_err = -((mu - tT[:, None]) ** 2 + std**2)
     errors = {
         "picked_by_outcome": summary(chosen(score)),
-        "picked_with_true_target": summary(chosen(exp_err)),
+        "picked_with_true_target": summary(chosen(expected_error_score(mu, std, tT))),
         "best_in_hindsight": summary(np.abs(final - tT[:, None]).min(1)),
         "first_clear": summary(chosen(None)),
         "target_reading": summary(np.abs(aT.numpy() - tT)),
@@ -231,10 +231,9 @@ def run_guided(
     }
     if kinematic:
         kin_ok = np.vectorize(lambda a: satisfied(goal, float(a)))(kin)
-        # the first clear candidate the kinematic door says reaches the goal (seed order)
+        # the first clear candidate the kinematic door says reaches the goal (argmax: seed order)
         kpick = [
-            pick_clear_start(qs[i], obs["cloud1"][i], kin_ok[i].astype(float) - 1e-3 * np.arange(k))
-            for i in range(n)
+            pick_clear_start(qs[i], obs["cloud1"][i], kin_ok[i].astype(float)) for i in range(n)
         ]
         rates["kinematic_true_geometry"] = float(ok[rows, kpick].mean())
         res["kinematic_prediction"] = {"accuracy": float((kin_ok == ok).mean())}

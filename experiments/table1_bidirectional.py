@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -30,6 +30,8 @@ from experiments.common import (
     resolve_selection,
 )
 from services.models.bundle import ModelBundle
+
+ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
 
 SELECTIONS = {
     "outcome": "among candidates whose q_1 is clear of the observed initial cloud, the one the "
@@ -186,14 +188,18 @@ def _reader_name(bundle: ModelBundle) -> str:
     return "angle estimator" if bundle.angle_estimator is not None else "encoder angle head"
 
 
+def expected_error_score(mu: ArrayT, std: ArrayT, target: ArrayT) -> ArrayT:
+    """Minus the expected squared error (mean error^2 + variance) of predicted final angles
+    N(mu, std^2) [n, k] to the target angles [n] (tensors or arrays alike)."""
+    return -((mu - target[:, None]) ** 2 + std**2)
+
+
 def _outcome_score(bundle: ModelBundle, z1, aT: torch.Tensor, qs: torch.Tensor) -> np.ndarray:
-    """Minus the expected squared error (mean error^2 + variance) between the push-outcome
-    model's predicted final angle of each candidate [n, k] and the target angles aT [n]."""
+    """expected_error_score of the push-outcome model's prediction for each candidate [n, k]
+    against the target angles aT [n]."""
     n, k = qs.shape[:2]
-    aT = aT.to(bundle.device)
     mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
-    err2 = (mu.view(n, k) - aT[:, None]) ** 2 + std.view(n, k) ** 2
-    return (-err2).cpu().numpy()
+    return expected_error_score(mu.view(n, k), std.view(n, k), aT.to(bundle.device)).cpu().numpy()
 
 
 def _bidirectional(

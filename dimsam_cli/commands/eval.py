@@ -22,6 +22,12 @@ def _bundle(checkpoint: Path | None, threads: int):
     return ModelBundle.from_pretrained(checkpoint)
 
 
+def _check_goals(goals: list[str]) -> None:
+    for g in goals:
+        if g not in GOALS:
+            raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
+
+
 def _dump(res, out: Path | None, as_json: bool, text: str) -> None:
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -124,9 +130,7 @@ def ranking(
     """Execute all of Table I's (or, with --goal, Table II's) candidates: what the ranking costs."""
     from experiments import ranking as rk
 
-    for g in goal or []:
-        if g not in GOALS:
-            raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
+    _check_goals(goal or [])
     b = _bundle(checkpoint, threads)
     try:
         if goal:
@@ -200,9 +204,7 @@ def guided(
         raise typer.BadParameter(
             f"unknown selection {select!r}; expected auto or one of {list(t2.SELECTIONS)}"
         )
-    for g in goals:
-        if g not in GOALS:
-            raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
+    _check_goals(goals)
     res = [
         t2.run(
             b,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.push.scripted import door_extent
+from sim.push.scripted import door_extent, door_faces
 from sim.world import LoadedAsset, World
 
 
@@ -25,5 +25,5 @@ def start_enclosed(
         return False
     origin, basis = world.door_basis(la)
     r, v, h = (np.asarray(point, dtype=np.float64) - origin) @ basis
-    v_inner = float(np.quantile(la.door_rvh[:, 1], 0.01))
+    v_inner = door_faces(la)[0]
     return bool(0.0 <= r <= length and h_min <= h <= h_max and v < v_inner)

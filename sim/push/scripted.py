@@ -129,6 +129,13 @@ def door_extent(la: LoadedAsset) -> tuple[float, float, float]:
     return float(np.quantile(rvh[:, 0], 0.99)), float(rvh[:, 2].min()), float(rvh[:, 2].max())
 
 
+def door_faces(la: LoadedAsset) -> tuple[float, float]:
+    """(inner v, outer v) of the whole door surface (1 % / 99 % quantiles, so a stray
+    sample does not move a face)."""
+    v = la.door_rvh[:, 1]
+    return float(np.quantile(v, 0.01)), float(np.quantile(v, 0.99))
+
+
 def local_faces(la: LoadedAsset, r: float, h: float, window: float) -> tuple[float, float]:
     """(inner v, outer v) of the door surface near door coordinates (r, h)."""
     rvh = la.door_rvh
