@@ -14,6 +14,7 @@ import json
 import shutil
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -164,6 +165,29 @@ def work(out: Path, cfg: TrainConfig) -> Path:
     return Path(cfg.work_dir) if cfg.work_dir else out / "_work"
 
 
+def fit_stage(
+    name: str,
+    model: nn.Module,
+    loss_fn: Callable[[torch.Generator], Tensor],
+    steps: int,
+    out: Path,
+    cfg: TrainConfig,
+    **kw: Any,
+) -> dict:
+    """`fit` with a stage's plumbing: resume state under the work dir, progress label and
+    wall-clock cap (cfg.time_budgets_s) all named `name`; `kw` goes to `fit`."""
+    return fit(
+        model,
+        loss_fn,
+        steps,
+        state_dir=work(out, cfg) / "state" / name,
+        desc=name,
+        time_budget_s=cfg.time_budgets_s.get(name),
+        progress=cfg.progress,
+        **kw,
+    )
+
+
 def _t(x: np.ndarray, dev: torch.device) -> Tensor:
     return torch.from_numpy(np.ascontiguousarray(x)).to(dev)
 
@@ -229,16 +253,15 @@ def train_encoder(
             loss = loss + cfg.aux_frame_weight * fl
         return loss
 
-    m = fit(
+    m = fit_stage(
+        "encoder",
         ae,
         loss_fn,
         cfg.encoder_steps,
+        out,
+        cfg,
         lr=cfg.encoder_lr,
         seed=cfg.seed,
-        state_dir=work(out, cfg) / "state" / "encoder",
-        desc="encoder",
-        time_budget_s=cfg.time_budgets_s.get("encoder"),
-        progress=cfg.progress,
     )
     m["aux_angle_weight"] = cfg.aux_angle_weight
     m["aux_frame_weight"] = cfg.aux_frame_weight if use_frame else 0.0
@@ -275,16 +298,15 @@ def train_angle_estimator(
         x = random_points(clouds[idx], n_in, g)
         return (est(x, resample=False) - angles[idx]).abs().mean()
 
-    m = fit(
+    m = fit_stage(
+        "angle",
         est,
         loss_fn,
         cfg.angle_steps,
+        out,
+        cfg,
         lr=cfg.angle_lr,
         seed=cfg.seed + 11,
-        state_dir=work(out, cfg) / "state" / "angle",
-        desc="angle",
-        time_budget_s=cfg.time_budgets_s.get("angle"),
-        progress=cfg.progress,
         weight_decay=1e-4,
     )
     m = {k: v for k, v in m.items() if k != "loss_curve"}
@@ -467,15 +489,15 @@ def fit_frame_head(
         idx = torch.randint(0, len(zf), (256,), generator=g).to(dev)
         return head.loss(zf[idx], of[idx], bf[idx])
 
-    m = fit(
+    m = fit_stage(
+        name,
         head,
         loss_fn,
         cfg.frame_steps,
+        out,
+        cfg,
         lr=1e-3,
         seed=cfg.seed + 5,
-        state_dir=work(out, cfg) / "state" / name,
-        desc=name,
-        progress=cfg.progress,
         weight_decay=1e-4,
     )
     if n_val:
@@ -545,16 +567,15 @@ def train_diffpush(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCon
         idx = torch.randint(0, n, (cfg.diffpush_batch,), generator=g).to(dev)
         return model.loss(Z[idx], Q[idx], generator=g)
 
-    m = fit(
+    m = fit_stage(
+        "diffpush",
         model,
         loss_fn,
         cfg.diffpush_steps,
+        out,
+        cfg,
         lr=cfg.diffpush_lr,
         seed=cfg.seed + 1,
-        state_dir=work(out, cfg) / "state" / "diffpush",
-        desc="diffpush",
-        time_budget_s=cfg.time_budgets_s.get("diffpush"),
-        progress=cfg.progress,
         ema_decay=cfg.diffpush_ema or None,
     )
     m["parameters"] = model.num_parameters()
@@ -623,16 +644,15 @@ def train_classifiers(
             loss = loss + bce(model.noisy_logits(zt, t), yb)
         return loss
 
-    m = fit(
+    m = fit_stage(
+        "classifiers",
         model,
         loss_fn,
         cfg.classifier_steps,
+        out,
+        cfg,
         lr=1e-3,
         seed=cfg.seed + 2,
-        state_dir=work(out, cfg) / "state" / "classifiers",
-        desc="classifiers",
-        time_budget_s=cfg.time_budgets_s.get("classifiers"),
-        progress=cfg.progress,
     )
     if val is not None:
         vd, vz = val
@@ -700,16 +720,15 @@ def train_collision(
             lg, Y[idx], pos_weight=pos_w.clamp(0.2, 5.0)
         )
 
-    m = fit(
+    m = fit_stage(
+        "collision",
         model,
         loss_fn,
         cfg.collision_steps,
+        out,
+        cfg,
         lr=1e-3,
         seed=cfg.seed + 3,
-        state_dir=work(out, cfg) / "state" / "collision",
-        desc="collision",
-        time_budget_s=cfg.time_budgets_s.get("collision"),
-        progress=cfg.progress,
         weight_decay=1e-4,
     )
     with torch.no_grad():
@@ -756,16 +775,15 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
                 return model.loss(Z[idx, 0], Z[idx, -1], Q[idx], generator=g)
             return model.loss(Z[idx, 0], Z[idx, -1], Q[idx])
 
-        m = fit(
+        m = fit_stage(
+            name,
             model,
             loss_fn,
             cfg.ebm_steps if name == "ebm" else cfg.baseline_steps,
+            out,
+            cfg,
             lr=1e-3,
             seed=cfg.seed + 4,
-            state_dir=work(out, cfg) / "state" / name,
-            desc=name,
-            time_budget_s=cfg.time_budgets_s.get(name),
-            progress=cfg.progress,
             weight_decay=1e-4,
         )
         if frame_m is not None:
@@ -878,16 +896,15 @@ def train_outcome(
         idx = torch.randint(0, n, (256,), generator=g).to(dev)
         return model.loss(Zt[idx], Qt[idx], Ft[idx])
 
-    m = fit(
+    m = fit_stage(
+        "outcome",
         model,
         loss_fn,
         cfg.outcome_steps,
+        out,
+        cfg,
         lr=1e-3,
         seed=cfg.seed + 7,
-        state_dir=work(out, cfg) / "state" / "outcome",
-        desc="outcome",
-        time_budget_s=cfg.time_budgets_s.get("outcome"),
-        progress=cfg.progress,
         weight_decay=1e-4,
     )
     m = {k: v for k, v in m.items() if k != "loss_curve"}
