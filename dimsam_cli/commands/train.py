@@ -6,6 +6,7 @@ The encoder is trained first; its frozen latents feed every other stage.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -48,7 +49,10 @@ def _run(
 
         write_synthetic_dataset(data, "train", synthetic, seed=seed)
         write_synthetic_dataset(data, "heldout", max(2, synthetic // 5), seed=seed + 1)
-    work = str(Path("runs") / "train_work" / out.name)
+    # outside the checkpoint dir (it gets committed); one per output path, so two checkpoints
+    # of the same name never share resume state
+    key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:8]
+    work = str(Path("runs") / "train_work" / f"{out.name}-{key}")
     cfg = TrainConfig(seed=seed, size=size, d_z=d_z, threads=threads, work_dir=work)
     for name in (
         "encoder_steps",

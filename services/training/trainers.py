@@ -946,6 +946,10 @@ def train(
     torch.set_num_threads(cfg.threads)
     data_dir, out = Path(data_dir), Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    # resume state and caches belong to one training set: a finished run's state would
+    # otherwise stand in for training on other data in the same work dir (0 steps trained)
+    data_sha = data_manifest_sha256(data_dir, "train")
+    cfg = dataclasses.replace(cfg, work_dir=str(work(out, cfg) / f"data-{data_sha[:12]}"))
     stages = STAGES if stage == "all" else (stage,)
     if any(s not in STAGES + EXTRA_STAGES for s in stages):
         raise ValueError(
@@ -981,14 +985,14 @@ def train(
                 results[s] = train_outcome(data, z, data_dir, out, cfg)
 
         timings[s] = round(time.time() - t0, 1)
-        write_manifest(out, dims, data_manifest_sha256(data_dir, "train"))
+        write_manifest(out, dims, data_sha)
     log = out / "train_log.json"
     prev = json.loads(log.read_text()) if log.exists() else []
     prev.append(
         {
             "stage": stage,
             # per run, since stages of one checkpoint may be trained on different datasets
-            "data_manifest_sha256": data_manifest_sha256(data_dir, "train"),
+            "data_manifest_sha256": data_sha,
             "config": dataclasses.asdict(cfg),
             "timings_s": timings,
             "time": time.time(),

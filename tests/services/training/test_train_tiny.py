@@ -170,3 +170,19 @@ def test_angle_stage_fine_tunes_a_copy_of_the_encoder(trained, tmp_path) -> None
     assert b.angle_estimator is not None
     clouds = torch.from_numpy(load_trajectories(root, "heldout").clouds[:, 0])
     assert torch.equal(b.read_angle(clouds), b.angle_estimator.read(clouds))
+
+
+def test_resume_state_belongs_to_the_data_it_was_trained_on(tmp_path) -> None:
+    """A finished run's resume state must not stand in for training on other data that
+    shares the work directory (it used to: the second run trained 0 steps)."""
+    torch.set_num_threads(1)
+    cfg = TrainConfig(
+        d_z=16, size="small", encoder_steps=5, batch=16, progress=False, threads=1,
+        work_dir=str(tmp_path / "work"),
+    )  # fmt: skip
+    results = []
+    for seed in (0, 1):
+        data = tmp_path / f"data{seed}"
+        write_synthetic_dataset(data, "train", 6, seed=seed, n_points=96, k_full=96, n_collision=8)
+        results.append(train("encoder", data, tmp_path / f"ck{seed}", cfg)["encoder"])
+    assert all(r["final_loss_ema"] is not None for r in results), results
