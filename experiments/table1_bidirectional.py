@@ -247,6 +247,7 @@ def _closed_loop(
     theta = [r["final_angle"] for r in rows]
     attempts = [1] * len(eps)
     done = [False] * len(eps)
+    enclosed = [bool(r["start_enclosed"]) for r in rows]  # any attempt's start, see Table II
     for rnd in range(1, retries + 1):
         todo = [i for i in range(len(eps)) if not done[i]]
         if not todo:
@@ -267,7 +268,9 @@ def _closed_loop(
         g = gens(seed, len(idx) * spec.candidates, 5_000_000 + 100_000 * rnd)
         _, q = _candidates(bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec)
         for m, i in enumerate(idx):
-            theta[i] = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])["final_angle"]
+            r = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])
+            theta[i] = r["final_angle"]
+            enclosed[i] = enclosed[i] or bool(r["start_enclosed"])
             attempts[i] += 1
     err = [abs(t - e.thetaT) for t, e in zip(theta, eps, strict=True)]
     m, se = mean_se(err)
@@ -280,6 +283,7 @@ def _closed_loop(
         "within_0.1rad": float(np.mean([e < 0.1 for e in err])),
         "mean_attempts": float(np.mean(attempts)),
         "stopped_by_test": float(np.mean(done)),
+        "enclosed_start_episodes": int(sum(enclosed)),
     }
 
 
@@ -301,7 +305,8 @@ def format_table(res: dict[str, Any]) -> str:
             lines.append(
                 f"{k + ' closed loop':12s} {c['mean_error']:15.3f} {c['stderr']:8.3f} "
                 f"{c['median_error']:8.3f} {c['within_0.1rad']:6.2f}  ({c['retries']} retries, "
-                f"mean attempts {c['mean_attempts']:.2f})"
+                f"mean attempts {c['mean_attempts']:.2f}, "
+                f"{c['enclosed_start_episodes']} with an enclosed start)"
             )
     fe = res.get("door_frame_error")
     if fe:

@@ -219,6 +219,8 @@ def _closed_loop(
     theta = [r["final_angle"] for r in rows]
     attempts = [1] * len(eps)
     done = [False] * len(eps)
+    # an episode any of whose executed starts was teleported behind a too-narrow gap
+    enclosed = [bool(r["start_enclosed"]) for r in rows]
     for rnd in range(1, retries + 1):
         # a fresh viewpoint per check: the robot cannot reuse the episode's first view's noise
         views = [int(e.view1 + 7919 * rnd) % (2**31) for e in eps]
@@ -240,15 +242,21 @@ def _closed_loop(
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]
+            enclosed[i] = enclosed[i] or bool(r["start_enclosed"])
             attempts[i] += 1
     succ = np.array([satisfied(goal, t) for t in theta])
     feasible = _feasible(goal, rows)
+    encl = np.array(enclosed)
     return {
         "retries": retries,
         "success_rate": float(succ.mean()),
         "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
         "mean_attempts": float(np.mean(attempts)),
         "stopped_by_classifier": float(np.mean(done)),
+        # episodes with an enclosed start in any attempt, and the success rate that scores
+        # those as failures (no free-space move reaches such a start)
+        "enclosed_start_episodes": int(encl.sum()),
+        "success_rate_reachable_starts": float((succ & ~encl).mean()),
     }
 
 
@@ -270,7 +278,8 @@ def format_table(res_list: list[dict[str, Any]]) -> str:
                 f"closed loop ({c['retries']} retries) {r['goal']:14s} "
                 f"{100 * c['success_rate']:6.1f}%  pushable starts "
                 f"{100 * (c['success_rate_feasible'] or 0):5.1f}%  "
-                f"mean attempts {c['mean_attempts']:.2f}"
+                f"mean attempts {c['mean_attempts']:.2f}  "
+                f"without enclosed starts {100 * c['success_rate_reachable_starts']:5.1f}%"
             )
     lines.append("paper: fully_closed 94%, fully_open 92%, half_closed 100%, half_open 90%")
     return "\n".join(lines)

@@ -69,6 +69,55 @@ def test_table1_closed_loop(bundle: ModelBundle) -> None:
         table1_bidirectional.run(bundle, episodes=1, candidates=2, select="best")
 
 
+def _enclosed_retries(monkeypatch, module) -> None:
+    """Make every retry's execution report an enclosed start (the first attempt does not)."""
+    real = module.execute
+
+    def fake(ep, q, theta=None):
+        r = real(ep, q, theta=theta)
+        if theta is not None:
+            r["start_enclosed"] = True
+        return r
+
+    monkeypatch.setattr(module, "execute", fake)
+
+
+def test_table2_closed_loop_counts_enclosed_retries(bundle: ModelBundle, monkeypatch) -> None:
+    _enclosed_retries(monkeypatch, table2_guided)
+    real = bundle.classify
+
+    def never(z, names):  # the goal check never passes, so every episode is retried
+        return {k: torch.zeros_like(v) for k, v in real(z, names).items()}
+
+    monkeypatch.setattr(bundle, "classify", never)
+    res = table2_guided.run(
+        bundle, "fully_open", episodes=2, seed=0, steps=2, sampler="ddim", retries=1
+    )
+    c = res["closed_loop"]
+    retried = round((c["mean_attempts"] - 1) * 2)
+    assert retried == 2 and c["enclosed_start_episodes"] == 2
+    # the strict rate never credits an episode that leaned on an enclosed start
+    assert c["success_rate_reachable_starts"] == 0.0
+    assert "without enclosed starts" in table2_guided.format_table([res])
+
+
+def test_table1_closed_loop_counts_enclosed_retries(bundle: ModelBundle, monkeypatch) -> None:
+    _enclosed_retries(monkeypatch, table1_bidirectional)
+    res = table1_bidirectional.run(
+        bundle,
+        episodes=2,
+        seed=0,
+        steps=2,
+        sampler="ddim",
+        methods=("diffusion",),
+        retries=1,
+        at_target_tol=0.0,  # never at target: both episodes are retried
+    )
+    c = res["results"]["diffusion"]["closed_loop"]
+    assert c["mean_attempts"] == 2.0 and c["enclosed_start_episodes"] == 2
+    assert "with an enclosed start" in table1_bidirectional.format_table(res)
+
+
 def test_pick_clear_start() -> None:
     cloud = np.random.default_rng(0).uniform(-0.1, 0.1, (200, 3)) * [1, 1, 0]  # a flat patch
     q = torch.zeros(3, 4, 3)
