@@ -172,15 +172,17 @@ def fit_stage(
     steps: int,
     out: Path,
     cfg: TrainConfig,
+    state_key: str = "",
     **kw: Any,
 ) -> dict:
     """`fit` with a stage's plumbing: resume state under the work dir, progress label and
-    wall-clock cap (cfg.time_budgets_s) all named `name`; `kw` goes to `fit`."""
+    wall-clock cap (cfg.time_budgets_s) all named `name`; `kw` goes to `fit`. `state_key`
+    names inputs beyond the training data (the work dir's key) that the state belongs to."""
     return fit(
         model,
         loss_fn,
         steps,
-        state_dir=work(out, cfg) / "state" / name,
+        state_dir=work(out, cfg) / "state" / (f"{name}-{state_key}" if state_key else name),
         desc=name,
         time_budget_s=cfg.time_budgets_s.get(name),
         progress=cfg.progress,
@@ -896,6 +898,7 @@ def train_outcome(
         idx = torch.randint(0, n, (256,), generator=g).to(dev)
         return model.loss(Zt[idx], Qt[idx], Ft[idx])
 
+    ro_sha = {d.name: rollouts_sha256(d) for d in rdirs}
     m = fit_stage(
         "outcome",
         model,
@@ -903,13 +906,15 @@ def train_outcome(
         cfg.outcome_steps,
         out,
         cfg,
+        # other rollouts are other training data: a finished run on them must not resume
+        state_key=hashlib.sha256(json.dumps(ro_sha, sort_keys=True).encode()).hexdigest()[:12],
         lr=1e-3,
         seed=cfg.seed + 7,
         weight_decay=1e-4,
     )
     m = {k: v for k, v in m.items() if k != "loss_curve"}
     m["train_rows"] = {"scripted": len(zs), "rollouts": int(n - len(zs))}
-    m["rollouts_sha256"] = {d.name: rollouts_sha256(d) for d in rdirs}
+    m["rollouts_sha256"] = ro_sha
     model.eval()
     # metrics on world q through the model's own predicted frame, as it is used
     m["val"] = {name: outcome_metrics(model, sub, zv, _t(sub.q, dev)) for name, sub, zv in held}

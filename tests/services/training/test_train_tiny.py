@@ -149,6 +149,12 @@ def test_outcome_stage_learns_the_rollout_rule(trained) -> None:
     b = ModelBundle.from_pretrained(out)
     assert b.outcome is not None
     assert json.loads((out / "manifest.json").read_text())["models"]["outcome"]["sha256"]
+    # new rollouts into the same checkpoint train afresh: the finished state of the first
+    # rollouts must not be resumed (it was: 0 steps trained, the old model kept)
+    write_synthetic_rollouts(root, "train", candidates=6, seed=1)
+    m2 = train("outcome", root, out, cfg)["outcome"]
+    assert m2["rollouts_sha256"] != m["rollouts_sha256"]
+    assert m2["final_loss_ema"] is not None and m2["train_seconds"] > 0, m2
 
 
 def test_angle_stage_fine_tunes_a_copy_of_the_encoder(trained, tmp_path) -> None:
