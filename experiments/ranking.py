@@ -80,7 +80,9 @@ def run(
     _, qs = _bidirectional(bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec)
     qs = qs.view(n, k, T, -1)
     with torch.no_grad():
-        mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
+        mu, std = bundle.predict_outcome(
+            z1.repeat_interleave(k, 0), qs.flatten(0, 1), zT.repeat_interleave(k, 0)
+        )
     mu, std = mu.view(n, k).cpu().numpy(), std.view(n, k).cpu().numpy()
     # Table I's own rule, on the predictions above (so the pick is Table I's)
     score = expected_error_score(mu, std, aT.numpy())

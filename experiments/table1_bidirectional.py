@@ -175,7 +175,7 @@ def _candidates(
     elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
     elif spec.select == "outcome":
-        score = _outcome_score(bundle, z1, aT, qs)
+        score = _outcome_score(bundle, z1, zT, aT, qs)
         pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
         pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
@@ -194,11 +194,13 @@ def expected_error_score(mu: ArrayT, std: ArrayT, target: ArrayT) -> ArrayT:
     return -((mu - target[:, None]) ** 2 + std**2)
 
 
-def _outcome_score(bundle: ModelBundle, z1, aT: torch.Tensor, qs: torch.Tensor) -> np.ndarray:
+def _outcome_score(bundle: ModelBundle, z1, zT, aT: torch.Tensor, qs: torch.Tensor) -> np.ndarray:
     """expected_error_score of the push-outcome model's prediction for each candidate [n, k]
-    against the target angles aT [n]."""
+    against the target angles aT [n] (q read in the door frame of both observations)."""
     n, k = qs.shape[:2]
-    mu, std = bundle.predict_outcome(z1.repeat_interleave(k, 0), qs.flatten(0, 1))
+    mu, std = bundle.predict_outcome(
+        z1.repeat_interleave(k, 0), qs.flatten(0, 1), zT.repeat_interleave(k, 0)
+    )
     return expected_error_score(mu.view(n, k), std.view(n, k), aT.to(bundle.device)).cpu().numpy()
 
 

@@ -359,7 +359,9 @@ class SamplerEngine:
                     mode, z1, zT, gens, steps=steps, sampler=first.sampler
                 )
             final = {}
-        pred = self._predicted_outcomes(bundle, z[:, 0], q, [g for g, _ in guidance])
+        # bidirectional samples know both states: the outcome model reads q in their frame
+        zt = z[:, -1] if mode == "bidirectional" else None
+        pred = self._predicted_outcomes(bundle, z[:, 0], q, [g for g, _ in guidance], zt)
         zn, qn = _numpy(z), _numpy(q)
         out: list[BaseModel] = []
         for (a, b), r, s in zip(
@@ -383,7 +385,11 @@ class SamplerEngine:
 
     @staticmethod
     def _predicted_outcomes(
-        bundle: Bundle, z1: torch.Tensor, q: torch.Tensor, goals: list[str]
+        bundle: Bundle,
+        z1: torch.Tensor,
+        q: torch.Tensor,
+        goals: list[str],
+        zT: torch.Tensor | None = None,
     ) -> dict[str, Any]:
         """The push-outcome model's prediction for each sample, when the bundle has one."""
         if getattr(bundle, "outcome", None) is None:
@@ -392,7 +398,9 @@ class SamplerEngine:
         from services.models.outcome import goal_probability
 
         with torch.no_grad():
-            mu, std = bundle.predict_outcome(z1.detach(), q.detach())  # type: ignore[attr-defined]
+            mu, std = bundle.predict_outcome(  # type: ignore[attr-defined]
+                z1.detach(), q.detach(), None if zT is None else zT.detach()
+            )
         out: dict[str, Any] = {
             "predicted_final_angle": _numpy(mu),
             "predicted_final_std": _numpy(std),

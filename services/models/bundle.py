@@ -474,9 +474,17 @@ class ModelBundle:
         return {n: p[:, i] for n, i in zip(names, idx, strict=True)}
 
     @torch.no_grad()
-    def predict_outcome(self, z1: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:
+    def predict_outcome(
+        self, z1: Tensor, q: Tensor, zT: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """Predicted final door angle (mean, std) [B] after executing world q [B, >=T-1, 3]
-        from the state z1 (the push-outcome model; ValueError when the bundle has none)."""
+        from the state z1 (the push-outcome model; ValueError when the bundle has none).
+
+        zT: the target state's latent, when there is one (bidirectional sampling). The door
+        frame q is read in is then DiffPush's estimate from both observations, which locates
+        the hinge better than z1 alone (0.9-1.3 cm against 1.3-1.8 cm on Table I's held-out
+        episodes) and makes fewer side flips, so the prediction is closer to the executed
+        outcome."""
         if self.outcome is None:
             raise ValueError("this checkpoint has no push-outcome model (`dimsam train outcome`)")
         self._check_latents(z1, "z1")
@@ -484,7 +492,16 @@ class ModelBundle:
         if q.dim() != 3 or q.shape[0] != z1.shape[0] or q.shape[1] < T1 or q.shape[2] != 3:
             raise ValueError(f"q must be [{z1.shape[0]}, >={T1}, 3], got {list(q.shape)}")
         dev = self.device
-        return self.outcome(z1.to(dev).float(), q.to(dev).float())
+        z1 = z1.to(dev).float()
+        frame = None
+        if zT is not None:
+            self._check_latents(zT, "zT")
+            if zT.shape[0] != z1.shape[0]:
+                raise ValueError(f"zT has {zT.shape[0]} rows but z1 has {z1.shape[0]}")
+            dp = self.diffpush
+            if dp.door_frame and self.outcome.frame_head is not None:
+                frame = dp.predict_frame(z1, zT.to(dev).float())
+        return self.outcome(z1, q.to(dev).float(), frame)
 
     def outcome_probability(self, z1: Tensor, q: Tensor, name: str) -> Tensor:
         """P(door predicate `name` holds after executing q) [B] under the predicted outcome."""

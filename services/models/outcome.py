@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
 from services.models.classifiers import DOOR_RULES
-from services.models.door_frame import frame_head_for, to_door
+from services.models.door_frame import Frame, frame_head_for, to_door
 from services.models.encoder import mlp
 
 
@@ -60,12 +60,13 @@ class PushOutcome(nn.Module, PretrainedMixin):
             cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
 
-    def door_q(self, z1: Tensor, q: Tensor) -> Tensor:
-        """World waypoints [B, >=T-1, 3] -> the model's q frame (first T-1 waypoints)."""
+    def door_q(self, z1: Tensor, q: Tensor, frame: Frame | None = None) -> Tensor:
+        """World waypoints [B, >=T-1, 3] -> the model's q frame (first T-1 waypoints), in
+        `frame` when given (a door frame estimated elsewhere), else in its head's from z1."""
         q = q[:, : self.cfg.horizon - 1]
         if self.frame_head is None:
             return q
-        return to_door(q, self.frame_head(z1))
+        return to_door(q, self.frame_head(z1) if frame is None else frame)
 
     def member_outputs(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
         """Each member's (mean, std) [M, B] from z_1 and q already in the model's frame."""
@@ -86,13 +87,15 @@ class PushOutcome(nn.Module, PretrainedMixin):
         var = (std**2 + mu**2).mean(0) - mean**2
         return mean, var.clamp_min(self.cfg.min_std**2).sqrt()
 
-    def forward(self, z1: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:
-        """(mean, std) [B] of the final door angle (rad) after executing world q_1..q_{T-1}."""
+    def forward(self, z1: Tensor, q: Tensor, frame: Frame | None = None) -> tuple[Tensor, Tensor]:
+        """(mean, std) [B] of the final door angle (rad) after executing world q_1..q_{T-1};
+        `frame`: see door_q (the model was trained on q in the true door frame, so any
+        estimate of it will do, and a better one predicts better)."""
         if q.dim() != 3 or q.shape[1] < self.cfg.horizon - 1 or q.shape[2] != self.cfg.d_q:
             raise ValueError(
                 f"q must be [B, >={self.cfg.horizon - 1}, {self.cfg.d_q}], got {list(q.shape)}"
             )
-        return self.forward_frame(z1, self.door_q(z1, q))
+        return self.forward_frame(z1, self.door_q(z1, q, frame))
 
     def loss(self, z1: Tensor, q_frame: Tensor, final: Tensor) -> Tensor:
         """Gaussian negative log-likelihood of the executed final angles, per member (each

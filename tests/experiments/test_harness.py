@@ -167,7 +167,8 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
     # predicted outcomes: candidate j of row i ends at aT_i + offsets[j]
     offsets = torch.tensor([0.3, -0.05, 0.2, -0.4])
 
-    def fake(z, q):
+    def fake(z, q, zT=None):
+        assert zT is not None and zT.shape == z.shape  # scored in the frame of both states
         return aT.repeat_interleave(k) + offsets.repeat(n), torch.full((n * k,), 0.05)
 
     monkeypatch.setattr(bundle, "predict_outcome", fake)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from services.config import ServiceSettings
 from services.engine.engine import SamplerEngine
@@ -63,6 +64,12 @@ def test_every_operation_shapes(engine: SamplerEngine, z: np.ndarray) -> None:
         out = engine.run(op, req)
         assert out.z.shape == (3, d.horizon, d.d_z) and out.q.shape == (3, d.horizon, d.d_q)
         assert out.steps == 3 and out.seed is not None  # unseeded: the drawn seed is reported
+        if op == Operation.DIFFPUSH_BIDIRECTIONAL:
+            # both states are known: the outcome is predicted in their joint door frame
+            zs, qs = torch.from_numpy(out.z), torch.from_numpy(out.q)
+            with torch.no_grad():
+                want = engine.bundles["microwave"].predict_outcome(zs[:, 0], qs, zs[:, -1])[0]
+            assert np.allclose(out.predicted_final_angle, want.numpy(), atol=1e-5)
     guided = engine.run(
         Operation.DIFFPUSH_GUIDED,
         GuidedDiffPushRequest.model_validate(

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from services.models.bundle import ModelBundle
+from services.models.door_frame import to_door
 from services.models.outcome import OutcomeConfig, PushOutcome, rule_probability
 from shared_schemas import ModelDims
 
@@ -63,6 +64,29 @@ def test_bundle_outcome_calls_and_errors() -> None:
     del b.models["outcome"]
     with pytest.raises(ValueError, match="no push-outcome model"):
         b.predict_outcome(z, q)
+
+
+def test_bundle_outcome_reads_q_in_the_frame_of_both_states() -> None:
+    """With zT, q is read in DiffPush's door frame from (z1, zT), not the outcome model's
+    own frame from z1 alone."""
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    g = torch.Generator().manual_seed(1)
+    z, zT, q = (
+        torch.randn(3, 16, generator=g),
+        torch.randn(3, 16, generator=g),
+        torch.randn(3, 8, 3),
+    )
+    with torch.no_grad():
+        frame = b.diffpush.predict_frame(z, zT)
+        want = b.outcome.forward_frame(z, to_door(q[:, :7], frame))
+        mu, std = b.predict_outcome(z, q, zT)
+        own = b.predict_outcome(z, q)
+    assert torch.allclose(mu, want[0]) and torch.allclose(std, want[1])
+    assert not torch.allclose(mu, own[0])
+    with pytest.raises(ValueError, match="zT must be"):
+        b.predict_outcome(z, q, torch.randn(3, 15))
+    with pytest.raises(ValueError, match="zT has 2 rows"):
+        b.predict_outcome(z, q, zT[:2])
 
 
 def _sample(b, **kw):
