@@ -161,6 +161,7 @@ def run(
             thetaT=tT,
             aT=aT.numpy(),
             z1=z1.cpu().numpy(),
+            zT=zT.cpu().numpy(),  # mu / std were predicted in the (z1, zT) door frame
         )
     if plot is not None:
         _plot(mu, std, final, kin if kinematic else None, plot)
@@ -254,9 +255,14 @@ def run_guided(
     return res
 
 
+# 2: the Table I audit's npz carries zT (its mu / std are predicted in the frame of both
+# observations); files without a format_version key are version 1
+NPZ_FORMAT_VERSION = 2
+
+
 def _save(path: Path, **arrays: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **arrays)
+    np.savez_compressed(path, format_version=np.array(NPZ_FORMAT_VERSION), **arrays)
 
 
 def _enclosed_line(es: dict[str, Any]) -> str:

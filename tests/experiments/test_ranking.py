@@ -37,6 +37,16 @@ def test_ranking_reproduces_table1_and_bounds_it(bundle: ModelBundle, tmp_path) 
     d = np.load(tmp_path / "c.npz")
     assert d["final"].shape == d["mu"].shape == d["kinematic"].shape == (3, 3)
     assert d["qs"].shape == (3, 3, bundle.dims.horizon, 3)
+    assert int(d["format_version"]) == ranking.NPZ_FORMAT_VERSION
+    # the saved predictions are the outcome model's in the frame of both saved latents
+    z1, zT, k = torch.from_numpy(d["z1"]), torch.from_numpy(d["zT"]), d["qs"].shape[1]
+    with torch.no_grad():
+        mu, _ = bundle.predict_outcome(
+            z1.repeat_interleave(k, 0),
+            torch.from_numpy(d["qs"]).flatten(0, 1),
+            zT.repeat_interleave(k, 0),
+        )
+    assert np.allclose(mu.view(3, k).numpy(), d["mu"], atol=1e-5)
     hind = np.abs(d["final"] - d["thetaT"][:, None]).min(1).mean()
     assert hind == pytest.approx(e["best_in_hindsight"]["mean"])
     assert (tmp_path / "r.png").stat().st_size > 0
