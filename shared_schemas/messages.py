@@ -206,7 +206,8 @@ class TrajectorySamples(_Base):
     predicted_final_angle: list[float] | None = Field(
         None,
         description="push-outcome model: the door angle (rad) each sample's q_1..q_{T-1} is "
-        "predicted to leave, from z_1 (None when the checkpoint has no outcome model)",
+        "predicted to leave, from z_1 (bidirectional: q read in the door frame of z_1 and z_T; "
+        "None when the checkpoint has no outcome model)",
     )
     predicted_final_std: list[float] | None = Field(
         None, description="standard deviation (rad) of predicted_final_angle"
