@@ -134,10 +134,14 @@ def pick_clear_start(q: torch.Tensor, cloud: np.ndarray, score: np.ndarray | Non
     the observed initial cloud (the paper checks the initial state against the partial cloud);
     among them the best `score` (default: the first, i.e. seed order). If none is clear, the
     one with the most clearance."""
-    d = cloud_clearance(q[:, 0], cloud)
-    ok = d >= start_clearance_m()
+    return pick_by_clearance(cloud_clearance(q[:, 0], cloud), score)
+
+
+def pick_by_clearance(clearance: np.ndarray, score: np.ndarray | None = None) -> int:
+    """pick_clear_start's rule on q_1's clearances [k] (m) to the observed cloud."""
+    ok = clearance >= start_clearance_m()
     if not ok.any():
-        return int(d.argmax())
+        return int(clearance.argmax())
     if score is None:
         return int(np.flatnonzero(ok)[0])
     return int(np.where(ok, np.asarray(score, dtype=float), -np.inf).argmax())

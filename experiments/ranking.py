@@ -37,6 +37,7 @@ from experiments.common import (
     cloud_clearance,
     execute,
     gens,
+    hinge_frame,
     load_assets,
     make_episodes,
     mean_se,
@@ -88,9 +89,8 @@ def run(
     score = expected_error_score(mu, std, aT.numpy())
     tT = np.array([e.thetaT for e in eps])
     t1 = np.array([e.theta1 for e in eps])
-    clear = np.stack(
-        [cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) >= start_clearance_m() for i in range(n)]
-    )
+    clearance = np.stack([cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) for i in range(n)])
+    clear = clearance >= start_clearance_m()
     final, kin, enclosed = _execute_all(eps, qs[:, :, : T - 1], kinematic, "execute candidates")
 
     def picks(s: np.ndarray | None) -> list[int]:
@@ -157,11 +157,15 @@ def run(
             std=std,
             kinematic=kin,
             clear=clear,
+            clearance=clearance,  # m, q_1 to the observed cloud (pick_clear_start's test)
             theta1=t1,
             thetaT=tT,
             aT=aT.numpy(),
             z1=z1.cpu().numpy(),
             zT=zT.cpu().numpy(),  # mu / std were predicted in the (z1, zT) door frame
+            # the simulator's door frames, so a study can score against the true frame
+            hinge_origin=np.stack([hinge_frame(e)[0] for e in eps]),
+            hinge_basis=np.stack([hinge_frame(e)[1] for e in eps]),
         )
     if plot is not None:
         _plot(mu, std, final, kin if kinematic else None, plot)
@@ -256,7 +260,7 @@ def run_guided(
 
 
 # 2: the Table I audit's npz carries zT (its mu / std are predicted in the frame of both
-# observations); files without a format_version key are version 1
+# observations) and the true hinge frames; files without a format_version key are version 1
 NPZ_FORMAT_VERSION = 2
 
 

@@ -1,5 +1,6 @@
-"""`dimsam eval {bidirectional,guided,ranking,bench}`: the paper's Table I / II, an audit of
-Table I's candidate ranking, and a sampler benchmark."""
+"""`dimsam eval {bidirectional,guided,ranking,rescore,bench}`: the paper's Table I / II, an
+audit of Table I's candidate ranking (and a rescoring of its saved candidates in other door
+frames), and a sampler benchmark."""
 
 from __future__ import annotations
 
@@ -152,6 +153,28 @@ def ranking(
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
     _dump(res, out, as_json, text)
+
+
+@app.command("rescore")
+def rescore(
+    saved: list[Path] = typer.Argument(..., help="npz files of `dimsam eval ranking --save F`"),
+    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    out: Path = typer.Option(None, "--out"),
+    threads: int = typer.Option(2, "--threads"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Rescore saved Table I candidates in other door frames (z_1 alone, z_1 + z_T, true)."""
+    from experiments import frame_rescore as fr
+
+    for p in saved:
+        if not p.is_file():
+            raise typer.BadParameter(f"saved audit {p} does not exist")
+    b = _bundle(checkpoint, threads)
+    try:
+        res = fr.run(b, list(saved))
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
+    _dump(res, out, as_json, fr.format_table(res))
 
 
 @app.command("guided")

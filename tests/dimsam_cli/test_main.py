@@ -80,11 +80,21 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     r = runner.invoke(
         app,
         ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--candidates", "2",
-         "--steps", "2", "--threads", "1", "--plot", str(tmp_path / "r.png"), "--json"],
+         "--steps", "2", "--threads", "1", "--plot", str(tmp_path / "r.png"),
+         "--save", str(tmp_path / "a.npz"), "--json"],
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     res = json.loads(r.output[r.output.index("{") :])
     assert res["candidates"] == 2 and "best_in_hindsight" in res["errors"]
+    # its saved candidates rescore in other door frames; a missing file is refused by name
+    r = runner.invoke(
+        app, ["eval", "rescore", str(tmp_path / "a.npz"), "--checkpoint", str(ck), "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    rs = json.loads(r.output[r.output.index("{") :])
+    assert rs["pick_error"]["joint"] == pytest.approx(res["errors"]["picked_by_outcome"]["mean"])
+    r = runner.invoke(app, ["eval", "rescore", str(tmp_path / "nope.npz"), "--checkpoint", str(ck)])
+    assert r.exit_code != 0 and "nope.npz" in r.output
     r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--candidates", "1"])
     assert r.exit_code != 0 and "candidates" in r.output
     r = runner.invoke(
