@@ -160,6 +160,10 @@ def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str,
         "blocked": bool(r.blocked),
         "max_penetration": float(r.max_penetration),
         "start_enclosed": bool(r.start_enclosed),
+        "start_penetration": float(r.start_penetration),
+        # teleported where no free-space move leads: behind a too-narrow gap, or with the
+        # tool's centre inside the object (sim.push.execute.ExecutionResult.start_reachable)
+        "start_reachable": bool(r.start_reachable),
     }
 
 

@@ -109,6 +109,17 @@ def run(
             "contact_rate": float(np.mean([r["contact"] for r in rows])),
             # q_1 behind a door whose gap is narrower than the tool (teleported there)
             "enclosed_start_rate": float(np.mean([r["start_enclosed"] for r in rows])),
+            # enclosed, or the tool's centre inside the object (see Table II); the strict
+            # error scores such a push as not executed: the door stays where it was
+            "unreachable_start_rate": float(np.mean([not r["start_reachable"] for r in rows])),
+            "mean_error_reachable_starts": float(
+                np.mean(
+                    [
+                        r["error"] if r["start_reachable"] else abs(e.theta1 - e.thetaT)
+                        for r, e in zip(rows, eps, strict=True)
+                    ]
+                )
+            ),
         }
         per[method] = rows
         if method == "diffusion" and retries > 0:
@@ -249,7 +260,10 @@ def _closed_loop(
     theta = [r["final_angle"] for r in rows]
     attempts = [1] * len(eps)
     done = [False] * len(eps)
-    enclosed = [bool(r["start_enclosed"]) for r in rows]  # any attempt's start, see Table II
+    unreachable = [not r["start_reachable"] for r in rows]  # any attempt's, see Table II
+    # strict: the door where it was before the first unreachable attempt (the robot could
+    # not have executed that one, nor planned from its result)
+    strict = [e.theta1 if u else t for e, u, t in zip(eps, unreachable, theta, strict=True)]
     for rnd in range(1, retries + 1):
         todo = [i for i in range(len(eps)) if not done[i]]
         if not todo:
@@ -272,7 +286,9 @@ def _closed_loop(
         for m, i in enumerate(idx):
             r = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]
-            enclosed[i] = enclosed[i] or bool(r["start_enclosed"])
+            unreachable[i] = unreachable[i] or not r["start_reachable"]
+            if not unreachable[i]:
+                strict[i] = theta[i]
             attempts[i] += 1
     err = [abs(t - e.thetaT) for t, e in zip(theta, eps, strict=True)]
     m, se = mean_se(err)
@@ -285,7 +301,10 @@ def _closed_loop(
         "within_0.1rad": float(np.mean([e < 0.1 for e in err])),
         "mean_attempts": float(np.mean(attempts)),
         "stopped_by_test": float(np.mean(done)),
-        "enclosed_start_episodes": int(sum(enclosed)),
+        "unreachable_start_episodes": int(sum(unreachable)),
+        "mean_error_reachable_starts": float(
+            np.mean([abs(t - e.thetaT) for t, e in zip(strict, eps, strict=True)])
+        ),
     }
 
 
@@ -299,7 +318,8 @@ def format_table(res: dict[str, Any]) -> str:
     for k, v in res["results"].items():
         lines.append(
             f"{k:12s} {v['mean_error']:15.3f} {v['stderr']:8.3f} {v['median_error']:8.3f} "
-            f"{v['within_0.1rad']:6.2f}"
+            f"{v['within_0.1rad']:6.2f}  {100 * v.get('unreachable_start_rate', 0.0):.0f} % "
+            f"unreachable starts (strict {v.get('mean_error_reachable_starts', 0.0):.3f})"
         )
     for k, v in res["results"].items():
         c = v.get("closed_loop")
@@ -308,7 +328,8 @@ def format_table(res: dict[str, Any]) -> str:
                 f"{k + ' closed loop':12s} {c['mean_error']:15.3f} {c['stderr']:8.3f} "
                 f"{c['median_error']:8.3f} {c['within_0.1rad']:6.2f}  ({c['retries']} retries, "
                 f"mean attempts {c['mean_attempts']:.2f}, "
-                f"{c['enclosed_start_episodes']} with an enclosed start)"
+                f"{c['unreachable_start_episodes']} with an unreachable start, strict "
+                f"{c['mean_error_reachable_starts']:.3f})"
             )
     fe = res.get("door_frame_error")
     if fe:

@@ -120,6 +120,15 @@ def run(
         # there), and how many of them count as successes
         "enclosed_start_rate": float(np.mean([r["start_enclosed"] for r in rows])),
         "enclosed_start_successes": int(sum(r["start_enclosed"] and r["success"] for r in rows)),
+        # unreachable: enclosed, or the tool's centre inside the object at the start; the
+        # success rate that scores those episodes as failures
+        "unreachable_start_rate": float(np.mean([not r["start_reachable"] for r in rows])),
+        "unreachable_start_successes": int(
+            sum(r["success"] and not r["start_reachable"] for r in rows)
+        ),
+        "success_rate_reachable_starts": float(
+            np.mean([r["success"] and r["start_reachable"] for r in rows])
+        ),
         "closed_loop": closed,
         "model_version": bundle.version,
         "seconds": round(time.time() - t0, 1),
@@ -219,8 +228,8 @@ def _closed_loop(
     theta = [r["final_angle"] for r in rows]
     attempts = [1] * len(eps)
     done = [False] * len(eps)
-    # an episode any of whose executed starts was teleported behind a too-narrow gap
-    enclosed = [bool(r["start_enclosed"]) for r in rows]
+    # an episode any of whose executed starts was teleported where no move leads
+    unreachable = [not r["start_reachable"] for r in rows]
     for rnd in range(1, retries + 1):
         # a fresh viewpoint per check: the robot cannot reuse the episode's first view's noise
         views = [int(e.view1 + 7919 * rnd) % (2**31) for e in eps]
@@ -242,26 +251,29 @@ def _closed_loop(
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]
-            enclosed[i] = enclosed[i] or bool(r["start_enclosed"])
+            unreachable[i] = unreachable[i] or not r["start_reachable"]
             attempts[i] += 1
     succ = np.array([satisfied(goal, t) for t in theta])
     feasible = _feasible(goal, rows)
-    encl = np.array(enclosed)
+    unr = np.array(unreachable)
     return {
         "retries": retries,
         "success_rate": float(succ.mean()),
         "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
         "mean_attempts": float(np.mean(attempts)),
         "stopped_by_classifier": float(np.mean(done)),
-        # episodes with an enclosed start in any attempt, and the success rate that scores
-        # those as failures (no free-space move reaches such a start)
-        "enclosed_start_episodes": int(encl.sum()),
-        "success_rate_reachable_starts": float((succ & ~encl).mean()),
+        # episodes with an unreachable start in any attempt, and the success rate that
+        # scores those as failures
+        "unreachable_start_episodes": int(unr.sum()),
+        "success_rate_reachable_starts": float((succ & ~unr).mean()),
     }
 
 
 def format_table(res_list: list[dict[str, Any]]) -> str:
-    lines = ["Table II  goal            success  non-trivial start (n)  pushable start (n closed)"]
+    lines = [
+        "Table II  goal            success  non-trivial start (n)  pushable start (n closed)"
+        "  reachable starts only"
+    ]
     for r in res_list:
         nt = r["success_rate_nontrivial"]
         fe = r.get("success_rate_feasible")
@@ -270,6 +282,7 @@ def format_table(res_list: list[dict[str, Any]]) -> str:
             f"{('%.1f%%' % (100 * nt)) if nt is not None else '-':>10s} ({r['n_nontrivial']:3d})"
             f"  {('%.1f%%' % (100 * fe)) if fe is not None else '-':>10s} "
             f"({r.get('n_infeasible_starts', 0)})"
+            f"  {100 * r['success_rate_reachable_starts']:10.1f}%"
         )
     for r in res_list:
         c = r.get("closed_loop")
@@ -279,7 +292,7 @@ def format_table(res_list: list[dict[str, Any]]) -> str:
                 f"{100 * c['success_rate']:6.1f}%  pushable starts "
                 f"{100 * (c['success_rate_feasible'] or 0):5.1f}%  "
                 f"mean attempts {c['mean_attempts']:.2f}  "
-                f"without enclosed starts {100 * c['success_rate_reachable_starts']:5.1f}%"
+                f"reachable starts only {100 * c['success_rate_reachable_starts']:5.1f}%"
             )
     lines.append("paper: fully_closed 94%, fully_open 92%, half_closed 100%, half_open 90%")
     return "\n".join(lines)

@@ -62,7 +62,17 @@ class ExecutionResult:
     # the start lies behind a door whose gap is narrower than the tool (sim.push.reachability):
     # the teleport put the tool where no free-space move reaches
     start_enclosed: bool = False
+    # how deep the teleported tool started inside the object (m), and whether that put its
+    # centre inside the geometry (deeper than its radius): no free-space move reaches that
+    # either, and the physics then resolves the overlap by shoving the door
+    start_penetration: float = 0.0
+    start_inside: bool = False
     trace: np.ndarray | None = field(default=None, repr=False)  # [S, 4] angle + tool xyz
+
+    @property
+    def start_reachable(self) -> bool:
+        """The start is a place a tool can be moved to: not enclosed, centre not inside."""
+        return not (self.start_enclosed or self.start_inside)
 
 
 def _check_waypoints(waypoints: np.ndarray) -> np.ndarray:
@@ -93,7 +103,8 @@ def execute_loaded(
     start = wps[0] if start_position is None else np.asarray(start_position, dtype=np.float64)
     g.teleport(start)
     cps = c.getClosestPoints(g.body, la.body, 0.0)
-    start_in_collision = any(pt[8] < -1e-3 for pt in cps)
+    start_pen = max([0.0, *(-pt[8] for pt in cps)])
+    start_in_collision = start_pen > 1e-3
     enclosed = start_enclosed(world, la, initial_angle, start, g.radius)
 
     max_pen = 0.0
@@ -156,6 +167,8 @@ def execute_loaded(
         sim_steps=steps,
         blocked=bool(np.any(err > cfg.blocked_tol)),
         start_enclosed=enclosed,
+        start_penetration=float(start_pen),
+        start_inside=bool(start_pen > g.radius),
         trace=np.asarray(trace) if record_trace else None,
     )
 

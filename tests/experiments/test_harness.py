@@ -70,19 +70,20 @@ def test_table1_closed_loop(bundle: ModelBundle) -> None:
 
 
 def _enclosed_retries(monkeypatch, module) -> None:
-    """Make every retry's execution report an enclosed start (the first attempt does not)."""
+    """Make every retry's execution report an unreachable start (the first attempt's is
+    what the simulator says)."""
     real = module.execute
 
     def fake(ep, q, theta=None):
         r = real(ep, q, theta=theta)
         if theta is not None:
-            r["start_enclosed"] = True
+            r["start_reachable"] = False
         return r
 
     monkeypatch.setattr(module, "execute", fake)
 
 
-def test_table2_closed_loop_counts_enclosed_retries(bundle: ModelBundle, monkeypatch) -> None:
+def test_table2_closed_loop_counts_unreachable_retries(bundle: ModelBundle, monkeypatch) -> None:
     _enclosed_retries(monkeypatch, table2_guided)
     real = bundle.classify
 
@@ -95,13 +96,15 @@ def test_table2_closed_loop_counts_enclosed_retries(bundle: ModelBundle, monkeyp
     )
     c = res["closed_loop"]
     retried = round((c["mean_attempts"] - 1) * 2)
-    assert retried == 2 and c["enclosed_start_episodes"] == 2
+    assert retried == 2 and c["unreachable_start_episodes"] == 2
     # the strict rate never credits an episode that leaned on an enclosed start
     assert c["success_rate_reachable_starts"] == 0.0
-    assert "without enclosed starts" in table2_guided.format_table([res])
+    assert "reachable starts only" in table2_guided.format_table([res])
+    # the open loop's strict rate never exceeds the plain one
+    assert res["success_rate_reachable_starts"] <= res["success_rate"]
 
 
-def test_table1_closed_loop_counts_enclosed_retries(bundle: ModelBundle, monkeypatch) -> None:
+def test_table1_closed_loop_counts_unreachable_retries(bundle: ModelBundle, monkeypatch) -> None:
     _enclosed_retries(monkeypatch, table1_bidirectional)
     res = table1_bidirectional.run(
         bundle,
@@ -114,8 +117,34 @@ def test_table1_closed_loop_counts_enclosed_retries(bundle: ModelBundle, monkeyp
         at_target_tol=0.0,  # never at target: both episodes are retried
     )
     c = res["results"]["diffusion"]["closed_loop"]
-    assert c["mean_attempts"] == 2.0 and c["enclosed_start_episodes"] == 2
-    assert "with an enclosed start" in table1_bidirectional.format_table(res)
+    assert c["mean_attempts"] == 2.0 and c["unreachable_start_episodes"] == 2
+    # strict: both retries were unreachable, so each episode keeps its first attempt's result
+    first = res["per_episode"]["diffusion"]
+    want = np.mean(
+        [r["error"] if r["start_reachable"] else abs(r["theta1"] - r["thetaT"]) for r in first]
+    )
+    assert c["mean_error_reachable_starts"] == pytest.approx(want)
+    d = res["results"]["diffusion"]
+    assert d["mean_error_reachable_starts"] == pytest.approx(want)
+
+
+def test_table1_strict_error_leaves_unreachable_pushes_unexecuted(bundle, monkeypatch) -> None:
+    real = table1_bidirectional.execute
+
+    def never(ep, q, theta=None):
+        return {**real(ep, q, theta=theta), "start_reachable": False}
+
+    monkeypatch.setattr(table1_bidirectional, "execute", never)
+    res = table1_bidirectional.run(
+        bundle, episodes=2, seed=1, steps=2, sampler="ddim", methods=("diffusion",), retries=1,
+        at_target_tol=0.0,
+    )  # fmt: skip
+    still = np.mean([abs(r["theta1"] - r["thetaT"]) for r in res["per_episode"]["diffusion"]])
+    d = res["results"]["diffusion"]
+    assert d["unreachable_start_rate"] == 1.0
+    assert d["mean_error_reachable_starts"] == pytest.approx(still)
+    assert d["closed_loop"]["mean_error_reachable_starts"] == pytest.approx(still)
+    assert "with an unreachable start" in table1_bidirectional.format_table(res)
 
 
 def test_pick_clear_start() -> None:
