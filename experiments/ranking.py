@@ -91,7 +91,9 @@ def run(
     t1 = np.array([e.theta1 for e in eps])
     clearance = np.stack([cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) for i in range(n)])
     clear = clearance >= start_clearance_m()
-    final, kin, enclosed = _execute_all(eps, qs[:, :, : T - 1], kinematic, "execute candidates")
+    final, kin, enclosed, reachable = _execute_all(
+        eps, qs[:, :, : T - 1], kinematic, "execute candidates"
+    )
 
     def picks(s: np.ndarray | None) -> list[int]:
         return [
@@ -109,6 +111,10 @@ def run(
         "picked_by_outcome": summary(chosen(score)),
         "picked_with_true_target": summary(chosen(expected_error_score(mu, std, tT))),
         "best_in_hindsight": summary(np.abs(final - tT[:, None]).min(1)),
+        # among reachable starts only (an unreachable one counts as leaving the door still)
+        "best_in_hindsight_reachable": summary(
+            np.where(reachable, np.abs(final - tT[:, None]), np.abs(t1 - tT)[:, None]).min(1)
+        ),
         "first_clear": summary(chosen(None)),
         "target_reading": summary(np.abs(aT.numpy() - tT)),
     }
@@ -153,6 +159,7 @@ def run(
             qs=qs.numpy(),
             final=final,
             enclosed=enclosed,
+            reachable=reachable,
             mu=mu,
             std=std,
             kinematic=kin,
@@ -200,7 +207,7 @@ def run_guided(
     obs = observe_episodes(bundle, eps, target=False)
     _, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
     p = p.numpy()
-    final, kin, enclosed = _execute_all(
+    final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates"
     )
     ok = np.vectorize(lambda a: satisfied(goal, float(a)))(final)
@@ -208,7 +215,9 @@ def run_guided(
     first = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(n)]
     rates = {
         "picked_by_outcome": float(ok[rows, pick.numpy()].mean()),
+        "picked_by_outcome_reachable": float((ok & reachable)[rows, pick.numpy()].mean()),
         "best_in_hindsight": float(ok.any(1).mean()),
+        "best_in_hindsight_reachable": float((ok & reachable).any(1).mean()),
         "first_clear": float(ok[rows, first].mean()),
     }
     predicted_ok = p >= 0.5
@@ -251,6 +260,7 @@ def run_guided(
             qs=qs.numpy(),
             final=final,
             enclosed=enclosed,
+            reachable=reachable,
             p_goal=p,
             picked=pick.numpy(),
             kinematic=kin,
@@ -285,23 +295,26 @@ def _check_rankable(bundle: ModelBundle, candidates: int) -> None:
 
 def _execute_all(
     eps: list, qs: torch.Tensor, kinematic: bool, desc: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Executed final angle of every candidate q_1..q_{T-1} (qs [n, k, T-1, 3]), the
-    kinematic door's prediction from the true geometry (NaN without `kinematic`), and whether
-    its start is enclosed behind a nearly closed door (sim.push.reachability)."""
+    kinematic door's prediction from the true geometry (NaN without `kinematic`), whether
+    its start is enclosed behind a nearly closed door (sim.push.reachability), and whether it
+    is reachable at all (not enclosed, tool centre not inside the object)."""
     n, k = qs.shape[:2]
     final = np.zeros((n, k))
     kin = np.full((n, k), np.nan)
     enclosed = np.zeros((n, k), dtype=bool)
+    reachable = np.ones((n, k), dtype=bool)
     for i, e in enumerate(tqdm(eps, desc=desc, leave=False)):
         geom = true_geometry(e.asset, e.pose) if kinematic else None
         for j in range(k):
             q = qs[i, j].numpy()
             r = execute(e, q)
             final[i, j], enclosed[i, j] = r["final_angle"], r["start_enclosed"]
+            reachable[i, j] = r["start_reachable"]
             if geom is not None:
                 kin[i, j] = sweep_final_angle(q, geom, e.theta1)
-    return final, kin, enclosed
+    return final, kin, enclosed, reachable
 
 
 def _plot(
@@ -340,6 +353,7 @@ def format_table(res: dict[str, Any]) -> str:
         "picked_with_true_target": "same model, true target",
         "kinematic_true_geometry": "kinematic door, true geometry",
         "best_in_hindsight": "best in hindsight",
+        "best_in_hindsight_reachable": "best in hindsight, reachable starts",
         "first_clear": "first clear candidate",
         "target_reading": "target reading error (floor)",
     }
@@ -371,8 +385,10 @@ def format_table(res: dict[str, Any]) -> str:
 def _format_guided(res: dict[str, Any]) -> str:
     names = {
         "picked_by_outcome": "picked by outcome (Table II open loop)",
+        "picked_by_outcome_reachable": "same, reachable starts only",
         "kinematic_true_geometry": "kinematic door, true geometry",
         "best_in_hindsight": "any candidate (best in hindsight)",
+        "best_in_hindsight_reachable": "any candidate with a reachable start",
         "first_clear": "first clear candidate",
     }
     lines = [

@@ -49,6 +49,7 @@ def test_ranking_reproduces_table1_and_bounds_it(bundle: ModelBundle, tmp_path) 
     assert np.allclose(mu.view(3, k).numpy(), d["mu"], atol=1e-5)
     hind = np.abs(d["final"] - d["thetaT"][:, None]).min(1).mean()
     assert hind == pytest.approx(e["best_in_hindsight"]["mean"])
+    assert e["best_in_hindsight"]["mean"] <= e["best_in_hindsight_reachable"]["mean"] + 1e-12
     assert (tmp_path / "r.png").stat().st_size > 0
     assert "best in hindsight" in ranking.format_table(res)
     es = res["enclosed_starts"]
@@ -77,5 +78,10 @@ def test_guided_ranking_reproduces_table2_and_bounds_it(bundle: ModelBundle, tmp
     assert d["final"].shape == d["p_goal"].shape == (3, 3)
     assert "Table II goal fully_closed" in ranking.format_table(res)
     assert res["enclosed_starts"]["picked"] == pytest.approx(t2["enclosed_start_rate"])
+    # the strict rows are Table II's strict rate and bounded by their plain counterparts
+    assert s["picked_by_outcome_reachable"] == pytest.approx(t2["success_rate_reachable_starts"])
+    assert s["picked_by_outcome_reachable"] <= s["best_in_hindsight_reachable"]
+    assert s["best_in_hindsight_reachable"] <= s["best_in_hindsight"]
+    assert d["reachable"].shape == (3, 3)
     with pytest.raises(ValueError, match="ajar"):
         ranking.run_guided(bundle, "ajar", episodes=1)
