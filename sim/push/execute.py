@@ -15,7 +15,7 @@ import numpy as np
 
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.perception.observe import observe, observe_full  # re-exported for callers
-from sim.push.reachability import start_enclosed
+from sim.push.reachability import start_enclosed, tool_penetration
 from sim.world import TIME_STEP, LoadedAsset, World, get_world
 
 __all__ = [
@@ -102,8 +102,7 @@ def execute_loaded(
     world.set_angle(la, initial_angle)
     start = wps[0] if start_position is None else np.asarray(start_position, dtype=np.float64)
     g.teleport(start)
-    cps = c.getClosestPoints(g.body, la.body, 0.0)
-    start_pen = max([0.0, *(-pt[8] for pt in cps)])
+    start_pen = tool_penetration(world, la)
     start_in_collision = start_pen > 1e-3
     enclosed = start_enclosed(world, la, initial_angle, start, g.radius)
 

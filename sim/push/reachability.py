@@ -1,9 +1,10 @@
-"""Whether a tool start behind a nearly closed door could be reached at all.
+"""Whether a tool start could be reached at all.
 
 Execution teleports the tool to waypoints[0]: the free-space move there is the planner's
-job. A learned sampler can put that first waypoint behind the door, inside the body, where
-the door's gap is narrower than the tool and no free-space move leads. The tables report how
-often the executed starts are such places, so a figure that leans on them can be seen.
+job. A learned sampler can put that first waypoint where no free-space move leads: behind
+the door, inside the body, where the door's gap is narrower than the tool (*enclosed*), or
+with the tool's centre inside the object (*inside*: deeper than the tool's radius, where
+PyBullet resolves the overlap by shoving the door). The tables score such starts strictly.
 """
 
 from __future__ import annotations
@@ -27,3 +28,9 @@ def start_enclosed(
     r, v, h = (np.asarray(point, dtype=np.float64) - origin) @ basis
     v_inner = door_faces(la)[0]
     return bool(0.0 <= r <= length and h_min <= h <= h_max and v < v_inner)
+
+
+def tool_penetration(world: World, la: LoadedAsset) -> float:
+    """How deep (m, >= 0) the gripper's tool, where it is now, overlaps the object."""
+    cps = world.client.getClosestPoints(world.gripper.body, la.body, 0.0)
+    return max([0.0, *(-pt[8] for pt in cps)])
