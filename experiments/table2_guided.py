@@ -82,7 +82,7 @@ def run(
             trivial=satisfied(goal, e.theta1),
             p_goal=float(p[i, j]),
             asset=e.asset.asset_id,
-            handle=_has_handle(e),
+            **_door_gap(e),
         )
         rows.append(r)
         if plots is not None and i < n_plots:
@@ -139,28 +139,38 @@ def run(
 def _feasible(goal: str, rows: list[dict[str, Any]]) -> np.ndarray:
     """Starts from which pushing can reach the goal at all.
 
-    A point pusher cannot open a door without a handle that leaves no gap to enter (the
-    scripted face pushes, and so the data, start opening at PushConfig.open_start_min): from
-    such starts an opening goal is out of reach, so their share caps open-goal success
-    whatever the sampler does. Doors with a handle open from closed (the handle primitive).
+    A point pusher cannot open a door without a handle whose gap at the free edge (length x
+    sin theta_1, `edge_gap`) is narrower than the tool: from such starts an opening goal is
+    physically out of reach, so their share caps open-goal success whatever the sampler
+    does. Doors with a handle open from closed (the handle primitive).
     """
-    from sim.push.scripted import PushConfig
+    from sim.robot.gripper import TIP_RADIUS
 
-    gap = PushConfig().open_start_min
     opening = DOOR_RULES[goal][0] == ">"
     return np.array(
         [
-            not (opening and not r["trivial"] and r["theta1"] < gap and not r.get("handle"))
+            not (
+                opening
+                and not r["trivial"]
+                and not r.get("handle")
+                and r.get("edge_gap", 0.0) < 2 * TIP_RADIUS
+            )
             for r in rows
         ]
     )
 
 
-def _has_handle(ep) -> bool:
-    from sim.push.scripted import handle_extent
+def _door_gap(ep) -> dict[str, Any]:
+    """Whether the episode's door has a handle, and its gap at the free edge (m) at theta_1."""
+    from sim.push.scripted import door_extent, handle_extent
     from sim.world import get_world
 
-    return handle_extent(get_world().load(ep.asset)) is not None
+    la = get_world().load(ep.asset)
+    length = door_extent(la)[0]
+    return {
+        "handle": handle_extent(la) is not None,
+        "edge_gap": float(length * np.sin(max(ep.theta1, 0.0))),
+    }
 
 
 def _guided_samples(
@@ -271,7 +281,7 @@ def _closed_loop(
 
 def format_table(res_list: list[dict[str, Any]]) -> str:
     lines = [
-        "Table II  goal            success  non-trivial start (n)  pushable start (n closed)"
+        "Table II  goal            success  non-trivial start (n)  pushable start (n not)"
         "  reachable starts only"
     ]
     for r in res_list:

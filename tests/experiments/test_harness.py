@@ -163,12 +163,13 @@ def test_pick_clear_start() -> None:
 
 def test_open_goal_feasibility() -> None:
     rows = [
-        {"theta1": 0.05, "trivial": False},  # closed door: no gap for the tool
-        {"theta1": 0.5, "trivial": False},
-        {"theta1": 1.5, "trivial": True},
-        {"theta1": 0.0, "trivial": False, "handle": True},  # opens by the handle
+        {"theta1": 0.04, "trivial": False, "edge_gap": 0.02},  # narrower than the tool
+        {"theta1": 0.06, "trivial": False, "edge_gap": 0.03},  # a 2.4 cm tool fits
+        {"theta1": 0.5, "trivial": False, "edge_gap": 0.24},
+        {"theta1": 1.5, "trivial": True, "edge_gap": 0.5},
+        {"theta1": 0.0, "trivial": False, "handle": True, "edge_gap": 0.0},  # by the handle
     ]
-    assert table2_guided._feasible("fully_open", rows).tolist() == [False, True, True, True]
+    assert table2_guided._feasible("fully_open", rows).tolist() == [False, True, True, True, True]
     assert table2_guided._feasible("fully_closed", rows).all()
 
 
