@@ -6,7 +6,8 @@ episode together with its executed outcome, z_1, z_T and the simulator's frame, 
 Table I would make can be recomputed for any frame:
 
 - `z1`: the outcome model's own head on z_1 (Table I before session 7);
-- `joint`: DiffPush's head on (z_1, z_T), what Table I uses (`predict_outcome(z1, q, zT)`);
+- `joint`: DiffPush's head on (z_1, z_T), what Table I uses
+  (`predict_outcome(z1, q, frame_latents=zT)`);
 - `true`: the simulator's frame, the bound a better frame estimate could approach.
 
 Each row reports the Table I pick's error against the true target, the outcome model's error

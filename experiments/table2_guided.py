@@ -42,6 +42,10 @@ SELECTIONS = {
 }
 
 
+# offset of a second view's seed from the first's (any fixed odd number: another camera pose)
+SECOND_VIEW = 104_729
+
+
 def satisfied(goal: str, theta: float) -> bool:
     op, thr = DOOR_RULES[goal]
     return theta < thr if op == "<" else theta > thr
@@ -63,15 +67,28 @@ def run(
     retries: int = 0,
     select: str = "auto",
     outcome_scale: float = 0.0,
+    views: int = 1,
 ) -> dict[str, Any]:
+    """`views` = 2: every observation (the first and each closed-loop check) is two clouds
+    from two viewpoints. The first conditions the sampler and answers the goal check; the
+    second also locates the door frame the samples are placed and scored in, and both are
+    the clearance test's cloud. 1 is the paper's protocol."""
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
+    if views not in (1, 2):
+        raise ValueError(f"views must be 1 or 2, got {views}")
     select = resolve_selection(bundle, select, SELECTIONS, "classifier")
     spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
-    zs, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
+    z1b, clouds = None, obs["cloud1"]
+    if views == 2:
+        z1b, clouds = _second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        clouds = np.concatenate([obs["cloud1"], clouds], 1)
+    zs, qs, p, pick = _guided_samples(
+        bundle, goal, obs["z1"], clouds, seed, 0, scale, spec, frame_latents=z1b
+    )
     rows = []
     for i, e in enumerate(eps):
         j = int(pick[i])
@@ -95,7 +112,7 @@ def run(
                 f"success={r['success']}",
                 r["states"],
             )
-    closed = _closed_loop(bundle, goal, eps, rows, retries, seed, scale, spec)
+    closed = _closed_loop(bundle, goal, eps, rows, retries, seed, scale, spec, views)
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
     feasible = _feasible(goal, rows)
@@ -110,6 +127,7 @@ def run(
         "candidates": candidates,
         "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "outcome_guidance_scale": outcome_scale,
+        "views": views,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -173,6 +191,21 @@ def _door_gap(ep) -> dict[str, Any]:
     }
 
 
+def _second_view(
+    bundle: ModelBundle, eps: list, thetas: list[float], views: list[int]
+) -> tuple[torch.Tensor, np.ndarray]:
+    """(latents, clouds) of each episode's door at `thetas` from a second viewpoint, drawn
+    from its first view's seed (another camera pose and its own sensor noise)."""
+    n = bundle.dims.n_points
+    c = np.stack(
+        [
+            observe_cloud(e, t, int(v + SECOND_VIEW) % (2**31), n)
+            for e, t, v in zip(eps, thetas, views, strict=True)
+        ]
+    )
+    return bundle.encode(torch.from_numpy(c)), c
+
+
 def _guided_samples(
     bundle: ModelBundle,
     goal: str,
@@ -182,14 +215,17 @@ def _guided_samples(
     round_: int,
     scale: float,
     spec: SamplingSpec,
+    frame_latents: torch.Tensor | None = None,
 ):
     """k = spec.candidates guided samples per row of z1 (classifier guidance on z_T at
     `scale`, plus outcome guidance on q when spec.outcome_scale > 0); among those whose q_1 is
     clear of the observed cloud, picks the one the selection rule (SELECTIONS) scores best.
+    `frame_latents`: a second view's latents, which the door frame is also estimated from.
     Returns (zs, qs [n, k, T, .], p [n, k] (the score), pick [n])."""
     T, n, k = bundle.dims.horizon, len(z1), spec.candidates
     og = spec.outcome_scale
     Z1 = z1.repeat_interleave(k, 0)
+    ZB = None if frame_latents is None else frame_latents.repeat_interleave(k, 0)
     g = gens(seed, len(Z1), 3_000_000 + 100_000 * round_)
     zs, qs = batched(
         lambda a, b: bundle.sample_trajectories(
@@ -201,6 +237,7 @@ def _guided_samples(
             sampler=spec.sampler,  # type: ignore[arg-type]
             guidance=[(goal, scale)],
             outcome_guidance=[(goal, og)] if og > 0 else (),
+            frame_latents=None if ZB is None else ZB[a:b],
         ),
         len(Z1),
         spec.batch,
@@ -209,7 +246,7 @@ def _guided_samples(
     qs = qs.view(n, k, T, -1)
     if spec.select == "outcome":
         # what executing each candidate is predicted to do, not what it claims to do
-        p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal).view(n, k)
+        p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal, ZB).view(n, k)
     else:
         # the clean classifier on the sampled final state (learned criterion)
         p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
@@ -229,8 +266,10 @@ def _closed_loop(
     seed: int,
     scale: float,
     spec: SamplingSpec,
+    n_views: int = 1,
 ) -> dict[str, Any] | None:
-    """Re-observe, check the goal with the learned classifier, re-plan from the observed state."""
+    """Re-observe, check the goal with the learned classifier, re-plan from the observed state
+    (with n_views = 2 each check also takes the second view, see `run`)."""
     if retries <= 0:
         return None
     T = bundle.dims.horizon
@@ -255,8 +294,15 @@ def _closed_loop(
         if not replan:
             break
         rows_r = [todo.index(i) for i in replan]
+        zb, cl = None, clouds[rows_r]
+        if n_views == 2:
+            zb, cb = _second_view(
+                bundle, [eps[i] for i in replan], [theta[i] for i in replan],
+                [views[i] for i in replan],
+            )  # fmt: skip
+            cl = np.concatenate([cl, cb], 1)
         _, qs, _, pick = _guided_samples(
-            bundle, goal, z[rows_r], clouds[rows_r], seed, rnd, scale, spec
+            bundle, goal, z[rows_r], cl, seed, rnd, scale, spec, frame_latents=zb
         )
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])

@@ -213,6 +213,12 @@ def guided(
         help="also report a closed loop: re-observe, check the goal with the learned "
         "classifier, re-plan up to N times (0 = the paper's open-loop protocol only)",
     ),
+    views: int = typer.Option(
+        1,
+        "--views",
+        help="clouds per observation: 2 adds a second viewpoint, which also locates the door "
+        "frame and widens the clearance test (1 = the paper's protocol)",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
@@ -221,6 +227,8 @@ def guided(
     """Table II: success rate of classifier-guided trajectories per goal predicate."""
     from experiments import table2_guided as t2
 
+    if views not in (1, 2):
+        raise typer.BadParameter(f"--views must be 1 or 2, got {views}")
     b = _bundle(checkpoint, threads)
     goals = goal or GOALS
     if select != "auto" and select not in t2.SELECTIONS:
@@ -243,6 +251,7 @@ def guided(
             retries=retries,
             select=select,
             outcome_scale=outcome_scale,
+            views=views,
         )
         for g in goals
     ]

@@ -443,15 +443,20 @@ class ModelBundle:
         use_noisy_classifiers: bool | None = None,
         outcome_guidance: Sequence[tuple[str, float]] = (),
         outcome_target: tuple[Tensor, float] | None = None,
+        frame_latents: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """`outcome_guidance` / `outcome_target` (needs z1 and a push-outcome model) add the
-        gradients of `outcome_guidance_fn` to classifier guidance."""
+        gradients of `outcome_guidance_fn` to classifier guidance. `frame_latents` [B, d_z]:
+        another observation of the same object; the door frame the sampled q is placed in is
+        estimated from it too (DiffPush.sample)."""
         if mode == "guided" and not guidance and not outcome_guidance:
             raise ValueError("mode 'guided' needs at least one (classifier, scale) term")
         if z1 is not None:
             self._check_latents(z1, "z1", len(generators))
         if zT is not None:
             self._check_latents(zT, "zT", len(generators))
+        if frame_latents is not None:
+            self._check_latents(frame_latents, "frame_latents", len(generators))
         gfns = [self.guidance_fn(guidance, use_noisy_classifiers)]
         if outcome_guidance or outcome_target is not None:
             if z1 is None:
@@ -462,7 +467,14 @@ class ModelBundle:
         active = [f for f in gfns if f is not None]
         gfn = active[0] if len(active) == 1 else _sum_guidance(active) if active else None
         return self.diffpush.sample(
-            mode, z1, zT, generators, steps=steps, sampler=sampler, guidance=gfn
+            mode,
+            z1,
+            zT,
+            generators,
+            steps=steps,
+            sampler=sampler,
+            guidance=gfn,
+            frame_latents=frame_latents,
         )
 
     @torch.no_grad()
@@ -475,16 +487,16 @@ class ModelBundle:
 
     @torch.no_grad()
     def predict_outcome(
-        self, z1: Tensor, q: Tensor, zT: Tensor | None = None
+        self, z1: Tensor, q: Tensor, frame_latents: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
         """Predicted final door angle (mean, std) [B] after executing world q [B, >=T-1, 3]
         from the state z1 (the push-outcome model; ValueError when the bundle has none).
 
-        zT: the target state's latent, when there is one (bidirectional sampling). The door
-        frame q is read in is then DiffPush's estimate from both observations, which locates
-        the hinge better than z1 alone (0.9-1.3 cm against 1.3-1.8 cm on Table I's held-out
-        episodes) and makes fewer side flips, so the prediction is closer to the executed
-        outcome."""
+        frame_latents [B, d_z]: another observation of the same object, when there is one:
+        the target state's z_T (bidirectional sampling) or a second view. The door frame q is
+        read in is then DiffPush's estimate from both, which locates the hinge better than z1
+        alone (0.9-1.3 cm against 1.3-1.8 cm on Table I's held-out episodes, z_T) and makes
+        fewer side flips, so the prediction is closer to the executed outcome."""
         if self.outcome is None:
             raise ValueError("this checkpoint has no push-outcome model (`dimsam train outcome`)")
         self._check_latents(z1, "z1")
@@ -494,19 +506,24 @@ class ModelBundle:
         dev = self.device
         z1 = z1.to(dev).float()
         frame = None
-        if zT is not None:
-            self._check_latents(zT, "zT")
-            if zT.shape[0] != z1.shape[0]:
-                raise ValueError(f"zT has {zT.shape[0]} rows but z1 has {z1.shape[0]}")
+        if frame_latents is not None:
+            self._check_latents(frame_latents, "frame_latents")
+            if frame_latents.shape[0] != z1.shape[0]:
+                raise ValueError(
+                    f"frame_latents has {frame_latents.shape[0]} rows but z1 has {z1.shape[0]}"
+                )
             dp = self.diffpush
             if dp.door_frame and self.outcome.frame_head is not None:
-                frame = dp.predict_frame(z1, zT.to(dev).float())
+                frame = dp.predict_frame(z1, None, frame_latents.to(dev).float())
         return self.outcome(z1, q.to(dev).float(), frame)
 
-    def outcome_probability(self, z1: Tensor, q: Tensor, name: str) -> Tensor:
-        """P(door predicate `name` holds after executing q) [B] under the predicted outcome."""
+    def outcome_probability(
+        self, z1: Tensor, q: Tensor, name: str, frame_latents: Tensor | None = None
+    ) -> Tensor:
+        """P(door predicate `name` holds after executing q) [B] under the predicted outcome
+        (`frame_latents`: see predict_outcome)."""
         DOOR_RULES[name]  # KeyError(name) on unknown, before running the model
-        mu, std = self.predict_outcome(z1, q)
+        mu, std = self.predict_outcome(z1, q, frame_latents)
         return goal_probability(mu, std, name)
 
     @torch.no_grad()

@@ -110,10 +110,15 @@ class DiffPush(nn.Module, PretrainedMixin):
             raise ValueError(f"mode {mode!r} needs zT")
         return (z1 if need1 else None), (zT if needT else None)
 
-    def predict_frame(self, z1: Tensor | None, zT: Tensor | None) -> Frame:
-        """Door frame from the given latents (both: the average of the two estimates)."""
+    def predict_frame(
+        self, z1: Tensor | None, zT: Tensor | None, extra: Tensor | None = None
+    ) -> Frame:
+        """Door frame from the given latents, combined by their predicted uncertainties.
+        `extra` [B, d_z]: another observation of the same object (another view, or the door
+        at another angle): the hinge frame does not move with the door, so it estimates the
+        same frame."""
         assert self.frame_head is not None
-        given = [z.float() for z in (z1, zT) if z is not None]
+        given = [z.float() for z in (z1, zT, extra) if z is not None]
         if not given:
             raise ValueError("the door frame needs z1 or zT")
         return self.frame_head.combine(*given)
@@ -260,7 +265,11 @@ class DiffPush(nn.Module, PretrainedMixin):
         sampler: str = "ddpm",
         guidance: GuidanceFn | None = None,
         obj: Tensor | None = None,
+        frame_latents: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
+        """`frame_latents` [B, d_z]: another observation of the object that the door frame
+        the sampled q is placed in is also estimated from (predict_frame's `extra`); it does
+        not condition the diffusion."""
         z1, zT = self.conditioning(mode, z1, zT)
         need1, needT = z1 is not None, zT is not None
         b = len(generators)
@@ -291,10 +300,11 @@ class DiffPush(nn.Module, PretrainedMixin):
             raise ValueError(f"unknown sampler {sampler!r} (ddpm, ddim)")
         z, q = self.unnormalize(x)
         if self.door_frame:
+            extra = None if frame_latents is None else frame_latents.to(dev).float()
             if need1 or needT:
-                frame = self.predict_frame(z1, zT)
+                frame = self.predict_frame(z1, zT, extra)
             else:  # unconditional samples carry their own z_1
-                frame = self.predict_frame(z[:, 0], None)
+                frame = self.predict_frame(z[:, 0], None, extra)
             q = from_door(q, (frame[0].to(q), frame[1].to(q)))
         # exact inpainting in data units (normalise / unnormalise round-off must not leak)
         if need1:

@@ -107,3 +107,8 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert res[0]["goal"] == "fully_closed" and "best_in_hindsight" in res[0]["success"]
     r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--goal", "ajar"])
     assert r.exit_code != 0 and "ajar" in r.output
+
+
+def test_guided_refuses_an_unknown_view_count() -> None:
+    r = runner.invoke(app, ["eval", "guided", "--views", "3"])
+    assert r.exit_code != 0 and "--views" in r.output

@@ -83,6 +83,23 @@ def _enclosed_retries(monkeypatch, module) -> None:
     monkeypatch.setattr(module, "execute", fake)
 
 
+def test_table2_second_view(bundle: ModelBundle) -> None:
+    kw = dict(episodes=2, seed=3, steps=2, sampler="ddim", candidates=2, retries=1)
+    one = table2_guided.run(bundle, "fully_open", **kw)
+    two = table2_guided.run(bundle, "fully_open", **kw, views=2)
+    assert one["views"] == 1 and two["views"] == 2 and two["closed_loop"]["retries"] == 1
+    assert [r["theta1"] for r in one["per_episode"]] == [r["theta1"] for r in two["per_episode"]]
+    # the same generators; the second view's latents move where the samples are placed
+    z1, zb = torch.randn(2, bundle.dims.d_z), torch.randn(2, bundle.dims.d_z)
+    spec = SamplingSpec("ddim", 2, candidates=2, select="classifier")
+    args = (bundle, "fully_open", z1, _far_cloud(2), 0, 0, 1.0, spec)
+    _, q1, _, _ = table2_guided._guided_samples(*args)
+    _, q2, _, _ = table2_guided._guided_samples(*args, frame_latents=zb)
+    assert q1.shape == q2.shape and not torch.allclose(q1, q2)
+    with pytest.raises(ValueError, match="views"):
+        table2_guided.run(bundle, "fully_open", episodes=1, views=3)
+
+
 def test_table2_closed_loop_counts_unreachable_retries(bundle: ModelBundle, monkeypatch) -> None:
     _enclosed_retries(monkeypatch, table2_guided)
     real = bundle.classify
@@ -222,7 +239,7 @@ def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypa
     n, k = 2, 3
     z1 = torch.randn(n, bundle.dims.d_z)
     probs = torch.tensor([0.2, 0.9, 0.5, 0.7, 0.1, 0.8])
-    monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal: probs)
+    monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal, frame_latents=None: probs)
     spec = SamplingSpec("ddim", 2, candidates=k, select="outcome")
     _, _, p, pick = table2_guided._guided_samples(
         bundle, "fully_open", z1, _far_cloud(n), 0, 0, 1.0, spec

@@ -56,3 +56,26 @@ def test_pca_latent_space_roundtrip_and_whitening() -> None:
     g = [torch.Generator().manual_seed(i) for i in range(3)]
     zs, qs = m.sample("bidirectional", z[:3, 0], z[:3, -1], g, steps=4, sampler="ddim")
     assert zs.shape == (3, 8, 16) and torch.equal(zs[:, 0], z[:3, 0])
+
+
+def test_frame_latents_place_the_same_door_frame_samples_in_a_better_frame() -> None:
+    """A second view changes only the frame the sampled door-frame q is placed in, not the
+    diffusion: q_with = from_door(to_door(q_without, F(z1)), F(z1, z1b))."""
+    from services.models.door_frame import from_door, to_door
+
+    torch.manual_seed(0)
+    cfg = DiffPushConfig(
+        d_z=8, d_q=3, dim=8, dim_mults=(1, 2), n_steps=20, q_frame="door", frame_uncertainty=True
+    )
+    m = DiffPush(cfg).eval()
+    z1, z1b = torch.randn(2, 8), torch.randn(2, 8)
+
+    def gens():
+        return [torch.Generator().manual_seed(i) for i in range(2)]
+
+    with torch.no_grad():
+        z, q = m.sample("forward", z1, None, gens(), steps=4, sampler="ddim")
+        z2, q2 = m.sample("forward", z1, None, gens(), steps=4, sampler="ddim", frame_latents=z1b)
+        want = from_door(to_door(q, m.predict_frame(z1, None)), m.predict_frame(z1, None, z1b))
+    assert torch.equal(z, z2)
+    assert torch.allclose(q2, want, atol=1e-5) and not torch.allclose(q, q2)

@@ -83,9 +83,9 @@ def test_bundle_outcome_reads_q_in_the_frame_of_both_states() -> None:
         own = b.predict_outcome(z, q)
     assert torch.allclose(mu, want[0]) and torch.allclose(std, want[1])
     assert not torch.allclose(mu, own[0])
-    with pytest.raises(ValueError, match="zT must be"):
+    with pytest.raises(ValueError, match="frame_latents must be"):
         b.predict_outcome(z, q, torch.randn(3, 15))
-    with pytest.raises(ValueError, match="zT has 2 rows"):
+    with pytest.raises(ValueError, match="frame_latents has 2 rows"):
         b.predict_outcome(z, q, zT[:2])
 
 
