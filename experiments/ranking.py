@@ -42,6 +42,7 @@ from experiments.common import (
     make_episodes,
     mean_se,
     observe_episodes,
+    pick_by_clearance,
     pick_clear_start,
     start_clearance_m,
 )
@@ -96,9 +97,8 @@ def run(
     )
 
     def picks(s: np.ndarray | None) -> list[int]:
-        return [
-            pick_clear_start(qs[i], obs["cloud1"][i], None if s is None else s[i]) for i in range(n)
-        ]
+        # pick_clear_start's rule on the clearances above (computed once, not per rule)
+        return [pick_by_clearance(clearance[i], None if s is None else s[i]) for i in range(n)]
 
     def chosen(s: np.ndarray | None) -> np.ndarray:
         return np.abs(final[np.arange(n), picks(s)] - tT)
@@ -154,25 +154,21 @@ def run(
         }
     res["seconds"] = round(time.time() - t0, 1)
     if save is not None:
+        frames = [hinge_frame(e) for e in eps]
         _save(
             save,
-            qs=qs.numpy(),
-            final=final,
-            enclosed=enclosed,
-            reachable=reachable,
+            **_executed_arrays(qs, final, enclosed, reachable, kin, eps),
             mu=mu,
             std=std,
-            kinematic=kin,
             clear=clear,
             clearance=clearance,  # m, q_1 to the observed cloud (pick_clear_start's test)
-            theta1=t1,
             thetaT=tT,
             aT=aT.numpy(),
             z1=z1.cpu().numpy(),
             zT=zT.cpu().numpy(),  # mu / std were predicted in the (z1, zT) door frame
             # the simulator's door frames, so a study can score against the true frame
-            hinge_origin=np.stack([hinge_frame(e)[0] for e in eps]),
-            hinge_basis=np.stack([hinge_frame(e)[1] for e in eps]),
+            hinge_origin=np.stack([f[0] for f in frames]),
+            hinge_basis=np.stack([f[1] for f in frames]),
         )
     if plot is not None:
         _plot(mu, std, final, kin if kinematic else None, plot)
@@ -257,14 +253,9 @@ def run_guided(
     if save is not None:
         _save(
             save,
-            qs=qs.numpy(),
-            final=final,
-            enclosed=enclosed,
-            reachable=reachable,
+            **_executed_arrays(qs, final, enclosed, reachable, kin, eps),
             p_goal=p,
             picked=pick.numpy(),
-            kinematic=kin,
-            theta1=np.array([e.theta1 for e in eps]),
         )
     return res
 
@@ -272,6 +263,26 @@ def run_guided(
 # 2: the Table I audit's npz carries zT (its mu / std are predicted in the frame of both
 # observations) and the true hinge frames; files without a format_version key are version 1
 NPZ_FORMAT_VERSION = 2
+
+
+def _executed_arrays(
+    qs: torch.Tensor,
+    final: np.ndarray,
+    enclosed: np.ndarray,
+    reachable: np.ndarray,
+    kin: np.ndarray,
+    eps: list,
+) -> dict[str, np.ndarray]:
+    """The npz arrays both audits save: every candidate, how its execution went, and the
+    episodes' initial angles."""
+    return {
+        "qs": qs.numpy(),
+        "final": final,
+        "enclosed": enclosed,
+        "reachable": reachable,
+        "kinematic": kin,
+        "theta1": np.array([e.theta1 for e in eps]),
+    }
 
 
 def _save(path: Path, **arrays: np.ndarray) -> None:
