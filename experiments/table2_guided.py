@@ -84,8 +84,8 @@ def run(
     obs = observe_episodes(bundle, eps, target=False)
     z1b, clouds = None, obs["cloud1"]
     if views == 2:
-        z1b, clouds = _second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
-        clouds = np.concatenate([obs["cloud1"], clouds], 1)
+        z1b, c1b = _second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        clouds = np.concatenate([obs["cloud1"], c1b], 1)  # the clearance test sees both
     zs, qs, p, pick = _guided_samples(
         bundle, goal, obs["z1"], clouds, seed, 0, scale, spec, frame_latents=z1b
     )
