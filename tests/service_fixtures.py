@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 from services.config import ServiceSettings
@@ -33,3 +34,25 @@ def make_settings(**kw: Any) -> ServiceSettings:
     )
     base.update(kw)
     return ServiceSettings(**base)
+
+
+class HeldOperation:
+    """Holds the model thread inside one operation until released.
+
+    Timing-free queueing for tests: a "slow" request can finish before the requests meant to
+    queue behind it on a fast machine, a held one cannot.
+    """
+
+    def __init__(self, server: Any, op: Any) -> None:
+        self.entered = threading.Event()
+        self.release = threading.Event()
+        engine = server.service.engine
+        real = engine.execute
+
+        def execute(this_op: Any, reqs: Any) -> Any:
+            if this_op is op:
+                self.entered.set()
+                self.release.wait(60)
+            return real(this_op, reqs)
+
+        engine.execute = execute

@@ -13,8 +13,8 @@ import pytest
 
 from planner_client.clients import HttpSamplerClient, SamplerError, ZenohSamplerClient
 from services.server import SamplerServer, free_port
-from shared_schemas import TrajectorySamples
-from tests.service_fixtures import DIMS
+from shared_schemas import Operation, TrajectorySamples
+from tests.service_fixtures import DIMS, HeldOperation
 
 Z1 = np.random.default_rng(0).normal(size=DIMS.d_z).astype(np.float32)
 ZT = np.random.default_rng(1).normal(size=DIMS.d_z).astype(np.float32)
@@ -113,15 +113,14 @@ def test_unreachable_services_raise(clients: dict[str, Any]) -> None:
 
 def test_client_timeouts(server_factory: Any) -> None:
     srv = server_factory(batching=False)
+    held = HeldOperation(srv, Operation.DIFFPUSH_BIDIRECTIONAL)
     blocker = threading.Thread(
         target=lambda: HttpSamplerClient(srv.http_url, timeout=60).bidirectional(
-            Z1, ZT, num_samples=64, steps=50
+            Z1, ZT, num_samples=2, steps=3
         )
     )
     blocker.start()
-    import time
-
-    time.sleep(0.1)
+    assert held.entered.wait(30)  # the model thread is busy: the next calls queue
     with HttpSamplerClient(srv.http_url, timeout=0.05) as h:
         with pytest.raises(SamplerError) as info:
             h.forward(Z1, steps=3)
@@ -131,6 +130,7 @@ def test_client_timeouts(server_factory: Any) -> None:
         with pytest.raises(SamplerError) as info:
             z.forward(Z1, steps=3)
         assert info.value.code == "timeout"
+    held.release.set()
     blocker.join(60)
 
 

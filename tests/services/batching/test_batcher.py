@@ -18,8 +18,10 @@ class Recorder:
         self.fail_on = fail_on
         self.gate = threading.Event()
         self.gate.set()
+        self.entered = threading.Event()  # the worker has taken a batch
 
     def __call__(self, key: object, items: list[object]) -> list[object]:
+        self.entered.set()
         self.gate.wait(5)
         self.batches.append(list(items))
         if self.fail_on is not None and self.fail_on in items:
@@ -84,7 +86,7 @@ def test_full_queue_raises_overloaded_with_retry_hint() -> None:
     b = DynamicBatcher(rec, max_batch=1, max_delay_s=0.0, max_queue=2).start()
     try:
         first = b.submit("k", 0)
-        time.sleep(0.05)  # the worker has taken it and blocks on the gate
+        assert rec.entered.wait(5)  # the worker has taken it and blocks on the gate
         b.submit("k", 1)
         b.submit("k", 2)
         with pytest.raises(Overloaded) as info:
@@ -102,7 +104,7 @@ def test_cancelled_and_expired_requests_never_reach_the_model() -> None:
     b = DynamicBatcher(rec, max_batch=1, max_delay_s=0.0).start()
     try:
         blocker = b.submit("k", "blocker")
-        time.sleep(0.05)
+        assert rec.entered.wait(5)
         gone = b.submit("k", "gone")
         late = b.submit("k", "late", timeout_s=0.01)
         kept = b.submit("k", "kept")

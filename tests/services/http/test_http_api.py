@@ -24,7 +24,7 @@ from shared_schemas import (
     pack_message,
     to_wire,
 )
-from tests.service_fixtures import DIMS, TOKEN
+from tests.service_fixtures import DIMS, TOKEN, HeldOperation
 
 Z = [0.1] * DIMS.d_z
 BODIES: dict[Operation, dict[str, Any]] = {
@@ -390,17 +390,18 @@ def test_overload_gives_503_with_retry_after(server_factory: Any) -> None:
 
 def test_timeouts_and_gone_clients_drop_work(server_factory: Any) -> None:
     srv = server_factory(batching=False, zenoh_enabled=False)
-    slow = {"z1": Z, "zT": Z, "num_samples": 64, "steps": 50, "seed": 0}
+    held = HeldOperation(srv, Operation.DIFFPUSH_BIDIRECTIONAL)
     blocker = threading.Thread(
         target=lambda: httpx.post(
-            srv.http_url + "/v1/diffpush/bidirectional", json=slow, timeout=60
+            srv.http_url + "/v1/diffpush/bidirectional",
+            json={"z1": Z, "zT": Z, "num_samples": 2, "steps": 3, "seed": 0},
+            timeout=60,
         )
     )
     blocker.start()
-    time.sleep(0.1)
-    t0 = time.perf_counter()  # the model runs on a worker thread: the loop stays responsive
+    assert held.entered.wait(30)
+    # the model runs on a worker thread: the event loop answers while the model is busy
     assert httpx.get(srv.http_url + "/healthz", timeout=5).status_code == 200
-    assert time.perf_counter() - t0 < 0.5
     # queued behind the blocker; the client gives up, the server must drop the work
     with pytest.raises(httpx.TimeoutException):
         httpx.post(srv.http_url + "/v1/diffpush/forward", json={"z1": Z, "steps": 3}, timeout=0.05)
@@ -412,6 +413,7 @@ def test_timeouts_and_gone_clients_drop_work(server_factory: Any) -> None:
         timeout=60,
     )
     assert_envelope(r, 504, "timeout")
+    held.release.set()
     blocker.join(60)
     text = httpx.get(srv.http_url + "/metrics").text
     assert 'dimsam_batch_rows_count{operation="diffpush/forward"}' not in text

@@ -195,19 +195,25 @@ def test_pointcloud_in_latent_out(
         done.set()
 
     client.subscribe_latents(on_latent, object_id="mw-1")
-    time.sleep(0.2)
     pts = np.random.default_rng(1).random((64, 3)).astype(np.float32)
-    client.publish_observation(PointCloudObservation(object_id="mw-1", points=pts, stamp=1.5))
-    assert done.wait(10), "no latent published"
+    # pub/sub drops what is sent before the subscriptions have propagated: resend, bounded
+    deadline = time.monotonic() + 10
+    while not done.is_set() and time.monotonic() < deadline:
+        client.publish_observation(PointCloudObservation(object_id="mw-1", points=pts, stamp=1.5))
+        done.wait(0.5)
+    assert done.is_set(), "no latent published"
     msg = got[0]
     assert msg.object_id == "mw-1" and msg.stamp == 1.5 and msg.latent.shape == (DIMS.d_z,)
     direct = client.encode(pts).latents[0]
     np.testing.assert_allclose(msg.latent, direct, atol=1e-5)
     # a broken observation is dropped (counted), the node keeps going
-    session.put(keys.obs_key("mw-2"), b"junk")
-    time.sleep(0.2)
+    malformed = server.service.metrics.observations.labels("malformed_payload")
+    deadline = time.monotonic() + 10
+    while malformed._value.get() < 1 and time.monotonic() < deadline:
+        session.put(keys.obs_key("mw-2"), b"junk")
+        time.sleep(0.2)
     assert OPERATIONS[Operation.ENCODE]
-    assert server.service.metrics.observations.labels("malformed_payload")._value.get() >= 1
+    assert malformed._value.get() >= 1
 
 
 def test_replicas_behind_a_router_share_the_load(server_factory: Any) -> None:
