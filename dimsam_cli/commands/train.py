@@ -1,4 +1,5 @@
-"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome,angle}`.
+"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome,angle,
+calibrate}`.
 
 Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
 The encoder is trained first; its frozen latents feed every other stage.
@@ -24,6 +25,7 @@ STAGES = [
     "frames",
     "outcome",
     "angle",
+    "calibrate",
 ]
 
 
@@ -142,6 +144,8 @@ def _make(stage: str):
         "of 'all', it needs a trained DiffPush).",
         "angle": "Fine-tune a copy of the trained encoder as the door-angle estimator (not part "
         "of 'all'; z and every other model are untouched).",
+        "calibrate": "Refit the angle estimator's monotone read-out calibration on the training "
+        "pushes' final states, weights kept (`angle` fits it too).",
     }.get(stage, f"Train stage '{stage}'.")
     return cmd
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -27,6 +28,36 @@ class AngleEstimatorConfig(EncoderConfig):
 
     aux_angle: bool = True
     aux_frame: bool = False
+    # knots of the monotone raw-reading -> angle map (0: raw readings, no calibration)
+    calibration_knots: int = 0
+
+
+def fit_calibration(raw: np.ndarray, true: np.ndarray, knots: int) -> tuple[np.ndarray, ...]:
+    """Knots (raw, angle) [knots] of a monotone piecewise-linear map: per quantile bin of the
+    raw readings, their median and the median true angle (medians, because the tables score
+    absolute errors), made non-decreasing; raw knots strictly increasing."""
+    raw, true = np.asarray(raw, np.float64).ravel(), np.asarray(true, np.float64).ravel()
+    if raw.shape != true.shape or len(raw) < 2 * knots or knots < 2:
+        raise ValueError(
+            f"calibration needs >= {2 * max(knots, 2)} (raw, true) pairs of one shape and "
+            f">= 2 knots, got {raw.shape} / {true.shape} and {knots}"
+        )
+    if not (np.isfinite(raw).all() and np.isfinite(true).all()):
+        raise ValueError("calibration readings and angles must be finite")
+    order = np.argsort(raw, kind="stable")
+    bins = np.array_split(order, knots)
+    kr = np.array([np.median(raw[b]) for b in bins])
+    kt = np.maximum.accumulate(np.array([np.median(true[b]) for b in bins]))
+    kr = kr + 1e-6 * np.arange(knots)  # equal medians (a point mass) stay ordered
+    return kr.astype(np.float32), kt.astype(np.float32)
+
+
+def interp(x: Tensor, xp: Tensor, fp: Tensor) -> Tensor:
+    """np.interp in torch: piecewise linear through (xp, fp), constant beyond the ends."""
+    i = torch.searchsorted(xp, x.contiguous()).clamp(1, len(xp) - 1)
+    x0, x1, f0, f1 = xp[i - 1], xp[i], fp[i - 1], fp[i]
+    w = ((x - x0) / (x1 - x0).clamp_min(1e-12)).clamp(0.0, 1.0)
+    return f0 + w * (f1 - f0)
 
 
 class DoorAngleEstimator(PointNet2Encoder):
@@ -36,6 +67,11 @@ class DoorAngleEstimator(PointNet2Encoder):
     def __init__(self, cfg: AngleEstimatorConfig | None = None) -> None:
         cfg = dataclasses.replace(cfg or AngleEstimatorConfig(), aux_angle=True, aux_frame=False)
         super().__init__(cfg)
+        if cfg.calibration_knots:
+            k = cfg.calibration_knots
+            # identity until fitted: raw readings pass through unchanged
+            self.register_buffer("calib_raw", torch.linspace(0.0, 1.6, k))
+            self.register_buffer("calib_angle", torch.linspace(0.0, 1.6, k))
 
     def forward(self, points: Tensor, resample: bool = True) -> Tensor:  # type: ignore[override]
         """World-frame partial clouds [B, N, 3] -> door angles [B] (rad)."""
@@ -58,6 +94,30 @@ class DoorAngleEstimator(PointNet2Encoder):
         return est.to(next(enc.parameters()).device)
 
     @torch.no_grad()
-    def read(self, points: Tensor, batch: int = 256) -> Tensor:
-        """Angles [B] of clouds [B, N, 3], in batches, without gradients."""
+    def read_raw(self, points: Tensor, batch: int = 256) -> Tensor:
+        """The network's uncalibrated angles [B] of clouds [B, N, 3], in batches."""
         return torch.cat([self(points[i : i + batch]) for i in range(0, len(points), batch)])
+
+    @torch.no_grad()
+    def read(self, points: Tensor, batch: int = 256) -> Tensor:
+        """Angles [B] of clouds [B, N, 3]: the raw readings through the calibration (if any)."""
+        return self.calibrate(self.read_raw(points, batch))
+
+    def calibrate(self, raw: Tensor) -> Tensor:
+        if not self.cfg.calibration_knots:
+            return raw
+        return interp(raw, self.calib_raw.to(raw), self.calib_angle.to(raw))
+
+    def with_calibration(
+        self, raw: np.ndarray, true: np.ndarray, knots: int = 40
+    ) -> DoorAngleEstimator:
+        """A copy of this estimator (same weights) whose readings go through the monotone map
+        fitted on raw readings `raw` of clouds whose true angles are `true`."""
+        kr, kt = fit_calibration(raw, true, knots)
+        est = type(self)(dataclasses.replace(self.cfg, calibration_knots=knots))
+        state = {k: v for k, v in self.state_dict().items() if not k.startswith("calib_")}
+        missing, unexpected = est.load_state_dict(state, strict=False)
+        assert set(missing) == {"calib_raw", "calib_angle"} and not unexpected, missing
+        est.calib_raw.copy_(torch.from_numpy(kr))
+        est.calib_angle.copy_(torch.from_numpy(kt))
+        return est.to(next(self.parameters()).device).train(self.training)

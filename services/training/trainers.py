@@ -65,7 +65,7 @@ STAGES = ("encoder", "diffpush", "classifiers", "collision", "baselines")
 # checkpoint (DiffPush, regression; collision is retrained, its MLP reads its head's output)
 # "outcome" needs rollouts of a trained DiffPush (`dimsam rollouts`, run after `all`)
 # "angle" fine-tunes a copy of the trained encoder as the door-angle estimator
-EXTRA_STAGES = ("frames", "outcome", "angle")
+EXTRA_STAGES = ("frames", "outcome", "angle", "calibrate")
 ROLLOUTS_DIR = "rollouts"  # under --data; "rollouts_heldout" beside it only measures
 
 
@@ -98,6 +98,8 @@ class TrainConfig:
     angle_steps: int = 6000
     angle_batch: int = 64
     angle_lr: float = 3e-4
+    # knots of the angle estimator's read-out calibration (0: raw read-out)
+    angle_calibration_knots: int = 40
     # rollout directories under --data the outcome stage trains on (`dimsam rollouts`)
     outcome_rollouts: tuple[str, ...] = (ROLLOUTS_DIR,)
     batch: int = 128
@@ -313,10 +315,55 @@ def train_angle_estimator(
     )
     m = {k: v for k, v in m.items() if k != "loss_curve"}
     m["encoder_sha256"] = sha256_file(enc_dir / "model.safetensors")
+    est.eval()
+    if cfg.angle_calibration_knots:
+        est, m["calibration"] = calibrate_angle_estimator(est, data, cfg, val)
     if val is not None:
         m["val"] = angle_metrics(est, enc, val)
     est.save_pretrained(out / "angle_estimator", extra={"metrics": m})
     return m
+
+
+def calibrate_angle_estimator(
+    est: DoorAngleEstimator, data: TrajectoryData, cfg: TrainConfig, val: TrajectoryData | None
+) -> tuple[DoorAngleEstimator, dict]:
+    """The estimator with a monotone read-out map fitted on the training pushes' *final*
+    states, whose angles are distributed like the targets a push is asked for (a tenth of
+    them closed, a sixth at the limit, where the raw read-out shrinks inwards)."""
+    dev = next(est.parameters()).device
+    raw = est.read_raw(_t(data.clouds[:, -1], dev)).cpu().numpy()
+    # at least 5 clouds per knot (a small dataset gets a coarser map, a tiny one none)
+    knots = min(cfg.angle_calibration_knots, len(raw) // 5)
+    m: dict[str, Any] = {"knots": knots, "fit_clouds": len(raw)}
+    if knots < 2:
+        m["skipped"] = f"{len(raw)} final states are too few to fit a calibration"
+        return est, m
+    cal = est.with_calibration(raw, data.angles[:, -1], knots).eval()
+    if val is not None:  # final states of held-out pushes: raw against calibrated
+        clouds, truth = _t(val.clouds[:, -1], dev), val.angles[:, -1]
+        m["val_final_states"] = {
+            "n": len(truth),
+            "raw_mae_rad": float(np.abs(est.read(clouds).cpu().numpy() - truth).mean()),
+            "calibrated_mae_rad": float(np.abs(cal.read(clouds).cpu().numpy() - truth).mean()),
+        }
+    return cal, m
+
+
+def refit_angle_calibration(
+    data: TrajectoryData, out: Path, cfg: TrainConfig, val: TrajectoryData | None = None
+) -> dict:
+    """Fit (or refit) the calibration of a checkpoint's trained angle estimator, weights kept."""
+    est_dir = out / "angle_estimator"
+    if not (est_dir / CONFIG_NAME).exists():
+        raise FileNotFoundError(f"{est_dir}: no angle estimator to calibrate (`train angle`)")
+    meta = json.loads((est_dir / CONFIG_NAME).read_text())
+    est = DoorAngleEstimator.from_pretrained(est_dir, pick_device()).eval()
+    # read_raw bypasses an existing map, so a refit starts from the network's own read-out
+    cal, cm = calibrate_angle_estimator(est, data, cfg, val)
+    m = dict(meta.get("extra", {}).get("metrics", {}))
+    m["calibration"] = cm
+    cal.save_pretrained(est_dir, extra={"metrics": m})
+    return cm
 
 
 @torch.no_grad()
@@ -970,9 +1017,10 @@ def train(
         if s == "encoder":
             val = load_trajectories(data_dir, "heldout") if has_val else None
             results[s] = train_encoder(data, out, cfg, val)
-        elif s == "angle":  # reads clouds, not latents
+        elif s in ("angle", "calibrate"):  # read clouds, not latents
             val = load_trajectories(data_dir, "heldout") if has_val else None
-            results[s] = train_angle_estimator(data, out, cfg, val)
+            fn = train_angle_estimator if s == "angle" else refit_angle_calibration
+            results[s] = fn(data, out, cfg, val)
         else:
             data, z = load_latents(out, data_dir, "train", cfg)
             if s == "diffpush":

@@ -1,11 +1,13 @@
-"""DoorAngleEstimator: starts as the encoder's reading, round trips, and backs read_angle."""
+"""DoorAngleEstimator: starts as the encoder's reading, round trips, backs read_angle, and
+calibrates its read-out."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
-from services.models.angle_estimator import DoorAngleEstimator
+from services.models.angle_estimator import DoorAngleEstimator, fit_calibration
 from services.models.bundle import ModelBundle
 from shared_schemas import ModelDims
 
@@ -60,3 +62,41 @@ def test_read_angle_reuses_given_latents(bundle: ModelBundle) -> None:
     assert torch.equal(bundle.read_angle(x, latents=z), bundle.read_angle(x))
     with pytest.raises(ValueError, match="latents"):
         bundle.read_angle(x, latents=z[:2])
+
+
+def test_calibration_maps_a_shrunk_read_out_back_and_round_trips(
+    bundle: ModelBundle, tmp_path
+) -> None:
+    est = DoorAngleEstimator.from_encoder(bundle.encoder).eval()
+    rng = np.random.default_rng(0)
+    true = np.concatenate([np.zeros(200), rng.uniform(0, 1.57, 600), np.full(200, 1.57)])
+    raw = 0.05 + 0.9 * true + rng.normal(0, 0.01, true.shape)  # shrunk towards the middle
+    cal = est.with_calibration(raw, true, knots=20)
+    assert cal.cfg.calibration_knots == 20 and est.cfg.calibration_knots == 0
+    got = cal.calibrate(torch.tensor([0.05, 0.05 + 0.9 * 0.8, 0.05 + 0.9 * 1.57]))
+    assert np.allclose(got.numpy(), [0.0, 0.8, 1.57], atol=0.03), got
+    x = _clouds()
+    assert torch.equal(cal.read_raw(x), est.read(x))  # same network
+    assert torch.allclose(cal.read(x), cal.calibrate(est.read(x)))
+    knots = cal.calib_angle.numpy()
+    assert (np.diff(knots) >= 0).all() and (np.diff(cal.calib_raw.numpy()) > 0).all()
+    d0 = est.save_pretrained(tmp_path / "raw")
+    d1 = cal.save_pretrained(tmp_path / "cal")
+    assert d0 != d1  # the map is in the weights file: another checksum, another version
+    loaded = DoorAngleEstimator.from_pretrained(tmp_path / "cal")
+    assert torch.equal(loaded.read(x), cal.read(x))
+    again = loaded.with_calibration(raw, true, knots=8)  # refit from the raw read-out
+    assert torch.equal(again.read_raw(x), est.read(x)) and again.cfg.calibration_knots == 8
+
+
+@pytest.mark.parametrize(
+    ("raw", "true", "match"),
+    [
+        (np.zeros(10), np.zeros(10), "pairs"),
+        (np.zeros(100), np.zeros(99), "pairs"),
+        (np.r_[np.zeros(99), np.nan], np.zeros(100), "finite"),
+    ],
+)
+def test_fit_calibration_refuses_bad_input(raw, true, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        fit_calibration(raw, true, knots=20)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -176,6 +177,22 @@ def test_angle_stage_fine_tunes_a_copy_of_the_encoder(trained, tmp_path) -> None
     assert b.angle_estimator is not None
     clouds = torch.from_numpy(load_trajectories(root, "heldout").clouds[:, 0])
     assert torch.equal(b.read_angle(clouds), b.angle_estimator.read(clouds))
+    # the stage calibrates its read-out on the 24 final states: 4 knots (>= 5 clouds each)
+    assert m["calibration"]["knots"] == 4 == b.angle_estimator.cfg.calibration_knots
+    assert set(m["calibration"]["val_final_states"]) >= {"raw_mae_rad", "calibrated_mae_rad"}
+    # `calibrate` refits the map alone: same network, another map, another checksum
+    with pytest.raises(FileNotFoundError, match="no angle estimator"):
+        train("calibrate", root, tmp_path / "empty", cfg)
+    sha = json.loads((out / "manifest.json").read_text())["models"]["angle_estimator"]["sha256"]
+    cm = train("calibrate", root, out, dataclasses.replace(cfg, angle_calibration_knots=2))
+    assert cm["calibrate"]["knots"] == 2
+    b2 = ModelBundle.from_pretrained(out)
+    assert b2.angle_estimator.cfg.calibration_knots == 2  # type: ignore[union-attr]
+    assert torch.equal(b2.angle_estimator.read_raw(clouds), b.angle_estimator.read_raw(clouds))  # type: ignore[union-attr]
+    assert (
+        json.loads((out / "manifest.json").read_text())["models"]["angle_estimator"]["sha256"]
+        != sha
+    )
 
 
 def test_resume_state_belongs_to_the_data_it_was_trained_on(tmp_path) -> None:
