@@ -88,6 +88,25 @@ def observe_cloud(ep: Episode, theta: float, view: int, n_points: int) -> np.nda
     return observe(ep.asset, ep.pose, theta, viewpoint=view, n_points=n_points, seed=view)
 
 
+# offset of a second view's seed from the first's: another camera pose and its own noise
+SECOND_VIEW = 104_729
+
+
+def second_view(
+    bundle: ModelBundle, eps: list[Episode], thetas: list[float], views: list[int]
+) -> tuple[torch.Tensor, np.ndarray]:
+    """(latents, clouds) of each episode's door at `thetas` from a second viewpoint, drawn
+    from its first view's seed (another camera pose and its own sensor noise)."""
+    n = bundle.dims.n_points
+    c = np.stack(
+        [
+            observe_cloud(e, t, int(v + SECOND_VIEW) % (2**31), n)
+            for e, t, v in zip(eps, thetas, views, strict=True)
+        ]
+    )
+    return bundle.encode(torch.from_numpy(c)), c
+
+
 def observe_episodes(bundle: ModelBundle, eps: list[Episode], target: bool = True) -> dict:
     """Partial clouds of the initial (and target) states and their latents."""
     n = bundle.dims.n_points

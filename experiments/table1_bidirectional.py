@@ -28,6 +28,7 @@ from experiments.common import (
     pick_clear_start,
     plot_trajectory,
     resolve_selection,
+    second_view,
 )
 from services.models.bundle import ModelBundle
 
@@ -63,16 +64,30 @@ def run(
     retries: int = 0,
     at_target_tol: float = 0.06,
     outcome_scale: float = 0.0,
+    views: int = 1,
 ) -> dict[str, Any]:
+    """`views` = 2: every observation (initial, target and each closed-loop check) is two
+    clouds from two viewpoints. The first conditions the sampler; the angle is read from
+    both together, both latents also locate the door frame the samples are placed and scored
+    in, and both initial clouds are the clearance test's cloud. 1 is the paper's protocol."""
     t0 = time.time()
     T = bundle.dims.horizon
+    if views not in (1, 2):
+        raise ValueError(f"views must be 1 or 2, got {views}")
     select = resolve_selection(bundle, select, SELECTIONS, "clearance")
     spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch)
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
+    clouds1, cloudsT, extra, zTb = obs["cloud1"], obs["cloudT"], None, None
+    if views == 2:
+        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
+        clouds1 = np.concatenate([clouds1, c1b], 1)
+        cloudsT = np.concatenate([cloudsT, cTb], 1)
+        extra = torch.stack([z1b, zTb], 1)
     # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
-    aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]), latents=zT).cpu()
+    aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=zT if views == 1 else None).cpu()
     results: dict[str, Any] = {}
     per: dict[str, list[dict]] = {}
     for method in methods:
@@ -86,7 +101,7 @@ def run(
         zs = None
         if method == "diffusion":
             g = gens(seed, len(eps) * candidates)
-            zs, q = _candidates(bundle, z1, zT, aT, obs["cloud1"], g, spec)
+            zs, q = _candidates(bundle, z1, zT, aT, clouds1, g, spec, extra)
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
@@ -124,7 +139,7 @@ def run(
         per[method] = rows
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
-                bundle, eps, zT, aT, rows, retries, seed, at_target_tol, spec
+                bundle, eps, zT, aT, rows, retries, seed, at_target_tol, spec, zTb
             )
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
@@ -146,6 +161,7 @@ def run(
         "candidates": candidates,
         "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "outcome_guidance_scale": outcome_scale,
+        "views": views,
         "angle_reader": _reader_name(bundle),
         # how far the angle read from the target cloud is from the true target: no push
         # aimed at the reading can do better on average
@@ -168,17 +184,25 @@ def _candidates(
     clouds: np.ndarray,
     g: list[torch.Generator],
     spec: SamplingSpec,
+    extra: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """spec.candidates bidirectional samples per row of (z1, zT) (generators: that many per
     row), guided by the push-outcome model towards the target angles aT (read from the target
     clouds) when spec.outcome_scale > 0; returns the chosen one's (zs [n, T, d_z],
-    q [n, T, 3])."""
+    q [n, T, 3]). `extra` [n, V, d_z]: second views' latents, which the door frame is also
+    estimated from."""
     n, T, k = len(z1), bundle.dims.horizon, spec.candidates
     target = None
     if spec.outcome_scale > 0:
         target = (aT.repeat_interleave(k, 0), spec.outcome_scale)
     zs, qs = _bidirectional(
-        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec, target
+        bundle,
+        z1.repeat_interleave(k, 0),
+        zT.repeat_interleave(k, 0),
+        g,
+        spec,
+        target,
+        None if extra is None else extra.repeat_interleave(k, 0),
     )
     zs, qs = zs.view(n, k, T, -1), qs.view(n, k, T, -1)
     if k == 1:
@@ -186,7 +210,7 @@ def _candidates(
     elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
     elif spec.select == "outcome":
-        score = _outcome_score(bundle, z1, zT, aT, qs)
+        score = _outcome_score(bundle, z1, zT, aT, qs, extra)
         pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
         pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
@@ -205,12 +229,21 @@ def expected_error_score(mu: ArrayT, std: ArrayT, target: ArrayT) -> ArrayT:
     return -((mu - target[:, None]) ** 2 + std**2)
 
 
-def _outcome_score(bundle: ModelBundle, z1, zT, aT: torch.Tensor, qs: torch.Tensor) -> np.ndarray:
+def _outcome_score(
+    bundle: ModelBundle,
+    z1: torch.Tensor,
+    zT: torch.Tensor,
+    aT: torch.Tensor,
+    qs: torch.Tensor,
+    extra: torch.Tensor | None = None,
+) -> np.ndarray:
     """expected_error_score of the push-outcome model's prediction for each candidate [n, k]
-    against the target angles aT [n] (q read in the door frame of both observations)."""
+    against the target angles aT [n] (q read in the door frame of both observations, and of
+    the second views' latents `extra` [n, V, d_z] when given)."""
     n, k = qs.shape[:2]
+    others = zT if extra is None else torch.cat([zT[:, None], extra], 1)
     mu, std = bundle.predict_outcome(
-        z1.repeat_interleave(k, 0), qs.flatten(0, 1), zT.repeat_interleave(k, 0)
+        z1.repeat_interleave(k, 0), qs.flatten(0, 1), others.repeat_interleave(k, 0)
     )
     return expected_error_score(mu.view(n, k), std.view(n, k), aT.to(bundle.device)).cpu().numpy()
 
@@ -222,9 +255,11 @@ def _bidirectional(
     g: list[torch.Generator],
     spec: SamplingSpec,
     target: tuple[torch.Tensor, float] | None = None,
+    extra: torch.Tensor | None = None,
 ) -> list[torch.Tensor]:
     """(zs, qs) of bidirectional samples for each row of (z1, zT), in batches (optionally
-    guided towards target = (angles [rows], scale) by the push-outcome model)."""
+    guided towards target = (angles [rows], scale) by the push-outcome model; `extra`: other
+    views' latents [rows, V, d_z] that also locate the door frame)."""
     return batched(
         lambda a, b: bundle.sample_trajectories(
             "bidirectional",
@@ -234,6 +269,7 @@ def _bidirectional(
             steps=spec.steps,
             sampler=spec.sampler,  # type: ignore[arg-type]
             outcome_target=None if target is None else (target[0][a:b], target[1]),
+            frame_latents=None if extra is None else extra[a:b],
         ),
         len(z1),
         spec.batch,
@@ -250,11 +286,14 @@ def _closed_loop(
     seed: int,
     tol: float,
     spec: SamplingSpec,
+    zTb: torch.Tensor | None = None,
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
     viewpoint, test "at target" with the learned angle reading (|a(cloud') - aT| < tol, aT read
     from the target clouds), and if not, sample again bidirectionally from (z', z_T) (the same
-    candidates and selection) and execute from there. The true angle only scores the result."""
+    candidates and selection) and execute from there. The true angle only scores the result.
+    With the target's second-view latents `zTb`, each check also takes a second view (see
+    `run`)."""
     T = bundle.dims.horizon
     n_pts = bundle.dims.n_points
     theta = [r["final_angle"] for r in rows]
@@ -273,7 +312,11 @@ def _closed_loop(
             [observe_cloud(eps[i], theta[i], v, n_pts) for i, v in zip(todo, views, strict=True)]
         )
         z = bundle.encode(torch.from_numpy(clouds))
-        a = bundle.read_angle(torch.from_numpy(clouds), latents=z).cpu()
+        zb = None
+        if zTb is not None:
+            zb, cb = second_view(bundle, [eps[i] for i in todo], [theta[i] for i in todo], views)
+            clouds = np.concatenate([clouds, cb], 1)
+        a = bundle.read_angle(torch.from_numpy(clouds), latents=z if zb is None else None).cpu()
         ok = ((a - aT[todo]).abs() < tol).tolist()
         replan = [m for m, o in enumerate(ok) if not o]
         for m, o in enumerate(ok):
@@ -282,7 +325,10 @@ def _closed_loop(
             break
         idx = [todo[m] for m in replan]
         g = gens(seed, len(idx) * spec.candidates, 5_000_000 + 100_000 * rnd)
-        _, q = _candidates(bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec)
+        extra = None
+        if zb is not None and zTb is not None:
+            extra = torch.stack([zb[replan], zTb[idx]], 1)
+        _, q = _candidates(bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec, extra)
         for m, i in enumerate(idx):
             r = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]

@@ -30,6 +30,7 @@ from experiments.common import (
     pick_clear_start,
     plot_trajectory,
     resolve_selection,
+    second_view,
 )
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
@@ -43,9 +44,6 @@ SELECTIONS = {
 
 
 # offset of a second view's seed from the first's (any fixed odd number: another camera pose)
-SECOND_VIEW = 104_729
-
-
 def satisfied(goal: str, theta: float) -> bool:
     op, thr = DOOR_RULES[goal]
     return theta < thr if op == "<" else theta > thr
@@ -84,7 +82,7 @@ def run(
     obs = observe_episodes(bundle, eps, target=False)
     z1b, clouds = None, obs["cloud1"]
     if views == 2:
-        z1b, c1b = _second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
         clouds = np.concatenate([obs["cloud1"], c1b], 1)  # the clearance test sees both
     zs, qs, p, pick = _guided_samples(
         bundle, goal, obs["z1"], clouds, seed, 0, scale, spec, frame_latents=z1b
@@ -191,21 +189,6 @@ def _door_gap(ep) -> dict[str, Any]:
     }
 
 
-def _second_view(
-    bundle: ModelBundle, eps: list, thetas: list[float], views: list[int]
-) -> tuple[torch.Tensor, np.ndarray]:
-    """(latents, clouds) of each episode's door at `thetas` from a second viewpoint, drawn
-    from its first view's seed (another camera pose and its own sensor noise)."""
-    n = bundle.dims.n_points
-    c = np.stack(
-        [
-            observe_cloud(e, t, int(v + SECOND_VIEW) % (2**31), n)
-            for e, t, v in zip(eps, thetas, views, strict=True)
-        ]
-    )
-    return bundle.encode(torch.from_numpy(c)), c
-
-
 def _guided_samples(
     bundle: ModelBundle,
     goal: str,
@@ -296,7 +279,7 @@ def _closed_loop(
         rows_r = [todo.index(i) for i in replan]
         zb, cl = None, clouds[rows_r]
         if n_views == 2:
-            zb, cb = _second_view(
+            zb, cb = second_view(
                 bundle, [eps[i] for i in replan], [theta[i] for i in replan],
                 [views[i] for i in replan],
             )  # fmt: skip

@@ -74,6 +74,13 @@ def bidirectional(
         help="guide the waypoints towards pushes the push-outcome model expects to land within "
         "0.05 rad of the angle read from the target cloud (0 = off)",
     ),
+    views: int = typer.Option(
+        1,
+        "--views",
+        help="clouds per observation: 2 adds a second viewpoint, read with the first for the "
+        "target angle, which also locates the door frame and widens the clearance test "
+        "(1 = the paper's protocol)",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -82,6 +89,8 @@ def bidirectional(
     """Table I: |theta_final - theta_target| for diffusion, regression and EBM."""
     from experiments import table1_bidirectional as t1
 
+    if views not in (1, 2):
+        raise typer.BadParameter(f"--views must be 1 or 2, got {views}")
     b = _bundle(checkpoint, threads)
     if select != "auto" and select not in t1.SELECTIONS:
         raise typer.BadParameter(
@@ -100,6 +109,7 @@ def bidirectional(
         retries=retries,
         at_target_tol=at_target_tol,
         outcome_scale=outcome_scale,
+        views=views,
     )
     _dump(res, out, as_json, t1.format_table(res))
 

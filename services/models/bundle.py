@@ -446,9 +446,9 @@ class ModelBundle:
         frame_latents: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """`outcome_guidance` / `outcome_target` (needs z1 and a push-outcome model) add the
-        gradients of `outcome_guidance_fn` to classifier guidance. `frame_latents` [B, d_z]:
-        another observation of the same object; the door frame the sampled q is placed in is
-        estimated from it too (DiffPush.sample)."""
+        gradients of `outcome_guidance_fn` to classifier guidance. `frame_latents` [B, d_z]
+        or [B, V, d_z]: other observations of the same object; the door frame the sampled q
+        is placed in is estimated from them too (DiffPush.sample)."""
         if mode == "guided" and not guidance and not outcome_guidance:
             raise ValueError("mode 'guided' needs at least one (classifier, scale) term")
         if z1 is not None:
@@ -456,7 +456,7 @@ class ModelBundle:
         if zT is not None:
             self._check_latents(zT, "zT", len(generators))
         if frame_latents is not None:
-            self._check_latents(frame_latents, "frame_latents", len(generators))
+            self._check_frame_latents(frame_latents, len(generators))
         gfns = [self.guidance_fn(guidance, use_noisy_classifiers)]
         if outcome_guidance or outcome_target is not None:
             if z1 is None:
@@ -492,11 +492,12 @@ class ModelBundle:
         """Predicted final door angle (mean, std) [B] after executing world q [B, >=T-1, 3]
         from the state z1 (the push-outcome model; ValueError when the bundle has none).
 
-        frame_latents [B, d_z]: another observation of the same object, when there is one:
-        the target state's z_T (bidirectional sampling) or a second view. The door frame q is
-        read in is then DiffPush's estimate from both, which locates the hinge better than z1
-        alone (0.9-1.3 cm against 1.3-1.8 cm on Table I's held-out episodes, z_T) and makes
-        fewer side flips, so the prediction is closer to the executed outcome."""
+        frame_latents [B, d_z] or [B, V, d_z]: other observations of the same object, when
+        there are some: the target state's z_T (bidirectional sampling), second views. The
+        door frame q is read in is then DiffPush's estimate from all of them, which locates
+        the hinge better than z1 alone (0.9-1.3 cm against 1.3-1.8 cm on Table I's held-out
+        episodes, z_T) and makes fewer side flips, so the prediction is closer to the
+        executed outcome."""
         if self.outcome is None:
             raise ValueError("this checkpoint has no push-outcome model (`dimsam train outcome`)")
         self._check_latents(z1, "z1")
@@ -507,11 +508,7 @@ class ModelBundle:
         z1 = z1.to(dev).float()
         frame = None
         if frame_latents is not None:
-            self._check_latents(frame_latents, "frame_latents")
-            if frame_latents.shape[0] != z1.shape[0]:
-                raise ValueError(
-                    f"frame_latents has {frame_latents.shape[0]} rows but z1 has {z1.shape[0]}"
-                )
+            self._check_frame_latents(frame_latents, z1.shape[0], f"z1 has {z1.shape[0]}")
             dp = self.diffpush
             if dp.door_frame and self.outcome.frame_head is not None:
                 frame = dp.predict_frame(z1, None, frame_latents.to(dev).float())
@@ -533,6 +530,17 @@ class ModelBundle:
         return self.collision_model(
             latents.to(dev).float(), obstacle_pose.to(dev).float(), obstacle_size.to(dev).float()
         )
+
+    def _check_frame_latents(self, z: Tensor, rows: int, by: str = "") -> None:
+        """frame_latents: [B, d_z] (one other observation) or [B, V, d_z] (V of them)."""
+        d = self.dims.d_z
+        if z.dim() not in (2, 3) or z.shape[-1] != d or (z.dim() == 3 and z.shape[1] == 0):
+            raise ValueError(
+                f"frame_latents must be [B, {d}] or [B, V>0, {d}], got {list(z.shape)}"
+            )
+        if z.shape[0] != rows:
+            expected = by or f"{rows} generators were given"
+            raise ValueError(f"frame_latents has {z.shape[0]} rows but {expected}")
 
     def _check_latents(self, z: Tensor, what: str, rows: int | None = None) -> None:
         if z.dim() != 2 or z.shape[-1] != self.dims.d_z:

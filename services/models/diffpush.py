@@ -114,11 +114,12 @@ class DiffPush(nn.Module, PretrainedMixin):
         self, z1: Tensor | None, zT: Tensor | None, extra: Tensor | None = None
     ) -> Frame:
         """Door frame from the given latents, combined by their predicted uncertainties.
-        `extra` [B, d_z]: another observation of the same object (another view, or the door
-        at another angle): the hinge frame does not move with the door, so it estimates the
-        same frame."""
+        `extra` [B, d_z] or [B, V, d_z]: other observations of the same object (other views,
+        or the door at another angle): the hinge frame does not move with the door, so each
+        estimates the same frame."""
         assert self.frame_head is not None
-        given = [z.float() for z in (z1, zT, extra) if z is not None]
+        extras = [] if extra is None else list(extra.unbind(1)) if extra.dim() == 3 else [extra]
+        given = [z.float() for z in (z1, zT, *extras) if z is not None]
         if not given:
             raise ValueError("the door frame needs z1 or zT")
         return self.frame_head.combine(*given)
@@ -267,9 +268,9 @@ class DiffPush(nn.Module, PretrainedMixin):
         obj: Tensor | None = None,
         frame_latents: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """`frame_latents` [B, d_z]: another observation of the object that the door frame
-        the sampled q is placed in is also estimated from (predict_frame's `extra`); it does
-        not condition the diffusion."""
+        """`frame_latents` [B, d_z] or [B, V, d_z]: other observations of the object that the
+        door frame the sampled q is placed in is also estimated from (predict_frame's
+        `extra`); they do not condition the diffusion."""
         z1, zT = self.conditioning(mode, z1, zT)
         need1, needT = z1 is not None, zT is not None
         b = len(generators)

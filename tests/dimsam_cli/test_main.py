@@ -109,6 +109,7 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert r.exit_code != 0 and "ajar" in r.output
 
 
-def test_guided_refuses_an_unknown_view_count() -> None:
-    r = runner.invoke(app, ["eval", "guided", "--views", "3"])
+@pytest.mark.parametrize("table", ["guided", "bidirectional"])
+def test_tables_refuse_an_unknown_view_count(table: str) -> None:
+    r = runner.invoke(app, ["eval", table, "--views", "3"])
     assert r.exit_code != 0 and "--views" in r.output

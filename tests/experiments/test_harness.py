@@ -83,6 +83,33 @@ def _enclosed_retries(monkeypatch, module) -> None:
     monkeypatch.setattr(module, "execute", fake)
 
 
+def test_table1_second_view(bundle: ModelBundle) -> None:
+    kw = dict(episodes=2, seed=3, steps=2, sampler="ddim", candidates=2, retries=1)
+    one = table1_bidirectional.run(bundle, methods=("diffusion",), **kw)
+    two = table1_bidirectional.run(bundle, methods=("diffusion",), **kw, views=2)
+    assert one["views"] == 1 and two["views"] == 2
+    assert two["results"]["diffusion"]["closed_loop"]["retries"] == 1
+    # the targets are read from both clouds: another reading of the same episodes
+    assert one["target_reading_error"] != two["target_reading_error"]
+    # second-view latents move where the samples are placed and how they are scored
+    n, d = 2, bundle.dims.d_z
+    z1, zT, extra = torch.randn(n, d), torch.randn(n, d), torch.randn(n, 2, d)
+    spec = SamplingSpec("ddim", 2, candidates=2, select="outcome")
+    g = [torch.Generator().manual_seed(i) for i in range(n * 2)]
+    _, qa = table1_bidirectional._bidirectional(bundle, z1.repeat(2, 1), zT.repeat(2, 1), g, spec)
+    g = [torch.Generator().manual_seed(i) for i in range(n * 2)]
+    _, qb = table1_bidirectional._bidirectional(
+        bundle, z1.repeat(2, 1), zT.repeat(2, 1), g, spec, extra=extra.repeat(2, 1, 1)
+    )
+    assert not torch.allclose(qa, qb)
+    qs, aT = qa.view(n, 2, *qa.shape[1:]), torch.zeros(n)
+    s1 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs)
+    s2 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs, extra)
+    assert s1.shape == s2.shape == (n, 2) and not np.allclose(s1, s2)
+    with pytest.raises(ValueError, match="views"):
+        table1_bidirectional.run(bundle, episodes=1, views=3)
+
+
 def test_table2_second_view(bundle: ModelBundle) -> None:
     kw = dict(episodes=2, seed=3, steps=2, sampler="ddim", candidates=2, retries=1)
     one = table2_guided.run(bundle, "fully_open", **kw)

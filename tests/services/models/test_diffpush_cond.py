@@ -79,3 +79,19 @@ def test_frame_latents_place_the_same_door_frame_samples_in_a_better_frame() -> 
         want = from_door(to_door(q, m.predict_frame(z1, None)), m.predict_frame(z1, None, z1b))
     assert torch.equal(z, z2)
     assert torch.allclose(q2, want, atol=1e-5) and not torch.allclose(q, q2)
+
+
+def test_several_frame_latents_combine_with_the_conditions() -> None:
+    """frame_latents [B, V, d_z]: each of the V observations joins the frame estimate."""
+    torch.manual_seed(0)
+    cfg = DiffPushConfig(
+        d_z=8, d_q=3, dim=8, dim_mults=(1, 2), n_steps=20, q_frame="door", frame_uncertainty=True
+    )
+    m = DiffPush(cfg).eval()
+    z1, zT, a, b = (torch.randn(2, 8) for _ in range(4))
+    with torch.no_grad():
+        got = m.predict_frame(z1, zT, torch.stack([a, b], 1))
+        want = m.frame_head.combine(z1, zT, a, b)
+        one = m.predict_frame(z1, zT, a)
+    assert all(torch.allclose(g, w) for g, w in zip(got, want, strict=True))
+    assert not torch.allclose(got[0], one[0])

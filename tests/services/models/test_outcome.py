@@ -87,6 +87,15 @@ def test_bundle_outcome_reads_q_in_the_frame_of_both_states() -> None:
         b.predict_outcome(z, q, torch.randn(3, 15))
     with pytest.raises(ValueError, match="frame_latents has 2 rows"):
         b.predict_outcome(z, q, zT[:2])
+    # several other observations [B, V, d_z] (second views): all join the frame
+    zb = torch.randn(3, 16, generator=g)
+    with torch.no_grad():
+        frame = b.diffpush.predict_frame(z, None, torch.stack([zT, zb], 1))
+        want = b.outcome.forward_frame(z, to_door(q[:, :7], frame))
+        mu2, _ = b.predict_outcome(z, q, torch.stack([zT, zb], 1))
+    assert torch.allclose(mu2, want[0]) and not torch.allclose(mu2, mu)
+    with pytest.raises(ValueError, match="V>0"):
+        b.predict_outcome(z, q, torch.randn(3, 0, 16))
 
 
 def _sample(b, **kw):
