@@ -69,7 +69,8 @@ def run(
     """`views` = 2: every observation (initial, target and each closed-loop check) is two
     clouds from two viewpoints. The first conditions the sampler; the angle is read from
     both together, both latents also locate the door frame the samples are placed and scored
-    in, and both initial clouds are the clearance test's cloud. 1 is the paper's protocol."""
+    in, both initial latents predict each candidate's outcome, and both initial clouds are
+    the clearance test's cloud. 1 is the paper's protocol."""
     t0 = time.time()
     T = bundle.dims.horizon
     if views not in (1, 2):
@@ -79,13 +80,14 @@ def run(
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
-    clouds1, cloudsT, extra, zTb = obs["cloud1"], obs["cloudT"], None, None
+    clouds1, cloudsT, extra, views1, zTb = obs["cloud1"], obs["cloudT"], None, None, None
     if views == 2:
         z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
         zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
         clouds1 = np.concatenate([clouds1, c1b], 1)
         cloudsT = np.concatenate([cloudsT, cTb], 1)
         extra = torch.stack([z1b, zTb], 1)
+        views1 = z1b[:, None]
     # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
     aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=zT if views == 1 else None).cpu()
     results: dict[str, Any] = {}
@@ -101,7 +103,7 @@ def run(
         zs = None
         if method == "diffusion":
             g = gens(seed, len(eps) * candidates)
-            zs, q = _candidates(bundle, z1, zT, aT, clouds1, g, spec, extra)
+            zs, q = _candidates(bundle, z1, zT, aT, clouds1, g, spec, extra, views1)
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
@@ -185,12 +187,14 @@ def _candidates(
     g: list[torch.Generator],
     spec: SamplingSpec,
     extra: torch.Tensor | None = None,
+    views1: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """spec.candidates bidirectional samples per row of (z1, zT) (generators: that many per
     row), guided by the push-outcome model towards the target angles aT (read from the target
     clouds) when spec.outcome_scale > 0; returns the chosen one's (zs [n, T, d_z],
     q [n, T, 3]). `extra` [n, V, d_z]: second views' latents, which the door frame is also
-    estimated from."""
+    estimated from; `views1` [n, V', d_z]: other views of the initial state, which join the
+    outcome prediction."""
     n, T, k = len(z1), bundle.dims.horizon, spec.candidates
     target = None
     if spec.outcome_scale > 0:
@@ -210,7 +214,7 @@ def _candidates(
     elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
     elif spec.select == "outcome":
-        score = _outcome_score(bundle, z1, zT, aT, qs, extra)
+        score = _outcome_score(bundle, z1, zT, aT, qs, extra, views1)
         pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
         pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
@@ -236,14 +240,19 @@ def _outcome_score(
     aT: torch.Tensor,
     qs: torch.Tensor,
     extra: torch.Tensor | None = None,
+    views1: torch.Tensor | None = None,
 ) -> np.ndarray:
     """expected_error_score of the push-outcome model's prediction for each candidate [n, k]
     against the target angles aT [n] (q read in the door frame of both observations, and of
-    the second views' latents `extra` [n, V, d_z] when given)."""
+    the second views' latents `extra` [n, V, d_z] when given; predicted from z1 and the
+    initial state's other views `views1` [n, V', d_z] together when given)."""
     n, k = qs.shape[:2]
     others = zT if extra is None else torch.cat([zT[:, None], extra], 1)
     mu, std = bundle.predict_outcome(
-        z1.repeat_interleave(k, 0), qs.flatten(0, 1), others.repeat_interleave(k, 0)
+        z1.repeat_interleave(k, 0),
+        qs.flatten(0, 1),
+        others.repeat_interleave(k, 0),
+        None if views1 is None else views1.repeat_interleave(k, 0),
     )
     return expected_error_score(mu.view(n, k), std.view(n, k), aT.to(bundle.device)).cpu().numpy()
 
@@ -325,10 +334,13 @@ def _closed_loop(
             break
         idx = [todo[m] for m in replan]
         g = gens(seed, len(idx) * spec.candidates, 5_000_000 + 100_000 * rnd)
-        extra = None
+        extra = views1 = None
         if zb is not None and zTb is not None:
             extra = torch.stack([zb[replan], zTb[idx]], 1)
-        _, q = _candidates(bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec, extra)
+            views1 = zb[replan][:, None]
+        _, q = _candidates(
+            bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec, extra, views1
+        )
         for m, i in enumerate(idx):
             r = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]

@@ -229,7 +229,10 @@ def _guided_samples(
     qs = qs.view(n, k, T, -1)
     if spec.select == "outcome":
         # what executing each candidate is predicted to do, not what it claims to do
-        p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal, ZB).view(n, k)
+        # (a second view of the initial state also joins the prediction: its own reading
+        # of where the door is, pooled with the first's)
+        views = None if ZB is None else ZB[:, None]
+        p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal, ZB, views).view(n, k)
     else:
         # the clean classifier on the sampled final state (learned criterion)
         p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)

@@ -487,7 +487,11 @@ class ModelBundle:
 
     @torch.no_grad()
     def predict_outcome(
-        self, z1: Tensor, q: Tensor, frame_latents: Tensor | None = None
+        self,
+        z1: Tensor,
+        q: Tensor,
+        frame_latents: Tensor | None = None,
+        initial_views: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Predicted final door angle (mean, std) [B] after executing world q [B, >=T-1, 3]
         from the state z1 (the push-outcome model; ValueError when the bundle has none).
@@ -497,7 +501,12 @@ class ModelBundle:
         door frame q is read in is then DiffPush's estimate from all of them, which locates
         the hinge better than z1 alone (0.9-1.3 cm against 1.3-1.8 cm on Table I's held-out
         episodes, z_T) and makes fewer side flips, so the prediction is closer to the
-        executed outcome."""
+        executed outcome.
+
+        initial_views [B, V, d_z]: other views' latents of the *initial* state z1 is one view
+        of. The model predicts from each and their members form one mixture (on Table I's
+        saved candidates with a second view: outcome error 0.072 against 0.078, pick 0.049
+        against 0.053 rad). They locate the frame only through `frame_latents`."""
         if self.outcome is None:
             raise ValueError("this checkpoint has no push-outcome model (`dimsam train outcome`)")
         self._check_latents(z1, "z1")
@@ -512,15 +521,30 @@ class ModelBundle:
             dp = self.diffpush
             if dp.door_frame and self.outcome.frame_head is not None:
                 frame = dp.predict_frame(z1, None, frame_latents.to(dev).float())
-        return self.outcome(z1, q.to(dev).float(), frame)
+        if initial_views is None:
+            return self.outcome(z1, q.to(dev).float(), frame)
+        if initial_views.dim() != 3 or initial_views.shape[1] == 0:
+            raise ValueError(
+                f"initial_views must be [B, V>0, {self.dims.d_z}], got {list(initial_views.shape)}"
+            )
+        views = initial_views.to(dev).float()
+        for v in views.unbind(1):
+            self._check_latents(v, "initial_views", z1.shape[0])
+        qf = self.outcome.door_q(z1, q.to(dev).float(), frame)  # one frame for every view
+        return self.outcome.forward_views([z1, *views.unbind(1)], qf)
 
     def outcome_probability(
-        self, z1: Tensor, q: Tensor, name: str, frame_latents: Tensor | None = None
+        self,
+        z1: Tensor,
+        q: Tensor,
+        name: str,
+        frame_latents: Tensor | None = None,
+        initial_views: Tensor | None = None,
     ) -> Tensor:
         """P(door predicate `name` holds after executing q) [B] under the predicted outcome
-        (`frame_latents`: see predict_outcome)."""
+        (`frame_latents`, `initial_views`: see predict_outcome)."""
         DOOR_RULES[name]  # KeyError(name) on unknown, before running the model
-        mu, std = self.predict_outcome(z1, q, frame_latents)
+        mu, std = self.predict_outcome(z1, q, frame_latents, initial_views)
         return goal_probability(mu, std, name)
 
     @torch.no_grad()

@@ -82,7 +82,16 @@ class PushOutcome(nn.Module, PretrainedMixin):
 
     def forward_frame(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
         """(mean, std) [B] of the final angle: the members' mixture, moment-matched."""
-        mu, std = self.member_outputs(z1, q_frame)
+        return self.mixture(*self.member_outputs(z1, q_frame))
+
+    def forward_views(self, z1s: list[Tensor], q_frame: Tensor) -> tuple[Tensor, Tensor]:
+        """(mean, std) [B] from several latents of one initial state (views): every view's
+        members join one mixture, so what a single view's latent gets wrong averages out."""
+        outs = [self.member_outputs(z, q_frame) for z in z1s]
+        return self.mixture(torch.cat([m for m, _ in outs]), torch.cat([s for _, s in outs]))
+
+    def mixture(self, mu: Tensor, std: Tensor) -> tuple[Tensor, Tensor]:
+        """Moment-matched (mean, std) [B] of an equal-weight Gaussian mixture [M, B]."""
         mean = mu.mean(0)
         var = (std**2 + mu**2).mean(0) - mean**2
         return mean, var.clamp_min(self.cfg.min_std**2).sqrt()

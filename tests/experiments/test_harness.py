@@ -106,6 +106,9 @@ def test_table1_second_view(bundle: ModelBundle) -> None:
     s1 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs)
     s2 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs, extra)
     assert s1.shape == s2.shape == (n, 2) and not np.allclose(s1, s2)
+    # the initial state's second view also predicts the outcomes
+    s3 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs, extra, extra[:, :1])
+    assert not np.allclose(s2, s3)
     with pytest.raises(ValueError, match="views"):
         table1_bidirectional.run(bundle, episodes=1, views=3)
 
@@ -241,8 +244,9 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
     # predicted outcomes: candidate j of row i ends at aT_i + offsets[j]
     offsets = torch.tensor([0.3, -0.05, 0.2, -0.4])
 
-    def fake(z, q, zT=None):
+    def fake(z, q, zT=None, initial_views=None):
         assert zT is not None and zT.shape == z.shape  # scored in the frame of both states
+        assert initial_views is None  # one view
         return aT.repeat_interleave(k) + offsets.repeat(n), torch.full((n * k,), 0.05)
 
     monkeypatch.setattr(bundle, "predict_outcome", fake)
@@ -266,7 +270,7 @@ def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypa
     n, k = 2, 3
     z1 = torch.randn(n, bundle.dims.d_z)
     probs = torch.tensor([0.2, 0.9, 0.5, 0.7, 0.1, 0.8])
-    monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal, frame_latents=None: probs)
+    monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal, *views: probs)
     spec = SamplingSpec("ddim", 2, candidates=k, select="outcome")
     _, _, p, pick = table2_guided._guided_samples(
         bundle, "fully_open", z1, _far_cloud(n), 0, 0, 1.0, spec

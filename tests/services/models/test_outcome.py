@@ -98,6 +98,29 @@ def test_bundle_outcome_reads_q_in_the_frame_of_both_states() -> None:
         b.predict_outcome(z, q, torch.randn(3, 0, 16))
 
 
+def test_initial_views_pool_their_predictions() -> None:
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    g = torch.Generator().manual_seed(2)
+    z, zb, zT = (torch.randn(3, 16, generator=g) for _ in range(3))
+    q = torch.randn(3, 8, 3, generator=g)
+    with torch.no_grad():
+        mu, std = b.predict_outcome(z, q, zT)
+        # the same latent again: the same mixture, duplicated
+        same = b.predict_outcome(z, q, zT, z[:, None])
+        pooled = b.predict_outcome(z, q, zT, zb[:, None])
+        qf = to_door(q[:, :7], b.diffpush.predict_frame(z, None, zT))
+        m1, s1 = b.outcome.member_outputs(z, qf)
+        m2, s2 = b.outcome.member_outputs(zb, qf)
+        want = b.outcome.mixture(torch.cat([m1, m2]), torch.cat([s1, s2]))
+    assert torch.allclose(same[0], mu, atol=1e-6) and torch.allclose(same[1], std, atol=1e-6)
+    assert torch.allclose(pooled[0], want[0]) and torch.allclose(pooled[1], want[1])
+    assert not torch.allclose(pooled[0], mu)
+    with pytest.raises(ValueError, match="initial_views must be"):
+        b.predict_outcome(z, q, zT, zb)
+    with pytest.raises(ValueError, match="initial_views has 2 rows"):
+        b.predict_outcome(z, q, zT, zb[:2, None])
+
+
 def _sample(b, **kw):
     z = torch.randn(16, b.dims.d_z, generator=torch.Generator().manual_seed(3))
     g = [torch.Generator().manual_seed(i) for i in range(16)]
