@@ -43,7 +43,6 @@ SELECTIONS = {
 }
 
 
-# offset of a second view's seed from the first's (any fixed odd number: another camera pose)
 def satisfied(goal: str, theta: float) -> bool:
     op, thr = DOOR_RULES[goal]
     return theta < thr if op == "<" else theta > thr
@@ -203,7 +202,8 @@ def _guided_samples(
     """k = spec.candidates guided samples per row of z1 (classifier guidance on z_T at
     `scale`, plus outcome guidance on q when spec.outcome_scale > 0); among those whose q_1 is
     clear of the observed cloud, picks the one the selection rule (SELECTIONS) scores best.
-    `frame_latents`: a second view's latents, which the door frame is also estimated from.
+    `frame_latents`: a second view's latents, which the door frame is also estimated from and
+    which join the outcome prediction.
     Returns (zs, qs [n, k, T, .], p [n, k] (the score), pick [n])."""
     T, n, k = bundle.dims.horizon, len(z1), spec.candidates
     og = spec.outcome_scale

@@ -343,7 +343,7 @@ def calibrate_angle_estimator(
         clouds, truth = _t(val.clouds[:, -1], dev), val.angles[:, -1]
         m["val_final_states"] = {
             "n": len(truth),
-            "raw_mae_rad": float(np.abs(est.read(clouds).cpu().numpy() - truth).mean()),
+            "raw_mae_rad": float(np.abs(est.read_raw(clouds).cpu().numpy() - truth).mean()),
             "calibrated_mae_rad": float(np.abs(cal.read(clouds).cpu().numpy() - truth).mean()),
         }
     return cal, m

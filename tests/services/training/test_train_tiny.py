@@ -186,6 +186,9 @@ def test_angle_stage_fine_tunes_a_copy_of_the_encoder(trained, tmp_path) -> None
     sha = json.loads((out / "manifest.json").read_text())["models"]["angle_estimator"]["sha256"]
     cm = train("calibrate", root, out, dataclasses.replace(cfg, angle_calibration_knots=2))
     assert cm["calibrate"]["knots"] == 2
+    # the refit starts from the network's raw read-out, not from the old map's readings
+    raw = [x["val_final_states"]["raw_mae_rad"] for x in (m["calibration"], cm["calibrate"])]
+    assert raw[0] == pytest.approx(raw[1], abs=1e-6)
     b2 = ModelBundle.from_pretrained(out)
     assert b2.angle_estimator.cfg.calibration_knots == 2  # type: ignore[union-attr]
     assert torch.equal(b2.angle_estimator.read_raw(clouds), b.angle_estimator.read_raw(clouds))  # type: ignore[union-attr]
