@@ -340,11 +340,12 @@ def calibrate_angle_estimator(
         return est, m
     cal = est.with_calibration(raw, data.angles[:, -1], knots).eval()
     if val is not None:  # final states of held-out pushes: raw against calibrated
-        clouds, truth = _t(val.clouds[:, -1], dev), val.angles[:, -1]
+        truth = val.angles[:, -1]
+        vraw = est.read_raw(_t(val.clouds[:, -1], dev))  # one network pass for both figures
         m["val_final_states"] = {
             "n": len(truth),
-            "raw_mae_rad": float(np.abs(est.read_raw(clouds).cpu().numpy() - truth).mean()),
-            "calibrated_mae_rad": float(np.abs(cal.read(clouds).cpu().numpy() - truth).mean()),
+            "raw_mae_rad": float(np.abs(vraw.cpu().numpy() - truth).mean()),
+            "calibrated_mae_rad": float(np.abs(cal.calibrate(vraw).cpu().numpy() - truth).mean()),
         }
     return cal, m
 
