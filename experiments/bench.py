@@ -101,7 +101,8 @@ def executed_quality(
 def diversity(
     bundle: ModelBundle, data_dir: Path | None, k: int = 16, n_cond: int = 8, seed: int = 0
 ) -> dict:
-    """Mean pairwise waypoint distance among k samples for one (z1, zT) (0 for regression)."""
+    """Mean pairwise waypoint distance among k samples for one (z1, zT): diffusion, the EBM
+    (its search from k seeds) and regression (one answer: 0)."""
     if data_dir is not None:
         from services.training.data import load_trajectories
         from services.training.trainers import encode_clouds
@@ -110,22 +111,31 @@ def diversity(
         z = torch.from_numpy(encode_clouds(bundle.encoder, d.clouds[:n_cond]))
     else:
         z = torch.randn(n_cond, bundle.dims.horizon, bundle.dims.d_z)
-    out = []
+    T1 = bundle.dims.horizon - 1
+
+    def spread(q: torch.Tensor) -> float:
+        flat = q[:, :T1].flatten(1)
+        return float((torch.cdist(flat, flat) / np.sqrt(T1)).sum() / (k * (k - 1)))
+
+    out, ebm = [], []
     for i in range(len(z)):
         z1 = z[i, 0:1].repeat(k, 1)
         zT = z[i, -1:].repeat(k, 1)
         _, q = bundle.sample_trajectories(
             "bidirectional", z1, zT, gens(seed + i, k), steps=50, sampler="ddim"
         )
-        flat = q[:, : bundle.dims.horizon - 1].flatten(1)
-        dd = torch.cdist(flat, flat) / np.sqrt(bundle.dims.horizon - 1)
-        out.append(float(dd.sum() / (k * (k - 1))))
-    return {
+        out.append(spread(q))
+        if "ebm" in bundle.models:
+            ebm.append(spread(bundle.models["ebm"].sample(z1, zT, gens(seed + i, k))))
+    res = {
         "mean_pairwise_rms_waypoint_distance_m": float(np.mean(out)),
         "k": k,
         "conditions": len(z),
         "regression": 0.0,
     }
+    if ebm:
+        res["ebm"] = float(np.mean(ebm))
+    return res
 
 
 def collision_metrics(bundle: ModelBundle, data_dir: Path) -> dict:

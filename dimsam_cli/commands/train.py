@@ -1,5 +1,5 @@
 """`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome,angle,
-calibrate}`.
+calibrate,ebm}`.
 
 Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
 The encoder is trained first; its frozen latents feed every other stage.
@@ -26,6 +26,7 @@ STAGES = [
     "outcome",
     "angle",
     "calibrate",
+    "ebm",
 ]
 
 
@@ -146,6 +147,7 @@ def _make(stage: str):
         "of 'all'; z and every other model are untouched).",
         "calibrate": "Refit the angle estimator's monotone read-out calibration on the training "
         "pushes' final states, weights kept (`angle` fits it too).",
+        "ebm": "Retrain the EBM baseline alone (`baselines` trains it with the regression).",
     }.get(stage, f"Train stage '{stage}'.")
     return cmd
 

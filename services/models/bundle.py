@@ -58,6 +58,25 @@ def default_repo_checkpoint(object_type: str = "microwave") -> Path:
     return Path(__file__).resolve().parents[2] / "checkpoints" / object_type
 
 
+# the EBM baseline as trained by default (session 9; held-out Table I 0.58 -> ~0.16 rad):
+# door-frame q like DiffPush and regression, counter-examples that only the context tells
+# apart (other rows' pushes, draws from a Gaussian over all pushes, near misses at 3 scales),
+# and a search that starts from that Gaussian (from uniform draws it finds minima that are
+# not pushes: 0.52 rad with the same weights)
+EBM_DEFAULTS: dict[str, Any] = dict(
+    hidden=256,
+    n_negatives=64,
+    q_frame="door",
+    frame_uncertainty=True,
+    uniform_negatives=0.125,
+    batch_negatives=0.25,
+    prior_negatives=0.25,
+    local_sigmas=(0.05, 0.15, 0.5),
+    prior=True,
+    dfo_iters=8,
+)
+
+
 def small_configs(dims: ModelDims) -> dict[str, Any]:
     """Small but complete networks (tests, service development)."""
     return {
@@ -99,7 +118,9 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             q_frame="door",
             frame_uncertainty=True,
         ),
-        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
+        "ebm": EBMConfig(
+            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, **{**EBM_DEFAULTS, "hidden": 64}
+        ),
         "outcome": OutcomeConfig(
             d_z=dims.d_z,
             d_q=dims.d_q,
@@ -144,7 +165,7 @@ def default_configs(dims: ModelDims) -> dict[str, Any]:
             q_frame="door",
             frame_uncertainty=True,
         ),
-        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, **EBM_DEFAULTS),
         "outcome": OutcomeConfig(
             d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=256, ensemble=5
         ),

@@ -65,7 +65,8 @@ STAGES = ("encoder", "diffpush", "classifiers", "collision", "baselines")
 # checkpoint (DiffPush, regression; collision is retrained, its MLP reads its head's output)
 # "outcome" needs rollouts of a trained DiffPush (`dimsam rollouts`, run after `all`)
 # "angle" fine-tunes a copy of the trained encoder as the door-angle estimator
-EXTRA_STAGES = ("frames", "outcome", "angle", "calibrate")
+# "ebm" retrains the EBM baseline alone ("baselines" trains it with the regression)
+EXTRA_STAGES = ("frames", "outcome", "angle", "calibrate", "ebm")
 ROLLOUTS_DIR = "rollouts"  # under --data; "rollouts_heldout" beside it only measures
 
 
@@ -92,7 +93,9 @@ class TrainConfig:
     classifier_steps: int = 2000
     collision_steps: int = 2000
     baseline_steps: int = 2000
-    ebm_steps: int = 300  # ~0.75 s / step on 2 CPU cores (negative sampling)
+    # EBM: 3000 steps of batch 128 x 64 counter-examples, ~2 min on 2 CPU cores
+    ebm_steps: int = 3000
+    ebm_batch: int = 128
     outcome_steps: int = 4000
     # door-angle estimator (a fine-tuned copy of the encoder, ~0.12 s / step on 2 cores)
     angle_steps: int = 6000
@@ -799,7 +802,14 @@ def train_collision(
 # --- baselines -------------------------------------------------------------------------------
 
 
-def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainConfig) -> dict:
+def train_baselines(
+    data: TrajectoryData,
+    z: np.ndarray,
+    out: Path,
+    cfg: TrainConfig,
+    names: tuple[str, ...] = ("regression", "ebm"),
+) -> dict:
+    """The paper's baselines on the scripted pushes (`names`: which of them)."""
     dev = pick_device()
     dims = _dims(cfg, data)
     cfgs = cfg.configs(dims)
@@ -807,6 +817,8 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
     n = Z.shape[0]
     res = {}
     for name, klass in (("regression", RegressionModel), ("ebm", EnergyModel)):
+        if name not in names:
+            continue
         torch.manual_seed(cfg.seed + 4)
         model = klass(cfgs[name]).to(dev)
         Q = Qw
@@ -818,9 +830,12 @@ def train_baselines(data: TrajectoryData, z: np.ndarray, out: Path, cfg: TrainCo
         model.z_std.copy_(Z.reshape(-1, Z.shape[-1]).std(0).clamp_min(1e-3))
         model.q_mean.copy_(Q.reshape(-1, Q.shape[-1]).mean(0))
         model.q_std.copy_(Q.reshape(-1, Q.shape[-1]).std(0).clamp_min(1e-3))
+        if isinstance(model, EnergyModel) and model.has_prior:
+            model.fit_prior(Q)
+        bs = cfg.ebm_batch if name == "ebm" else cfg.batch
 
-        def loss_fn(g: torch.Generator, model=model, name=name, Q=Q) -> Tensor:
-            idx = torch.randint(0, n, (cfg.batch,), generator=g).to(dev)
+        def loss_fn(g: torch.Generator, model=model, name=name, Q=Q, bs=bs) -> Tensor:
+            idx = torch.randint(0, n, (bs,), generator=g).to(dev)
             if name == "ebm":
                 return model.loss(Z[idx, 0], Z[idx, -1], Q[idx], generator=g)
             return model.loss(Z[idx, 0], Z[idx, -1], Q[idx])
@@ -1033,6 +1048,8 @@ def train(
                 results[s] = train_collision(data_dir, out, cfg, dims, (data, z))
             elif s == "baselines":
                 results[s] = train_baselines(data, z, out, cfg)
+            elif s == "ebm":
+                results[s] = train_baselines(data, z, out, cfg, names=("ebm",))
             elif s == "frames":
                 results[s] = refit_frame_heads(data, z, data_dir, out, cfg, dims)
             elif s == "outcome":

@@ -227,6 +227,13 @@ def test_bench_latency(bundle: ModelBundle) -> None:
     assert o is not None and o["batch"] == 8 and o["latency_ms"] > 0
 
 
+def test_bench_diversity_reports_diffusion_and_the_ebm(bundle: ModelBundle) -> None:
+    r = bench.diversity(bundle, None, k=3, n_cond=1)
+    assert r["regression"] == 0.0 and r["k"] == 3 and r["conditions"] == 1
+    # seeded random searches and samples differ from each other
+    assert r["mean_pairwise_rms_waypoint_distance_m"] > 0 and r["ebm"] > 0
+
+
 @pytest.mark.slow
 def test_bench_executed_quality(bundle: ModelBundle) -> None:
     r = bench.executed_quality(bundle, "ddim", 3, episodes=2)

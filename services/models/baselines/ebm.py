@@ -1,5 +1,14 @@
 """Energy-based baseline (implicit-BC style): E(z_1, z_T, q_1..q_{T-1}) trained with InfoNCE
-against counter-examples, sampled by derivative-free optimisation (iterative resampling)."""
+against counter-examples, sampled by derivative-free optimisation (iterative resampling).
+
+With only uniform and small-noise counter-examples an InfoNCE loss falls to ~0.002 after a few
+hundred steps: in 21 dimensions such negatives are told apart from pushes by their shape
+alone, the energy never has to read (z_1, z_T), and its minima found by search are not pushes
+(Table I 0.50-0.59 rad, about what not pushing gives). Two harder kinds make it condition on
+the observations: real pushes of *other* rows of the batch (right shape, wrong door), and
+draws from a Gaussian fitted to all training pushes (the data's shape, no context). The same
+Gaussian is where the search starts, so it searches among push-shaped trajectories.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
+from services.models.door_frame import Frame, frame_head_for, from_door
 
 
 @dataclass
@@ -17,8 +27,22 @@ class EBMConfig:
     d_q: int = 3
     horizon: int = 8
     hidden: int = 512
-    bound: float = 3.0  # counter-examples / search box in normalised q units
+    bound: float = 3.0  # uniform counter-examples / search box in normalised q units
     n_negatives: int = 128
+    # "door": energies of q in the door frame predicted from z, like DiffPush and regression
+    q_frame: str = "world"
+    frame_hidden: int = 256
+    frame_uncertainty: bool = False
+    # shares of the counter-examples (the rest are local perturbations of the positive)
+    uniform_negatives: float = 0.5
+    batch_negatives: float = 0.0  # pushes of other rows of the batch
+    prior_negatives: float = 0.0  # draws from the Gaussian over training pushes
+    # standard deviations of the local perturbations (normalised units), cycled
+    local_sigmas: tuple[float, ...] = (0.3,)
+    # the search starts from the Gaussian prior over training pushes (else uniform in bound)
+    prior: bool = False
+    dfo_iters: int = 4
+    dfo_sigma: float = 0.3
 
 
 class EnergyModel(nn.Module, PretrainedMixin):
@@ -34,10 +58,21 @@ class EnergyModel(nn.Module, PretrainedMixin):
         self.register_buffer("q_std", torch.ones(cfg.d_q))
         h = cfg.hidden
         dq = (cfg.horizon - 1) * cfg.d_q
+        if cfg.prior or cfg.prior_negatives > 0:
+            # N(prior_mean, L L^T) over normalised flattened q, fitted by fit_prior
+            self.register_buffer("prior_mean", torch.zeros(dq))
+            self.register_buffer("prior_chol", torch.eye(dq))
         self.ctx = nn.Sequential(nn.Linear(2 * cfg.d_z, h), nn.ReLU())
         self.net = nn.Sequential(
             nn.Linear(h + dq, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 1)
         )
+        self.frame_head = frame_head_for(
+            cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
+        )
+
+    @property
+    def has_prior(self) -> bool:
+        return hasattr(self, "prior_chol")
 
     def context(self, z1: Tensor, zT: Tensor) -> Tensor:
         return self.ctx(
@@ -46,24 +81,74 @@ class EnergyModel(nn.Module, PretrainedMixin):
 
     def energy(self, ctx: Tensor, qn: Tensor) -> Tensor:
         """ctx [B, h], qn [B, K, (T-1)*d_q] normalised -> energies [B, K]."""
-        c = ctx.unsqueeze(1).expand(-1, qn.shape[1], -1)
-        return self.net(torch.cat([c, qn], -1)).squeeze(-1)
+        # the first layer on cat([ctx, q]) split in two: the context part once per row
+        first = self.net[0]
+        h = ctx.shape[-1]
+        pre = (ctx @ first.weight[:, :h].T).unsqueeze(1) + qn @ first.weight[:, h:].T + first.bias
+        return self.net[1:](pre).squeeze(-1)
 
     def flat_norm(self, q: Tensor) -> Tensor:
         return ((q[:, : self.cfg.horizon - 1] - self.q_mean) / self.q_std).flatten(1)
 
+    @torch.no_grad()
+    def fit_prior(self, q: Tensor) -> None:
+        """Fit the Gaussian prior on training pushes q [M, >=T-1, d_q] (the model's q frame)."""
+        if not self.has_prior:
+            raise ValueError("this EBM has no prior (prior=False, prior_negatives=0)")
+        x = self.flat_norm(q)
+        if len(x) < 2:
+            raise ValueError(f"the prior needs >= 2 pushes, got {len(x)}")
+        mean = x.mean(0)
+        cov = torch.cov(x.T) + 1e-4 * torch.eye(x.shape[1], device=x.device)
+        self.prior_mean.copy_(mean)
+        self.prior_chol.copy_(torch.linalg.cholesky(cov))
+
+    def prior_sample(self, shape: tuple[int, ...], generator: torch.Generator | None) -> Tensor:
+        d = self.prior_mean.shape[0]
+        eps = torch.randn(*shape, d, generator=generator).to(self.prior_mean)
+        return (self.prior_mean + eps @ self.prior_chol.T).clamp(-self.cfg.bound, self.cfg.bound)
+
+    def counter_examples(self, pos: Tensor, generator: torch.Generator | None) -> Tensor:
+        """[B, K, D] negatives for positives pos [B, D] (normalised)."""
+        b, d = pos.shape
+        cfg = self.cfg
+        k = cfg.n_negatives
+        n_uni = int(round(k * cfg.uniform_negatives))
+        n_bat = int(round(k * cfg.batch_negatives)) if b > 1 else 0
+        n_pri = int(round(k * cfg.prior_negatives))
+        n_loc = k - n_uni - n_bat - n_pri
+        if n_loc < 0:
+            raise ValueError("uniform, batch and prior negative shares must sum to <= 1")
+        parts = [((torch.rand(b, n_uni, d, generator=generator) * 2 - 1) * cfg.bound).to(pos)]
+        if n_bat:
+            # another row's push for each slot: offsets 1..b-1, so never the row itself
+            off = torch.randint(1, b, (b, n_bat), generator=generator).to(pos.device)
+            rows = (torch.arange(b, device=pos.device)[:, None] + off) % b
+            parts.append(pos[rows])
+        if n_pri:
+            parts.append(self.prior_sample((b, n_pri), generator))
+        if n_loc:
+            sig = torch.tensor(cfg.local_sigmas, dtype=pos.dtype)
+            sig = sig[torch.arange(n_loc) % len(sig)].to(pos)[None, :, None]
+            noise = torch.randn(b, n_loc, d, generator=generator).to(pos)
+            parts.append(pos.unsqueeze(1) + sig * noise)
+        return torch.cat(parts, 1)
+
     def loss(
         self, z1: Tensor, zT: Tensor, q: Tensor, generator: torch.Generator | None = None
     ) -> Tensor:
+        """InfoNCE: the positive against counter_examples. q in the model's q frame (door
+        coordinates when q_frame is "door")."""
         pos = self.flat_norm(q)
-        b, d = pos.shape
-        k = self.cfg.n_negatives
-        # half uniform counter-examples, half local perturbations of the positive (hard negatives)
-        uni = (torch.rand(b, k // 2, d, generator=generator) * 2 - 1) * self.cfg.bound
-        loc = pos.unsqueeze(1) + 0.3 * torch.randn(b, k - k // 2, d, generator=generator)
-        cand = torch.cat([pos.unsqueeze(1), uni.to(pos), loc.to(pos)], 1)
+        cand = torch.cat([pos.unsqueeze(1), self.counter_examples(pos, generator)], 1)
         e = self.energy(self.context(z1, zT), cand)
-        return nn.functional.cross_entropy(-e, torch.zeros(b, dtype=torch.long, device=pos.device))
+        return nn.functional.cross_entropy(
+            -e, torch.zeros(len(pos), dtype=torch.long, device=pos.device)
+        )
+
+    def predict_frame(self, z1: Tensor, zT: Tensor) -> Frame:
+        assert self.frame_head is not None
+        return self.frame_head.combine(z1, zT)
 
     @torch.no_grad()
     def sample(
@@ -72,20 +157,30 @@ class EnergyModel(nn.Module, PretrainedMixin):
         zT: Tensor,
         generators: list[torch.Generator],
         n_candidates: int = 512,
-        iters: int = 4,
-        sigma: float = 0.3,
+        iters: int | None = None,
+        sigma: float | None = None,
     ) -> Tensor:
-        """Derivative-free optimisation (Florence et al. 2021): -> q_1..q_{T-1} [B, T-1, d_q]."""
+        """Derivative-free optimisation (Florence et al. 2021): -> q_1..q_{T-1} [B, T-1, d_q]
+        in the world frame (placed in the door frame predicted from z_1, z_T if q_frame is
+        "door")."""
         b = z1.shape[0]
+        if len(generators) != b:
+            raise ValueError(f"need one generator per row: {b} rows, {len(generators)} generators")
+        iters = self.cfg.dfo_iters if iters is None else iters
+        if iters < 1:
+            raise ValueError(f"iters must be >= 1, got {iters}")
+        s = self.cfg.dfo_sigma if sigma is None else sigma
         d = (self.cfg.horizon - 1) * self.cfg.d_q
         ctx = self.context(z1, zT)
-        cand = torch.stack(
-            [
-                (torch.rand(n_candidates, d, generator=g) * 2 - 1) * self.cfg.bound
-                for g in generators
-            ]
-        ).to(z1)
-        s = sigma
+        if self.cfg.prior:
+            cand = torch.stack([self.prior_sample((n_candidates,), g) for g in generators])
+        else:
+            cand = torch.stack(
+                [
+                    (torch.rand(n_candidates, d, generator=g) * 2 - 1) * self.cfg.bound
+                    for g in generators
+                ]
+            ).to(z1)
         for it in range(iters):
             e = self.energy(ctx, cand)
             if it == iters - 1:
@@ -101,4 +196,7 @@ class EnergyModel(nn.Module, PretrainedMixin):
             cand = torch.stack(rows).clamp(-self.cfg.bound, self.cfg.bound)
             s *= 0.5
         best = cand[torch.arange(b), e.argmin(-1)]
-        return best.view(b, self.cfg.horizon - 1, self.cfg.d_q) * self.q_std + self.q_mean
+        q = best.view(b, self.cfg.horizon - 1, self.cfg.d_q) * self.q_std + self.q_mean
+        if self.frame_head is not None:
+            q = from_door(q, self.predict_frame(z1, zT))
+        return q
