@@ -31,7 +31,8 @@ from shared_schemas import ModelDims, ModelInfo
 
 MANIFEST = "manifest.json"
 TARGET_BAND = 0.05  # rad, outcome-target guidance (see ModelBundle.outcome_guidance_fn)
-BUNDLE_FORMAT = 1
+# 2: the version also covers every component's configuration (1: weights only)
+BUNDLE_FORMAT = 2
 
 # component name -> class; the directory under the bundle is the component name
 COMPONENTS: dict[str, type] = {
@@ -48,9 +49,27 @@ COMPONENTS: dict[str, type] = {
 REQUIRED = ("encoder", "decoder", "diffpush", "door_classifiers", "collision")
 
 
-def bundle_version(object_type: str, checksums: dict[str, str]) -> str:
-    """Version string derived from the components' weight checksums."""
-    joined = "".join(f"{n}:{checksums[n]};" for n in sorted(checksums))
+def config_digest(model: nn.Module) -> str:
+    """sha256 of a component's configuration (sorted-key JSON): as its config.json holds it
+    when loaded or saved, else its dataclass."""
+    cfg = getattr(model, "saved_config", None) or _jsonable(model.cfg)  # type: ignore[attr-defined]
+    return digest_config(cfg)
+
+
+def digest_config(cfg: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()
+
+
+def bundle_version(
+    object_type: str, checksums: dict[str, str], configs: dict[str, str] | None = None
+) -> str:
+    """Version string derived from the components' weight checksums and (manifest format 2)
+    their configuration digests: an inference option such as the encoder's test_subsets
+    changes what a bundle returns, so it changes the version too."""
+    if configs is None:  # format 1: weights only
+        joined = "".join(f"{n}:{checksums[n]};" for n in sorted(checksums))
+    else:
+        joined = "".join(f"{n}:{checksums[n]}:{configs[n]};" for n in sorted(checksums))
     return f"{object_type}-{hashlib.sha256(joined.encode()).hexdigest()[:12]}"
 
 
@@ -193,9 +212,12 @@ class ModelBundle:
         self.metrics = metrics or {}
         self.data_manifest_sha256 = data_manifest_sha256
         self.commit = commit
-        self.version = bundle_version(object_type, self.checksums)
+        self.version = bundle_version(object_type, self.checksums, self.config_digests())
         for m in models.values():
             m.eval()
+
+    def config_digests(self) -> dict[str, str]:
+        return {n: config_digest(m) for n, m in self.models.items()}
 
     # --- components ------------------------------------------------------------------------
     @property
@@ -267,6 +289,7 @@ class ModelBundle:
             digest = m.save_pretrained(path / name)  # type: ignore[operator]
             self.checksums[name] = digest
             entries[name] = {"kind": m.kind, "path": name, "sha256": digest}  # type: ignore[attr-defined]
+        self.version = bundle_version(self.object_type, self.checksums, self.config_digests())
         manifest = {
             "format": BUNDLE_FORMAT,
             "object_type": self.object_type,
@@ -308,8 +331,15 @@ class ModelBundle:
             data_manifest_sha256=manifest.get("data_manifest_sha256"),
             commit=manifest.get("commit"),
         )
-        if manifest.get("version") and manifest["version"] != b.version:
-            raise ChecksumError(f"{path}: version {manifest['version']} != computed {b.version}")
+        stated = manifest.get("version")
+        # a format-1 manifest's version covers the weights only: check it that way (the
+        # loaded bundle then carries the format-2 version, which covers the configs too)
+        if manifest.get("format", 1) < 2:
+            computed = bundle_version(b.object_type, b.checksums)
+        else:
+            computed = b.version
+        if stated and stated != computed:
+            raise ChecksumError(f"{path}: version {stated} != computed {computed}")
         return b
 
     def to(self, device: str | torch.device) -> ModelBundle:

@@ -60,6 +60,8 @@ class PretrainedMixin:
     kind: ClassVar[str]
 
     cfg: Any
+    # the configuration as its config.json holds it (set by save / load; None: not yet)
+    saved_config: dict[str, Any] | None = None
 
     def save_pretrained(self, path: str | Path, extra: dict[str, Any] | None = None) -> str:
         """Write config.json + model.safetensors under ``path``; returns the weights sha256."""
@@ -68,10 +70,12 @@ class PretrainedMixin:
         assert isinstance(self, torch.nn.Module)
         save_file(_clean_state(self), str(path / WEIGHTS_NAME))
         digest = sha256_file(path / WEIGHTS_NAME)
+        # what the bundle version's config digest reads (as saved, see ModelBundle)
+        self.saved_config = config_to_dict(self.cfg)
         meta = {
             "kind": self.kind,
             "class": type(self).__name__,
-            "config": config_to_dict(self.cfg),
+            "config": self.saved_config,
             "sha256": digest,
             "extra": extra or {},
         }
@@ -98,6 +102,9 @@ class PretrainedMixin:
                 )
         cfg = config_from_dict(cls.config_class, meta["config"])
         model = cls(cfg)  # type: ignore[call-arg]
+        # the config as written: fields added to the dataclass later do not change a saved
+        # checkpoint's version
+        model.saved_config = meta["config"]
         assert isinstance(model, torch.nn.Module)
         state = load_file(str(path / WEIGHTS_NAME), device="cpu")
         model.load_state_dict(state, strict=True)

@@ -26,11 +26,13 @@ from torch import Tensor, nn
 from services.models.angle_estimator import DoorAngleEstimator
 from services.models.baselines import EnergyModel, RegressionModel
 from services.models.bundle import (
+    BUNDLE_FORMAT,
     COMPONENTS,
     MANIFEST,
     REQUIRED,
     bundle_version,
     default_configs,
+    digest_config,
     small_configs,
 )
 from services.models.checkpoint import CONFIG_NAME, sha256_file
@@ -141,7 +143,7 @@ def _read_extra(d: Path) -> dict[str, Any]:
 def write_manifest(
     out: Path, dims: ModelDims, data_sha: str | None, object_type: str = "microwave"
 ) -> dict:
-    entries, checksums, metrics = {}, {}, {"components": {}}
+    entries, checksums, configs, metrics = {}, {}, {}, {"components": {}}
     for name, klass in COMPONENTS.items():
         d = out / name
         if not (d / CONFIG_NAME).exists():
@@ -149,11 +151,12 @@ def write_manifest(
         digest = sha256_file(d / "model.safetensors")
         entries[name] = {"kind": klass.kind, "path": name, "sha256": digest}
         checksums[name] = digest
+        configs[name] = digest_config(json.loads((d / CONFIG_NAME).read_text())["config"])
         metrics["components"][name] = _read_extra(d).get("metrics", {})
     manifest = {
-        "format": 1,
+        "format": BUNDLE_FORMAT,
         "object_type": object_type,
-        "version": bundle_version(object_type, checksums),
+        "version": bundle_version(object_type, checksums, configs),
         "dims": dims.model_dump(),
         "models": entries,
         "data_manifest_sha256": data_sha,

@@ -125,6 +125,35 @@ def test_save_load_roundtrip(bundle: ModelBundle, tmp_path) -> None:
     assert not list(tmp_path.rglob("*.pt")) and not list(tmp_path.rglob("*.pkl"))
 
 
+def _edit_config(path, component: str, **changes) -> None:
+    f = path / component / "config.json"
+    meta = json.loads(f.read_text())
+    meta["config"].update(changes)
+    f.write_text(json.dumps(meta))
+
+
+def test_version_covers_configs_and_old_manifests_still_load(bundle, tmp_path) -> None:
+    bundle.save_pretrained(tmp_path / "b")
+    manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    assert manifest["format"] == 2
+    # an inference option changes outputs with the weights unchanged: the version must move
+    _edit_config(tmp_path / "b", "encoder", test_subsets=3)
+    with pytest.raises(ChecksumError, match="version"):
+        ModelBundle.from_pretrained(tmp_path / "b")
+    # format 1 (weights-only versions) is verified the old way and loads, config edits and all
+    from services.models.bundle import bundle_version
+
+    manifest.update(format=1, version=bundle_version("microwave", bundle.checksums))
+    (tmp_path / "b" / "manifest.json").write_text(json.dumps(manifest))
+    old = ModelBundle.from_pretrained(tmp_path / "b")
+    assert old.encoder.cfg.test_subsets == 3
+    assert old.version not in (bundle.version, manifest["version"])
+    # re-saving writes format 2 with the edited config's version
+    old.save_pretrained(tmp_path / "c")
+    again = ModelBundle.from_pretrained(tmp_path / "c")
+    assert again.version == old.version
+
+
 def test_checksum_verified(bundle: ModelBundle, tmp_path) -> None:
     bundle.save_pretrained(tmp_path / "b")
     w = tmp_path / "b" / "collision" / "model.safetensors"
