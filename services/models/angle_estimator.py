@@ -79,15 +79,22 @@ class DoorAngleEstimator(PointNet2Encoder):
         return self.angle_head(super().forward(points, resample)).squeeze(-1)
 
     @classmethod
-    def from_encoder(cls, enc: PointNet2Encoder) -> DoorAngleEstimator:
+    def from_encoder(
+        cls, enc: PointNet2Encoder, test_subsets: int | None = None
+    ) -> DoorAngleEstimator:
         """An estimator that starts as `enc` and its angle head: before fine-tuning it reads
-        exactly what the encoder's head reads."""
+        exactly what the encoder's head reads (with the encoder's test_subsets unless
+        `test_subsets` is given: an inference option, the weights do not depend on it)."""
         if enc.angle_head is None:
             raise ValueError("the encoder has no angle head to start from (aux_angle=False)")
         fields = {f.name for f in dataclasses.fields(AngleEstimatorConfig)}
         cfg = AngleEstimatorConfig(
             **{k: v for k, v in dataclasses.asdict(enc.cfg).items() if k in fields}
         )
+        if test_subsets is not None:
+            if test_subsets < 1:
+                raise ValueError(f"test_subsets must be >= 1, got {test_subsets}")
+            cfg = dataclasses.replace(cfg, test_subsets=test_subsets)
         est = cls(cfg)
         state = {k: v for k, v in enc.state_dict().items() if not k.startswith("frame_head.")}
         est.load_state_dict(state, strict=True)

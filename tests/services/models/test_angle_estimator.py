@@ -9,6 +9,7 @@ import torch
 
 from services.models.angle_estimator import DoorAngleEstimator, fit_calibration
 from services.models.bundle import ModelBundle
+from services.models.encoder import PointNet2Encoder
 from shared_schemas import ModelDims
 
 
@@ -33,6 +34,19 @@ def test_from_encoder_reads_what_the_encoder_head_reads(bundle: ModelBundle) -> 
     no_head.angle_head = None
     with pytest.raises(ValueError, match="angle head"):
         DoorAngleEstimator.from_encoder(no_head)
+
+
+def test_from_encoder_takes_its_own_test_subsets(bundle: ModelBundle) -> None:
+    est = DoorAngleEstimator.from_encoder(bundle.encoder, test_subsets=5).eval()
+    assert est.cfg.test_subsets == 5 and bundle.encoder.cfg.test_subsets != 5
+    big = torch.randn(2, 256, 3, generator=torch.Generator().manual_seed(2)) * 0.2
+    # a cloud larger than n_points is read from its latent averaged over 5 fixed subsets
+    with torch.no_grad():
+        zs = [PointNet2Encoder.forward(est, est.resample(big, s), False) for s in range(5)]
+        expected = est.angle_head(torch.stack(zs).mean(0)).squeeze(-1)  # type: ignore[misc]
+        assert torch.allclose(est.read(big), expected, atol=1e-5)
+    with pytest.raises(ValueError, match="test_subsets"):
+        DoorAngleEstimator.from_encoder(bundle.encoder, test_subsets=0)
 
 
 def test_roundtrip_and_bundle_prefers_the_estimator(bundle: ModelBundle, tmp_path) -> None:

@@ -179,6 +179,10 @@ def test_angle_stage_fine_tunes_a_copy_of_the_encoder(trained, tmp_path) -> None
     assert torch.equal(b.read_angle(clouds), b.angle_estimator.read(clouds))
     # the stage calibrates its read-out on the 24 final states: 4 knots (>= 5 clouds each)
     assert m["calibration"]["knots"] == 4 == b.angle_estimator.cfg.calibration_knots
+    # it averages more point subsets than the encoder it started from (an inference option)
+    assert (
+        b.angle_estimator.cfg.test_subsets == cfg.angle_test_subsets != b.encoder.cfg.test_subsets
+    )
     assert set(m["calibration"]["val_final_states"]) >= {"raw_mae_rad", "calibrated_mae_rad"}
     # `calibrate` refits the map alone: same network, another map, another checksum
     with pytest.raises(FileNotFoundError, match="no angle estimator"):
