@@ -77,7 +77,8 @@ def default_repo_checkpoint(object_type: str = "microwave") -> Path:
     return Path(__file__).resolve().parents[2] / "checkpoints" / object_type
 
 
-# the EBM baseline as trained by default (session 9; held-out Table I 0.58 -> ~0.16 rad):
+# the EBM baseline as trained by default (session 9; Table I on held-out assets 0.504 / 0.587
+# -> 0.200 / 0.191 rad, episode seeds 0 / 1):
 # door-frame q like DiffPush and regression, counter-examples that only the context tells
 # apart (other rows' pushes, draws from a Gaussian over all pushes, near misses at 3 scales),
 # and a search that starts from that Gaussian (from uniform draws it finds minima that are
