@@ -44,10 +44,15 @@ from experiments.common import (
     observe_episodes,
     pick_by_clearance,
     pick_clear_start,
+    second_view,
     start_clearance_m,
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
-from experiments.table1_bidirectional import _bidirectional, expected_error_score
+from experiments.table1_bidirectional import (
+    _bidirectional,
+    expected_error_score,
+    outcome_prediction,
+)
 from experiments.table2_guided import _guided_samples, satisfied
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
@@ -68,8 +73,12 @@ def run(
     kinematic: bool = True,
     save: Path | None = None,
     plot: Path | None = None,
+    views: int = 1,
 ) -> dict[str, Any]:
+    """Table I's candidates, all executed (same episodes, generators and selection rule;
+    `views` = 2: Table I's second-view protocol, see table1_bidirectional.run)."""
     _check_rankable(bundle, candidates)
+    _check_views(views)
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
     spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch)
@@ -77,20 +86,33 @@ def run(
     n = len(eps)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
-    aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]), latents=zT).cpu()
+    clouds1, cloudsT, extra, views1 = obs["cloud1"], obs["cloudT"], None, None
+    if views == 2:  # as Table I does it
+        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
+        clouds1 = np.concatenate([clouds1, c1b], 1)
+        cloudsT = np.concatenate([cloudsT, cTb], 1)
+        extra = torch.stack([z1b, zTb], 1)
+        views1 = z1b[:, None]
+    aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=zT if views == 1 else None).cpu()
     g = gens(seed, n * k)  # Table I's generators: row i's candidates are i*k .. i*k+k-1
-    _, qs = _bidirectional(bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec)
+    _, qs = _bidirectional(
+        bundle,
+        z1.repeat_interleave(k, 0),
+        zT.repeat_interleave(k, 0),
+        g,
+        spec,
+        None,
+        None if extra is None else extra.repeat_interleave(k, 0),
+    )
     qs = qs.view(n, k, T, -1)
-    with torch.no_grad():
-        mu, std = bundle.predict_outcome(
-            z1.repeat_interleave(k, 0), qs.flatten(0, 1), zT.repeat_interleave(k, 0)
-        )
-    mu, std = mu.view(n, k).cpu().numpy(), std.view(n, k).cpu().numpy()
+    mu_t, std_t = outcome_prediction(bundle, z1, zT, qs, extra, views1)
+    mu, std = mu_t.cpu().numpy(), std_t.cpu().numpy()
     # Table I's own rule, on the predictions above (so the pick is Table I's)
     score = expected_error_score(mu, std, aT.numpy())
     tT = np.array([e.thetaT for e in eps])
     t1 = np.array([e.theta1 for e in eps])
-    clearance = np.stack([cloud_clearance(qs[i, :, 0], obs["cloud1"][i]) for i in range(n)])
+    clearance = np.stack([cloud_clearance(qs[i, :, 0], clouds1[i]) for i in range(n)])
     clear = clearance >= start_clearance_m()
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, "execute candidates"
@@ -134,6 +156,7 @@ def run(
         "table": "ranking audit (Table I candidates, all executed)",
         "episodes": n,
         "seed": seed,
+        "views": views,
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": k,
@@ -165,7 +188,10 @@ def run(
             thetaT=tT,
             aT=aT.numpy(),
             z1=z1.cpu().numpy(),
-            zT=zT.cpu().numpy(),  # mu / std were predicted in the (z1, zT) door frame
+            # mu / std were predicted in the (z1, zT) door frame, and with views = 2 in that
+            # of the second views' latents too (second_views: [n, 2, d_z], z1's then zT's)
+            zT=zT.cpu().numpy(),
+            **({} if extra is None else {"second_views": extra.cpu().numpy()}),
             # the simulator's door frames, so a study can score against the true frame
             hinge_origin=np.stack([f[0] for f in frames]),
             hinge_basis=np.stack([f[1] for f in frames]),
@@ -188,9 +214,12 @@ def run_guided(
     batch: int = 64,
     kinematic: bool = True,
     save: Path | None = None,
+    views: int = 1,
 ) -> dict[str, Any]:
-    """Table II's candidates for `goal`, all executed (same episodes, generators, guidance)."""
+    """Table II's candidates for `goal`, all executed (same episodes, generators, guidance;
+    `views` = 2: Table II's second-view protocol, see table2_guided.run)."""
     _check_rankable(bundle, candidates)
+    _check_views(views)
     try:
         bundle.door.index(goal)  # before any work
     except KeyError:
@@ -201,14 +230,20 @@ def run_guided(
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     n = len(eps)
     obs = observe_episodes(bundle, eps, target=False)
-    _, qs, p, pick = _guided_samples(bundle, goal, obs["z1"], obs["cloud1"], seed, 0, scale, spec)
+    z1b, clouds = None, obs["cloud1"]
+    if views == 2:  # as Table II does it
+        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        clouds = np.concatenate([clouds, c1b], 1)
+    _, qs, p, pick = _guided_samples(
+        bundle, goal, obs["z1"], clouds, seed, 0, scale, spec, frame_latents=z1b
+    )
     p = p.numpy()
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates"
     )
     ok = np.vectorize(lambda a: satisfied(goal, float(a)))(final)
     rows = np.arange(n)
-    first = [pick_clear_start(qs[i], obs["cloud1"][i]) for i in range(n)]
+    first = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
     rates = {
         "picked_by_outcome": float(ok[rows, pick.numpy()].mean()),
         "picked_by_outcome_reachable": float((ok & reachable)[rows, pick.numpy()].mean()),
@@ -220,6 +255,7 @@ def run_guided(
     res: dict[str, Any] = {
         "table": "ranking audit (Table II candidates, all executed)",
         "goal": goal,
+        "views": views,
         "episodes": n,
         "seed": seed,
         "scale": scale,
@@ -244,9 +280,7 @@ def run_guided(
     if kinematic:
         kin_ok = np.vectorize(lambda a: satisfied(goal, float(a)))(kin)
         # the first clear candidate the kinematic door says reaches the goal (argmax: seed order)
-        kpick = [
-            pick_clear_start(qs[i], obs["cloud1"][i], kin_ok[i].astype(float)) for i in range(n)
-        ]
+        kpick = [pick_clear_start(qs[i], clouds[i], kin_ok[i].astype(float)) for i in range(n)]
         rates["kinematic_true_geometry"] = float(ok[rows, kpick].mean())
         res["kinematic_prediction"] = {"accuracy": float((kin_ok == ok).mean())}
     res["seconds"] = round(time.time() - t0, 1)
@@ -295,6 +329,11 @@ def _enclosed_line(es: dict[str, Any]) -> str:
         f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
         f"of candidates, {100 * es['picked']:.0f} % of picks"
     )
+
+
+def _check_views(views: int) -> None:
+    if views not in (1, 2):
+        raise ValueError(f"views must be 1 or 2, got {views}")
 
 
 def _check_rankable(bundle: ModelBundle, candidates: int) -> None:
@@ -370,7 +409,8 @@ def format_table(res: dict[str, Any]) -> str:
     }
     lines = [
         f"Ranking audit: {res['episodes']} episodes, seed {res['seed']}, "
-        f"{res['candidates']} candidates each, all executed ({res['sampler']}-{res['steps']})",
+        f"{res['candidates']} candidates each, all executed ({res['sampler']}-{res['steps']})"
+        + (f", {res['views']} views" if res.get("views", 1) > 1 else ""),
         f"{'':40s} {'mean':>7s} {'+-se':>7s} {'median':>7s}",
     ]
     for key, label in names.items():

@@ -243,18 +243,33 @@ def _outcome_score(
     views1: torch.Tensor | None = None,
 ) -> np.ndarray:
     """expected_error_score of the push-outcome model's prediction for each candidate [n, k]
-    against the target angles aT [n] (q read in the door frame of both observations, and of
-    the second views' latents `extra` [n, V, d_z] when given; predicted from z1 and the
-    initial state's other views `views1` [n, V', d_z] together when given)."""
+    against the target angles aT [n] (outcome_prediction's)."""
+    mu, std = outcome_prediction(bundle, z1, zT, qs, extra, views1)
+    return expected_error_score(mu, std, aT.to(bundle.device)).cpu().numpy()
+
+
+def outcome_prediction(
+    bundle: ModelBundle,
+    z1: torch.Tensor,
+    zT: torch.Tensor,
+    qs: torch.Tensor,
+    extra: torch.Tensor | None = None,
+    views1: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The push-outcome model's (mean, std) [n, k] for candidates qs [n, k, T, 3]: q read in
+    the door frame of both observations, and of the second views' latents `extra`
+    [n, V, d_z] when given; predicted from z1 and the initial state's other views `views1`
+    [n, V', d_z] together when given."""
     n, k = qs.shape[:2]
     others = zT if extra is None else torch.cat([zT[:, None], extra], 1)
-    mu, std = bundle.predict_outcome(
-        z1.repeat_interleave(k, 0),
-        qs.flatten(0, 1),
-        others.repeat_interleave(k, 0),
-        None if views1 is None else views1.repeat_interleave(k, 0),
-    )
-    return expected_error_score(mu.view(n, k), std.view(n, k), aT.to(bundle.device)).cpu().numpy()
+    with torch.no_grad():
+        mu, std = bundle.predict_outcome(
+            z1.repeat_interleave(k, 0),
+            qs.flatten(0, 1),
+            others.repeat_interleave(k, 0),
+            None if views1 is None else views1.repeat_interleave(k, 0),
+        )
+    return mu.view(n, k), std.view(n, k)
 
 
 def _bidirectional(

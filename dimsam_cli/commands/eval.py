@@ -134,6 +134,9 @@ def ranking(
     plot: Path = typer.Option(
         Path("outputs/eval/ranking.png"), "--plot", help="predicted vs executed (PNG)"
     ),
+    views: int = typer.Option(
+        1, "--views", help="2: the tables' second-view protocol (beyond the paper's)"
+    ),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
     as_json: bool = typer.Option(False, "--json"),
@@ -150,6 +153,7 @@ def ranking(
                     b, g, episodes, seed, asset or None, scale, sampler, steps, candidates,
                     kinematic=kinematic,
                     save=None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}"),
+                    views=views,
                 )
                 for g in goal
             ]  # fmt: skip
@@ -157,7 +161,7 @@ def ranking(
         else:
             res = rk.run(
                 b, episodes, seed, asset or None, sampler, steps, candidates,
-                kinematic=kinematic, save=save, plot=plot,
+                kinematic=kinematic, save=save, plot=plot, views=views,
             )  # fmt: skip
             text = rk.format_table(res)
     except ValueError as e:

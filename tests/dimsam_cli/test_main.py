@@ -97,6 +97,8 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert r.exit_code != 0 and "nope.npz" in r.output
     r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--candidates", "1"])
     assert r.exit_code != 0 and "candidates" in r.output
+    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--views", "3"])
+    assert r.exit_code != 0 and "views" in r.output
     r = runner.invoke(
         app,
         ["eval", "ranking", "--checkpoint", str(ck), "--goal", "fully_closed", "--episodes", "2",

@@ -56,7 +56,30 @@ def test_ranking_reproduces_table1_and_bounds_it(bundle: ModelBundle, tmp_path) 
     assert 0.0 <= es["picked"] <= 1.0 and 0.0 <= es["candidates"] <= 1.0
 
 
+@pytest.mark.slow
+def test_two_view_audits_reproduce_the_two_view_tables(bundle: ModelBundle, tmp_path) -> None:
+    from experiments import table2_guided
+
+    kw = dict(episodes=3, seed=4, sampler="ddim", steps=2, candidates=3)
+    res = ranking.run(bundle, **kw, views=2, save=tmp_path / "v.npz", plot=None)
+    t1 = table1_bidirectional.run(bundle, **kw, select="outcome", methods=("diffusion",), views=2)
+    e = res["errors"]
+    assert res["views"] == 2 and "2 views" in ranking.format_table(res)
+    assert e["picked_by_outcome"]["mean"] == pytest.approx(t1["results"]["diffusion"]["mean_error"])
+    assert e["target_reading"]["mean"] == pytest.approx(t1["target_reading_error"])
+    d = np.load(tmp_path / "v.npz")
+    assert d["second_views"].shape == (3, 2, bundle.dims.d_z)
+    gkw = dict(episodes=3, seed=2, scale=1.0, sampler="ddim", steps=2, candidates=3)
+    g = ranking.run_guided(bundle, "fully_closed", **gkw, views=2)
+    t2 = table2_guided.run(bundle, "fully_closed", **gkw, select="outcome", views=2)
+    assert g["success"]["picked_by_outcome"] == pytest.approx(t2["success_rate"])
+
+
 def test_ranking_refuses_what_it_cannot_rank(bundle: ModelBundle) -> None:
+    with pytest.raises(ValueError, match="views"):
+        ranking.run(bundle, episodes=1, views=3)
+    with pytest.raises(ValueError, match="views"):
+        ranking.run_guided(bundle, "fully_closed", episodes=1, views=0)
     with pytest.raises(ValueError, match="candidates"):
         ranking.run(bundle, episodes=1, candidates=1)
     b = ModelBundle(bundle.dims, {k: v for k, v in bundle.models.items() if k != "outcome"})
