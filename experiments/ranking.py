@@ -51,6 +51,7 @@ from experiments.kinematic_push import sweep_final_angle, true_geometry
 from experiments.table1_bidirectional import (
     _bidirectional,
     expected_error_score,
+    observe_views,
     outcome_prediction,
 )
 from experiments.table2_guided import _guided_samples, satisfied
@@ -86,24 +87,11 @@ def run(
     n = len(eps)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
-    clouds1, cloudsT, extra, views1 = obs["cloud1"], obs["cloudT"], None, None
-    if views == 2:  # as Table I does it
-        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
-        zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
-        clouds1 = np.concatenate([clouds1, c1b], 1)
-        cloudsT = np.concatenate([cloudsT, cTb], 1)
-        extra = torch.stack([z1b, zTb], 1)
-        views1 = z1b[:, None]
-    aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=zT if views == 1 else None).cpu()
+    clouds1, aT, extra, views1 = observe_views(bundle, eps, obs, views)  # as Table I does
     g = gens(seed, n * k)  # Table I's generators: row i's candidates are i*k .. i*k+k-1
+    ex = None if extra is None else extra.repeat_interleave(k, 0)
     _, qs = _bidirectional(
-        bundle,
-        z1.repeat_interleave(k, 0),
-        zT.repeat_interleave(k, 0),
-        g,
-        spec,
-        None,
-        None if extra is None else extra.repeat_interleave(k, 0),
+        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec, None, ex
     )
     qs = qs.view(n, k, T, -1)
     mu_t, std_t = outcome_prediction(bundle, z1, zT, qs, extra, views1)

@@ -80,16 +80,8 @@ def run(
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
-    clouds1, cloudsT, extra, views1, zTb = obs["cloud1"], obs["cloudT"], None, None, None
-    if views == 2:
-        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
-        zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
-        clouds1 = np.concatenate([clouds1, c1b], 1)
-        cloudsT = np.concatenate([cloudsT, cTb], 1)
-        extra = torch.stack([z1b, zTb], 1)
-        views1 = z1b[:, None]
-    # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
-    aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=zT if views == 1 else None).cpu()
+    clouds1, aT, extra, views1 = observe_views(bundle, eps, obs, views)
+    zTb = None if extra is None else extra[:, 1]
     results: dict[str, Any] = {}
     per: dict[str, list[dict]] = {}
     for method in methods:
@@ -227,6 +219,27 @@ def _reader_name(bundle: ModelBundle) -> str:
     return "angle estimator" if bundle.angle_estimator is not None else "encoder angle head"
 
 
+def observe_views(
+    bundle: ModelBundle, eps: list, obs: dict, views: int
+) -> tuple[np.ndarray, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """What `views` observations give Table I (and its ranking audit), from observe_episodes'
+    `obs`: (initial clouds [n, N*views, 3] for the clearance test, the target angles aT [n]
+    read from all target clouds, `extra` [n, 2, d_z] = the second views' (z_1, z_T) latents
+    or None, `views1` [n, 1, d_z] = the initial state's second-view latent or None)."""
+    clouds1, cloudsT, extra, views1 = obs["cloud1"], obs["cloudT"], None, None
+    if views == 2:
+        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
+        zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
+        clouds1 = np.concatenate([clouds1, c1b], 1)
+        cloudsT = np.concatenate([cloudsT, cTb], 1)
+        extra = torch.stack([z1b, zTb], 1)
+        views1 = z1b[:, None]
+    # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
+    latents = obs["zT"] if views == 1 else None
+    aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=latents).cpu()
+    return clouds1, aT, extra, views1
+
+
 def expected_error_score(mu: ArrayT, std: ArrayT, target: ArrayT) -> ArrayT:
     """Minus the expected squared error (mean error^2 + variance) of predicted final angles
     N(mu, std^2) [n, k] to the target angles [n] (tensors or arrays alike)."""
@@ -262,13 +275,12 @@ def outcome_prediction(
     [n, V', d_z] together when given."""
     n, k = qs.shape[:2]
     others = zT if extra is None else torch.cat([zT[:, None], extra], 1)
-    with torch.no_grad():
-        mu, std = bundle.predict_outcome(
-            z1.repeat_interleave(k, 0),
-            qs.flatten(0, 1),
-            others.repeat_interleave(k, 0),
-            None if views1 is None else views1.repeat_interleave(k, 0),
-        )
+    mu, std = bundle.predict_outcome(  # no_grad inside
+        z1.repeat_interleave(k, 0),
+        qs.flatten(0, 1),
+        others.repeat_interleave(k, 0),
+        None if views1 is None else views1.repeat_interleave(k, 0),
+    )
     return mu.view(n, k), std.view(n, k)
 
 
