@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from services.models.bundle import ModelBundle
+from services.models.mirror import reflect_x
 
 
 @dataclass
@@ -208,6 +209,78 @@ class SamplingSpec:
     select: str = "auto"  # a key of the table's SELECTIONS (resolved before sampling)
     outcome_scale: float = 0.0  # push-outcome guidance on q (0: none)
     batch: int = 64  # rows per sampling call
+    # also read every observation through the scene's mirror plane (`mirror_branch`): half
+    # the candidates are drawn from the reflected latents, and every candidate's outcome is
+    # predicted from both readings
+    mirror: bool = False
+
+
+@dataclass(frozen=True)
+class Branch:
+    """The latents a decision is drawn from and scored with: the observations as seen, or
+    their reflection through the scene's mirror plane (`plane_x`, services/models/mirror.py),
+    whose samples are reflected back before they are executed or scored."""
+
+    z1: torch.Tensor  # [n, d_z] the initial state
+    zT: torch.Tensor | None = None  # [n, d_z] the target state (bidirectional sampling)
+    extra: torch.Tensor | None = None  # [n, V, d_z] other observations locating the frame
+    views1: torch.Tensor | None = None  # [n, V', d_z] other views of the initial state
+    plane_x: float | None = None  # set on a reflected branch
+
+    def world(self, q: torch.Tensor) -> torch.Tensor:
+        """Waypoints drawn in this branch as world waypoints (and, the reflection being its
+        own inverse, world waypoints as this branch sees them)."""
+        return q if self.plane_x is None else reflect_x(q, self.plane_x)
+
+    def rows(self, idx: list[int] | torch.Tensor) -> Branch:
+        def take(t: torch.Tensor | None) -> torch.Tensor | None:
+            return None if t is None else t[idx]
+
+        return Branch(
+            self.z1[idx], take(self.zT), take(self.extra), take(self.views1), self.plane_x
+        )
+
+
+def mirror_branch(
+    bundle: ModelBundle,
+    cloud1: np.ndarray,
+    cloudT: np.ndarray | None = None,
+    extra: list[np.ndarray] | None = None,
+    views1: list[np.ndarray] | None = None,
+) -> Branch:
+    """The reflected branch of observations given as clouds (cloud1 / cloudT [n, N, 3];
+    `extra` and `views1`: lists of [n, N, 3], stacked like Branch's fields)."""
+    plane = bundle.mirror_plane_x
+    if plane is None:
+        raise ValueError("--mirror needs a checkpoint whose encoder declares mirror_plane_x")
+
+    def enc(c: np.ndarray) -> torch.Tensor:
+        return bundle.encode_mirrored(torch.from_numpy(np.ascontiguousarray(c)))
+
+    def stack(cs: list[np.ndarray] | None) -> torch.Tensor | None:
+        return None if cs is None else torch.stack([enc(c) for c in cs], 1)
+
+    zT = None if cloudT is None else enc(cloudT)
+    return Branch(enc(cloud1), zT, stack(extra), stack(views1), plane)
+
+
+def candidate_split(k: int, branches: int) -> list[int]:
+    """How many of k candidates each branch draws: as evenly as possible, the first
+    branches first (k = 8, 2 branches: 4 + 4; one candidate: the observed branch's)."""
+    return [k // branches + (1 if b < k % branches else 0) for b in range(branches)]
+
+
+def pool_outcomes(
+    bundle: ModelBundle, predictions: list[tuple[torch.Tensor, torch.Tensor]]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One (mean, std) from the outcome predictions of several branches: their equal-weight
+    mixture, the same as pooling every branch's ensemble members."""
+    if len(predictions) == 1:
+        return predictions[0]
+    assert bundle.outcome is not None
+    mu = torch.stack([m for m, _ in predictions])
+    std = torch.stack([s for _, s in predictions])
+    return bundle.outcome.mixture(mu, std)
 
 
 def batched(fn, n: int, batch: int):
@@ -222,8 +295,10 @@ def plot_trajectory(
     path: Path,
     title: str,
     executed: list[float] | None = None,
+    plane_x: float | None = None,
 ) -> None:
-    """Decoded clouds of z_1..z_T (top and side views, colour = step) and the waypoints."""
+    """Decoded clouds of z_1..z_T (top and side views, colour = step) and the waypoints;
+    `plane_x`: z was drawn from reflected observations (Branch), so are its decoded clouds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -231,6 +306,8 @@ def plot_trajectory(
 
     T = z.shape[0]
     pts = bundle.decode(z, 512, [torch.Generator().manual_seed(t) for t in range(T)]).cpu().numpy()
+    if plane_x is not None:
+        pts = reflect_x(pts, plane_x)
     qq = q.cpu().numpy()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
     cmap = plt.get_cmap("viridis")

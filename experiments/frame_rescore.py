@@ -41,6 +41,12 @@ def load_saved(path: Path) -> dict[str, np.ndarray]:
             f"{path}: missing {', '.join(missing)}; rescoring needs a Table I audit saved with "
             "format_version >= 2 (`dimsam eval ranking --save F`, without --goal)"
         )
+    if "branch" in d and d["branch"].any():
+        # its picks pooled a reflected reading this rescoring does not redo
+        raise ValueError(
+            f"{path}: saved with --mirror; rescoring scores the observed reading alone, so "
+            "save the audit with --no-mirror"
+        )
     return d
 
 

@@ -44,17 +44,16 @@ from experiments.common import (
     observe_episodes,
     pick_by_clearance,
     pick_clear_start,
-    second_view,
     start_clearance_m,
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
 from experiments.table1_bidirectional import (
-    _bidirectional,
+    draw_candidates,
     expected_error_score,
     observe_views,
     outcome_prediction,
 )
-from experiments.table2_guided import _guided_samples, satisfied
+from experiments.table2_guided import _guided_samples, observe_branches, satisfied
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
 
@@ -75,26 +74,24 @@ def run(
     save: Path | None = None,
     plot: Path | None = None,
     views: int = 1,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """Table I's candidates, all executed (same episodes, generators and selection rule;
-    `views` = 2: Table I's second-view protocol, see table1_bidirectional.run)."""
+    `views` = 2 and `mirror`: Table I's options, see table1_bidirectional.run)."""
     _check_rankable(bundle, candidates)
     _check_views(views)
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch)
+    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror)
     eps = make_episodes(load_assets(assets), episodes, seed)
     n = len(eps)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
-    clouds1, aT, extra, views1 = observe_views(bundle, eps, obs, views)  # as Table I does
+    clouds1, aT, branches = observe_views(bundle, eps, obs, views, mirror)  # as Table I does
+    extra = branches[0].extra
     g = gens(seed, n * k)  # Table I's generators: row i's candidates are i*k .. i*k+k-1
-    ex = None if extra is None else extra.repeat_interleave(k, 0)
-    _, qs = _bidirectional(
-        bundle, z1.repeat_interleave(k, 0), zT.repeat_interleave(k, 0), g, spec, None, ex
-    )
-    qs = qs.view(n, k, T, -1)
-    mu_t, std_t = outcome_prediction(bundle, z1, zT, qs, extra, views1)
+    _, qs, src = draw_candidates(bundle, branches, g, spec)
+    mu_t, std_t = outcome_prediction(bundle, branches, qs)
     mu, std = mu_t.cpu().numpy(), std_t.cpu().numpy()
     # Table I's own rule, on the predictions above (so the pick is Table I's)
     score = expected_error_score(mu, std, aT.numpy())
@@ -145,6 +142,7 @@ def run(
         "episodes": n,
         "seed": seed,
         "views": views,
+        "mirror": mirror,
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": k,
@@ -180,6 +178,8 @@ def run(
             # of the second views' latents too (second_views: [n, 2, d_z], z1's then zT's)
             zT=zT.cpu().numpy(),
             **({} if extra is None else {"second_views": extra.cpu().numpy()}),
+            # the branch each candidate was drawn from (0: as observed, 1: reflected)
+            branch=np.array(src),
             # the simulator's door frames, so a study can score against the true frame
             hinge_origin=np.stack([f[0] for f in frames]),
             hinge_basis=np.stack([f[1] for f in frames]),
@@ -203,9 +203,10 @@ def run_guided(
     kinematic: bool = True,
     save: Path | None = None,
     views: int = 1,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """Table II's candidates for `goal`, all executed (same episodes, generators, guidance;
-    `views` = 2: Table II's second-view protocol, see table2_guided.run)."""
+    `views` = 2 and `mirror`: Table II's options, see table2_guided.run)."""
     _check_rankable(bundle, candidates)
     _check_views(views)
     try:
@@ -214,17 +215,13 @@ def run_guided(
         raise ValueError(f"unknown goal {goal!r}; expected one of {list(DOOR_RULES)}") from None
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch)
+    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     n = len(eps)
     obs = observe_episodes(bundle, eps, target=False)
-    z1b, clouds = None, obs["cloud1"]
-    if views == 2:  # as Table II does it
-        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
-        clouds = np.concatenate([clouds, c1b], 1)
-    _, qs, p, pick = _guided_samples(
-        bundle, goal, obs["z1"], clouds, seed, 0, scale, spec, frame_latents=z1b
-    )
+    # as Table II does it
+    branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
+    _, qs, p, pick, src = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
     p = p.numpy()
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates"
@@ -244,6 +241,7 @@ def run_guided(
         "table": "ranking audit (Table II candidates, all executed)",
         "goal": goal,
         "views": views,
+        "mirror": mirror,
         "episodes": n,
         "seed": seed,
         "scale": scale,
@@ -278,6 +276,7 @@ def run_guided(
             **_executed_arrays(qs, final, enclosed, reachable, kin, eps),
             p_goal=p,
             picked=pick.numpy(),
+            branch=np.array(src),
         )
     return res
 

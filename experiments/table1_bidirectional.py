@@ -15,18 +15,22 @@ import numpy as np
 import torch
 
 from experiments.common import (
+    Branch,
     SamplingSpec,
     batched,
+    candidate_split,
     execute,
     frame_report,
     gens,
     load_assets,
     make_episodes,
     mean_se,
+    mirror_branch,
     observe_cloud,
     observe_episodes,
     pick_clear_start,
     plot_trajectory,
+    pool_outcomes,
     resolve_selection,
     second_view,
 )
@@ -65,23 +69,26 @@ def run(
     at_target_tol: float = 0.06,
     outcome_scale: float = 0.0,
     views: int = 1,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """`views` = 2: every observation (initial, target and each closed-loop check) is two
     clouds from two viewpoints. The first conditions the sampler; the angle is read from
     both together, both latents also locate the door frame the samples are placed and scored
     in, both initial latents predict each candidate's outcome, and both initial clouds are
-    the clearance test's cloud. 1 is the paper's protocol."""
+    the clearance test's cloud. 1 is the paper's protocol.
+
+    `mirror`: every observation is also read through the scene's mirror plane (the same
+    clouds, no extra view; SamplingSpec.mirror)."""
     t0 = time.time()
     T = bundle.dims.horizon
     if views not in (1, 2):
         raise ValueError(f"views must be 1 or 2, got {views}")
     select = resolve_selection(bundle, select, SELECTIONS, "clearance")
-    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch)
+    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch, mirror)
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
-    clouds1, aT, extra, views1 = observe_views(bundle, eps, obs, views)
-    zTb = None if extra is None else extra[:, 1]
+    clouds1, aT, branches = observe_views(bundle, eps, obs, views, mirror)
     results: dict[str, Any] = {}
     per: dict[str, list[dict]] = {}
     for method in methods:
@@ -95,7 +102,7 @@ def run(
         zs = None
         if method == "diffusion":
             g = gens(seed, len(eps) * candidates)
-            zs, q = _candidates(bundle, z1, zT, aT, clouds1, g, spec, extra, views1)
+            zs, q, planes = _candidates(bundle, branches, aT, clouds1, g, spec)
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
@@ -133,7 +140,7 @@ def run(
         per[method] = rows
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
-                bundle, eps, zT, aT, rows, retries, seed, at_target_tol, spec, zTb
+                bundle, eps, branches, aT, rows, retries, seed, at_target_tol, spec, views
             )
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
@@ -145,6 +152,7 @@ def run(
                     f"Table I {method}: theta1={eps[i].theta1:.2f} target={eps[i].thetaT:.2f} "
                     f"final={rows[i]['final_angle']:.2f}",
                     rows[i]["states"],
+                    planes[i],
                 )
     return {
         "table": "I (bidirectional)",
@@ -156,6 +164,7 @@ def run(
         "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "outcome_guidance_scale": outcome_scale,
         "views": views,
+        "mirror": mirror,
         "angle_reader": _reader_name(bundle),
         # how far the angle read from the target cloud is from the true target: no push
         # aimed at the reading can do better on average
@@ -172,47 +181,67 @@ def run(
 
 def _candidates(
     bundle: ModelBundle,
-    z1: torch.Tensor,
-    zT: torch.Tensor,
+    branches: list[Branch],
     aT: torch.Tensor,
     clouds: np.ndarray,
     g: list[torch.Generator],
     spec: SamplingSpec,
-    extra: torch.Tensor | None = None,
-    views1: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """spec.candidates bidirectional samples per row of (z1, zT) (generators: that many per
-    row), guided by the push-outcome model towards the target angles aT (read from the target
-    clouds) when spec.outcome_scale > 0; returns the chosen one's (zs [n, T, d_z],
-    q [n, T, 3]). `extra` [n, V, d_z]: second views' latents, which the door frame is also
-    estimated from; `views1` [n, V', d_z]: other views of the initial state, which join the
-    outcome prediction."""
-    n, T, k = len(z1), bundle.dims.horizon, spec.candidates
-    target = None
-    if spec.outcome_scale > 0:
-        target = (aT.repeat_interleave(k, 0), spec.outcome_scale)
-    zs, qs = _bidirectional(
-        bundle,
-        z1.repeat_interleave(k, 0),
-        zT.repeat_interleave(k, 0),
-        g,
-        spec,
-        target,
-        None if extra is None else extra.repeat_interleave(k, 0),
-    )
-    zs, qs = zs.view(n, k, T, -1), qs.view(n, k, T, -1)
+) -> tuple[torch.Tensor, torch.Tensor, list[float | None]]:
+    """spec.candidates bidirectional samples per episode (generators: that many per row),
+    drawn from the branches in turn (draw_candidates), guided by the push-outcome model
+    towards the target angles aT (read from the target clouds) when spec.outcome_scale > 0;
+    returns the chosen one's (zs [n, T, d_z], world q [n, T, 3], and the mirror plane its
+    latents are reflected through, None for the observed branch)."""
+    n, k = len(branches[0].z1), spec.candidates
+    target = None if spec.outcome_scale <= 0 else (aT, spec.outcome_scale)
+    zs, qs, src = draw_candidates(bundle, branches, g, spec, target)
     if k == 1:
         pick = [0] * n
     elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
     elif spec.select == "outcome":
-        score = _outcome_score(bundle, z1, zT, aT, qs, extra, views1)
+        score = _outcome_score(bundle, branches, aT, qs)
         pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
         pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
     rows = torch.arange(n)
     idx = torch.tensor(pick)
-    return zs[rows, idx], qs[rows, idx]
+    return zs[rows, idx], qs[rows, idx], [branches[src[j]].plane_x for j in pick]
+
+
+def draw_candidates(
+    bundle: ModelBundle,
+    branches: list[Branch],
+    g: list[torch.Generator],
+    spec: SamplingSpec,
+    target: tuple[torch.Tensor, float] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
+    """spec.candidates bidirectional samples per row, split between the branches
+    (candidate_split: the observed branch's first); generator i * k + j draws row i's
+    candidate j whichever branch it comes from. Returns (zs [n, k, T, d_z] in each branch's
+    own latent space, world q [n, k, T, 3], the branch of each candidate [k]). `target`:
+    outcome guidance towards (angles [n], scale)."""
+    n, T, k = len(branches[0].z1), bundle.dims.horizon, spec.candidates
+    zs_all, qs_all, src = [], [], []
+    start = 0
+    for b, (branch, c) in enumerate(zip(branches, candidate_split(k, len(branches)), strict=True)):
+        if c == 0:
+            continue
+        gb = [g[i * k + start + j] for i in range(n) for j in range(c)]
+        assert branch.zT is not None
+
+        def rep(t: torch.Tensor | None, c: int = c) -> torch.Tensor | None:
+            return None if t is None else t.repeat_interleave(c, 0)
+
+        tgt = None if target is None else (rep(target[0]), target[1])
+        zs, qs = _bidirectional(
+            bundle, rep(branch.z1), rep(branch.zT), gb, spec, tgt, rep(branch.extra)
+        )
+        zs_all.append(zs.view(n, c, T, -1))
+        qs_all.append(branch.world(qs.view(n, c, T, -1)))
+        src += [b] * c
+        start += c
+    return torch.cat(zs_all, 1), torch.cat(qs_all, 1), src
 
 
 def _reader_name(bundle: ModelBundle) -> str:
@@ -220,13 +249,15 @@ def _reader_name(bundle: ModelBundle) -> str:
 
 
 def observe_views(
-    bundle: ModelBundle, eps: list, obs: dict, views: int
-) -> tuple[np.ndarray, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    bundle: ModelBundle, eps: list, obs: dict, views: int, mirror: bool = False
+) -> tuple[np.ndarray, torch.Tensor, list[Branch]]:
     """What `views` observations give Table I (and its ranking audit), from observe_episodes'
     `obs`: (initial clouds [n, N*views, 3] for the clearance test, the target angles aT [n]
-    read from all target clouds, `extra` [n, 2, d_z] = the second views' (z_1, z_T) latents
-    or None, `views1` [n, 1, d_z] = the initial state's second-view latent or None)."""
+    read from all target clouds, the branches: the observed one, with `extra` [n, 2, d_z] =
+    the second views' (z_1, z_T) latents and `views1` [n, 1, d_z] = the initial state's
+    second-view latent when views = 2, then with `mirror` the same clouds reflected)."""
     clouds1, cloudsT, extra, views1 = obs["cloud1"], obs["cloudT"], None, None
+    c1b = cTb = None
     if views == 2:
         z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
         zTb, cTb = second_view(bundle, eps, [e.thetaT for e in eps], [e.viewT for e in eps])
@@ -234,10 +265,18 @@ def observe_views(
         cloudsT = np.concatenate([cloudsT, cTb], 1)
         extra = torch.stack([z1b, zTb], 1)
         views1 = z1b[:, None]
+    branches = [Branch(obs["z1"], obs["zT"], extra, views1)]
+    if mirror:
+        second = None if c1b is None else [c1b, cTb]
+        branches.append(
+            mirror_branch(
+                bundle, obs["cloud1"], obs["cloudT"], second, None if c1b is None else [c1b]
+            )
+        )
     # the angle each target cloud asks for, as the robot reads it (selection, closed loop)
     latents = obs["zT"] if views == 1 else None
     aT = bundle.read_angle(torch.from_numpy(cloudsT), latents=latents).cpu()
-    return clouds1, aT, extra, views1
+    return clouds1, aT, branches
 
 
 def expected_error_score(mu: ArrayT, std: ArrayT, target: ArrayT) -> ArrayT:
@@ -247,41 +286,34 @@ def expected_error_score(mu: ArrayT, std: ArrayT, target: ArrayT) -> ArrayT:
 
 
 def _outcome_score(
-    bundle: ModelBundle,
-    z1: torch.Tensor,
-    zT: torch.Tensor,
-    aT: torch.Tensor,
-    qs: torch.Tensor,
-    extra: torch.Tensor | None = None,
-    views1: torch.Tensor | None = None,
+    bundle: ModelBundle, branches: list[Branch], aT: torch.Tensor, qs: torch.Tensor
 ) -> np.ndarray:
     """expected_error_score of the push-outcome model's prediction for each candidate [n, k]
     against the target angles aT [n] (outcome_prediction's)."""
-    mu, std = outcome_prediction(bundle, z1, zT, qs, extra, views1)
+    mu, std = outcome_prediction(bundle, branches, qs)
     return expected_error_score(mu, std, aT.to(bundle.device)).cpu().numpy()
 
 
 def outcome_prediction(
-    bundle: ModelBundle,
-    z1: torch.Tensor,
-    zT: torch.Tensor,
-    qs: torch.Tensor,
-    extra: torch.Tensor | None = None,
-    views1: torch.Tensor | None = None,
+    bundle: ModelBundle, branches: list[Branch], qs: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The push-outcome model's (mean, std) [n, k] for candidates qs [n, k, T, 3]: q read in
-    the door frame of both observations, and of the second views' latents `extra`
-    [n, V, d_z] when given; predicted from z1 and the initial state's other views `views1`
-    [n, V', d_z] together when given."""
+    """The push-outcome model's (mean, std) [n, k] for world candidates qs [n, k, T, 3]: per
+    branch, q read in the door frame of both observations (and of the second views' latents
+    `extra` when given), predicted from z1 and the initial state's other views `views1`
+    together when given; the branches' predictions pooled (pool_outcomes)."""
     n, k = qs.shape[:2]
-    others = zT if extra is None else torch.cat([zT[:, None], extra], 1)
-    mu, std = bundle.predict_outcome(  # no_grad inside
-        z1.repeat_interleave(k, 0),
-        qs.flatten(0, 1),
-        others.repeat_interleave(k, 0),
-        None if views1 is None else views1.repeat_interleave(k, 0),
-    )
-    return mu.view(n, k), std.view(n, k)
+    preds = []
+    for b in branches:
+        assert b.zT is not None
+        others = b.zT if b.extra is None else torch.cat([b.zT[:, None], b.extra], 1)
+        mu, std = bundle.predict_outcome(  # no_grad inside
+            b.z1.repeat_interleave(k, 0),
+            b.world(qs).flatten(0, 1),
+            others.repeat_interleave(k, 0),
+            None if b.views1 is None else b.views1.repeat_interleave(k, 0),
+        )
+        preds.append((mu.view(n, k), std.view(n, k)))
+    return pool_outcomes(bundle, preds)
 
 
 def _bidirectional(
@@ -315,21 +347,22 @@ def _bidirectional(
 def _closed_loop(
     bundle: ModelBundle,
     eps: list,
-    zT: torch.Tensor,
+    branches: list[Branch],
     aT: torch.Tensor,
     rows: list[dict[str, Any]],
     retries: int,
     seed: int,
     tol: float,
     spec: SamplingSpec,
-    zTb: torch.Tensor | None = None,
+    n_views: int = 1,
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
     viewpoint, test "at target" with the learned angle reading (|a(cloud') - aT| < tol, aT read
     from the target clouds), and if not, sample again bidirectionally from (z', z_T) (the same
     candidates and selection) and execute from there. The true angle only scores the result.
-    With the target's second-view latents `zTb`, each check also takes a second view (see
-    `run`)."""
+    `branches`: the open loop's, whose target latents (z_T, and its second view's with
+    n_views = 2: each check then also takes a second view, see `run`) every re-plan keeps;
+    a reflected branch reads each new observation through its mirror plane too."""
     T = bundle.dims.horizon
     n_pts = bundle.dims.n_points
     theta = [r["final_angle"] for r in rows]
@@ -347,9 +380,10 @@ def _closed_loop(
         clouds = np.stack(
             [observe_cloud(eps[i], theta[i], v, n_pts) for i, v in zip(todo, views, strict=True)]
         )
+        first = clouds
         z = bundle.encode(torch.from_numpy(clouds))
-        zb = None
-        if zTb is not None:
+        zb = cb = None
+        if n_views == 2:
             zb, cb = second_view(bundle, [eps[i] for i in todo], [theta[i] for i in todo], views)
             clouds = np.concatenate([clouds, cb], 1)
         a = bundle.read_angle(torch.from_numpy(clouds), latents=z if zb is None else None).cpu()
@@ -361,13 +395,12 @@ def _closed_loop(
             break
         idx = [todo[m] for m in replan]
         g = gens(seed, len(idx) * spec.candidates, 5_000_000 + 100_000 * rnd)
-        extra = views1 = None
-        if zb is not None and zTb is not None:
-            extra = torch.stack([zb[replan], zTb[idx]], 1)
-            views1 = zb[replan][:, None]
-        _, q = _candidates(
-            bundle, z[replan], zT[idx], aT[idx], clouds[replan], g, spec, extra, views1
-        )
+        now = [_replan_branch(branches[0], z, zb, replan, idx)]
+        if len(branches) > 1:
+            zm = bundle.encode_mirrored(torch.from_numpy(first))
+            zbm = None if cb is None else bundle.encode_mirrored(torch.from_numpy(cb))
+            now.append(_replan_branch(branches[1], zm, zbm, replan, idx))
+        _, q, _ = _candidates(bundle, now, aT[idx], clouds[replan], g, spec)
         for m, i in enumerate(idx):
             r = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]
@@ -391,6 +424,20 @@ def _closed_loop(
             np.mean([abs(t - e.thetaT) for t, e in zip(strict, eps, strict=True)])
         ),
     }
+
+
+def _replan_branch(
+    start: Branch, z: torch.Tensor, zb: torch.Tensor | None, replan: list[int], idx: list[int]
+) -> Branch:
+    """A closed-loop re-plan's branch: the new observation's latents z (and its second
+    view's zb) at rows `replan`, read like the open loop's branch `start` (as observed or
+    reflected), with its target latents at episodes `idx`."""
+    assert start.zT is not None
+    if zb is None:
+        return Branch(z[replan], start.zT[idx], plane_x=start.plane_x)
+    assert start.extra is not None
+    extra = torch.stack([zb[replan], start.extra[idx, 1]], 1)
+    return Branch(z[replan], start.zT[idx], extra, zb[replan][:, None], start.plane_x)
 
 
 def format_table(res: dict[str, Any]) -> str:

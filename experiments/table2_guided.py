@@ -19,21 +19,26 @@ import numpy as np
 import torch
 
 from experiments.common import (
+    Branch,
     SamplingSpec,
     batched,
+    candidate_split,
     execute,
     gens,
     load_assets,
     make_episodes,
+    mirror_branch,
     observe_cloud,
     observe_episodes,
     pick_clear_start,
     plot_trajectory,
+    pool_outcomes,
     resolve_selection,
     second_view,
 )
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
+from services.models.outcome import goal_probability
 
 SELECTIONS = {
     "outcome": "q_1 clear of the observed cloud, then max probability of the goal under the "
@@ -65,27 +70,26 @@ def run(
     select: str = "auto",
     outcome_scale: float = 0.0,
     views: int = 1,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """`views` = 2: every observation (the first and each closed-loop check) is two clouds
     from two viewpoints. The first conditions the sampler and answers the goal check; the
     second also locates the door frame the samples are placed and scored in, and both are
-    the clearance test's cloud. 1 is the paper's protocol."""
+    the clearance test's cloud. 1 is the paper's protocol.
+
+    `mirror`: every observation is also read through the scene's mirror plane (the same
+    clouds, no extra view; SamplingSpec.mirror)."""
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
     if views not in (1, 2):
         raise ValueError(f"views must be 1 or 2, got {views}")
     select = resolve_selection(bundle, select, SELECTIONS, "classifier")
-    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch)
+    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch, mirror)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
-    z1b, clouds = None, obs["cloud1"]
-    if views == 2:
-        z1b, c1b = second_view(bundle, eps, [e.theta1 for e in eps], [e.view1 for e in eps])
-        clouds = np.concatenate([obs["cloud1"], c1b], 1)  # the clearance test sees both
-    zs, qs, p, pick = _guided_samples(
-        bundle, goal, obs["z1"], clouds, seed, 0, scale, spec, frame_latents=z1b
-    )
+    branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
+    zs, qs, p, pick, src = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
     rows = []
     for i, e in enumerate(eps):
         j = int(pick[i])
@@ -108,6 +112,7 @@ def run(
                 f"Table II {goal}: theta1={e.theta1:.2f} final={r['final_angle']:.2f} "
                 f"success={r['success']}",
                 r["states"],
+                branches[src[j]].plane_x,
             )
     closed = _closed_loop(bundle, goal, eps, rows, retries, seed, scale, spec, views)
     succ = np.array([r["success"] for r in rows])
@@ -125,6 +130,7 @@ def run(
         "selection": SELECTIONS[select] if candidates > 1 else "single sample",
         "outcome_guidance_scale": outcome_scale,
         "views": views,
+        "mirror": mirror,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -188,59 +194,107 @@ def _door_gap(ep) -> dict[str, Any]:
     }
 
 
+def observe_branches(
+    bundle: ModelBundle,
+    eps: list,
+    cloud1: np.ndarray,
+    z1: torch.Tensor,
+    spec: SamplingSpec,
+    views: int,
+    thetas: list[float] | None = None,
+    view_seeds: list[int] | None = None,
+) -> tuple[list[Branch], np.ndarray]:
+    """The branches one observation of each episode gives (first-view clouds `cloud1`,
+    their latents z1; with views = 2 a second view of the door at `thetas`, default theta_1,
+    from `view_seeds`, default the first view's), and the clouds the clearance test sees."""
+    extra, c1b, clouds = None, None, cloud1
+    if views == 2:
+        thetas = [e.theta1 for e in eps] if thetas is None else thetas
+        view_seeds = [e.view1 for e in eps] if view_seeds is None else view_seeds
+        extra, c1b = second_view(bundle, eps, thetas, view_seeds)
+        clouds = np.concatenate([cloud1, c1b], 1)  # the clearance test sees both
+    # a second view locates the door frame and joins the outcome prediction
+    branches = [Branch(z1, extra=extra, views1=None if extra is None else extra[:, None])]
+    if spec.mirror:
+        m = mirror_branch(bundle, cloud1, None, None if c1b is None else [c1b])
+        ex = None if m.extra is None else m.extra[:, 0]
+        branches.append(Branch(m.z1, extra=ex, views1=m.extra, plane_x=m.plane_x))
+    return branches, clouds
+
+
 def _guided_samples(
     bundle: ModelBundle,
     goal: str,
-    z1,
+    branches: list[Branch],
     clouds: np.ndarray,
     seed: int,
     round_: int,
     scale: float,
     spec: SamplingSpec,
-    frame_latents: torch.Tensor | None = None,
 ):
-    """k = spec.candidates guided samples per row of z1 (classifier guidance on z_T at
-    `scale`, plus outcome guidance on q when spec.outcome_scale > 0); among those whose q_1 is
-    clear of the observed cloud, picks the one the selection rule (SELECTIONS) scores best.
-    `frame_latents`: a second view's latents, which the door frame is also estimated from and
-    which join the outcome prediction.
-    Returns (zs, qs [n, k, T, .], p [n, k] (the score), pick [n])."""
-    T, n, k = bundle.dims.horizon, len(z1), spec.candidates
+    """k = spec.candidates guided samples per episode (classifier guidance on z_T at
+    `scale`, plus outcome guidance on q when spec.outcome_scale > 0), split between the
+    branches (candidate_split; generator i * k + j draws row i's candidate j); among those
+    whose q_1 is clear of the observed cloud, picks the one the selection rule
+    (SELECTIONS) scores best. A branch's `extra` [n, d_z] (a second view) also locates the
+    door frame, and its `views1` join the outcome prediction.
+    Returns (zs [n, k, T, d_z] in each branch's latent space, world qs [n, k, T, 3], p [n, k]
+    (the score), pick [n], the branch of each candidate [k])."""
+    T, n, k = bundle.dims.horizon, len(branches[0].z1), spec.candidates
     og = spec.outcome_scale
-    Z1 = z1.repeat_interleave(k, 0)
-    ZB = None if frame_latents is None else frame_latents.repeat_interleave(k, 0)
-    g = gens(seed, len(Z1), 3_000_000 + 100_000 * round_)
-    zs, qs = batched(
-        lambda a, b: bundle.sample_trajectories(
-            "guided",
-            Z1[a:b],
-            None,
-            g[a:b],
-            steps=spec.steps,
-            sampler=spec.sampler,  # type: ignore[arg-type]
-            guidance=[(goal, scale)],
-            outcome_guidance=[(goal, og)] if og > 0 else (),
-            frame_latents=None if ZB is None else ZB[a:b],
-        ),
-        len(Z1),
-        spec.batch,
-    )
-    zs = zs.view(n, k, T, -1)
-    qs = qs.view(n, k, T, -1)
+    g = gens(seed, n * k, 3_000_000 + 100_000 * round_)
+    zs_all, qs_all, src = [], [], []
+    start = 0
+    for b, (br, c) in enumerate(zip(branches, candidate_split(k, len(branches)), strict=True)):
+        if c == 0:
+            continue
+        gb = [g[i * k + start + j] for i in range(n) for j in range(c)]
+        Z1 = br.z1.repeat_interleave(c, 0)
+        ZB = None if br.extra is None else br.extra.repeat_interleave(c, 0)
+        zs, qs = batched(
+            lambda a, b, Z1=Z1, ZB=ZB, gb=gb: bundle.sample_trajectories(
+                "guided",
+                Z1[a:b],
+                None,
+                gb[a:b],
+                steps=spec.steps,
+                sampler=spec.sampler,  # type: ignore[arg-type]
+                guidance=[(goal, scale)],
+                outcome_guidance=[(goal, og)] if og > 0 else (),
+                frame_latents=None if ZB is None else ZB[a:b],
+            ),
+            len(Z1),
+            spec.batch,
+        )
+        zs_all.append(zs.view(n, c, T, -1))
+        qs_all.append(br.world(qs.view(n, c, T, -1)))
+        src += [b] * c
+        start += c
+    zs, qs = torch.cat(zs_all, 1), torch.cat(qs_all, 1)
     if spec.select == "outcome":
         # what executing each candidate is predicted to do, not what it claims to do
         # (a second view of the initial state also joins the prediction: its own reading
-        # of where the door is, pooled with the first's)
-        views = None if ZB is None else ZB[:, None]
-        p = bundle.outcome_probability(Z1, qs.flatten(0, 1), goal, ZB, views).view(n, k)
+        # of where the door is, pooled with the first's; so does the reflected branch)
+        def rep(t: torch.Tensor | None) -> torch.Tensor | None:
+            return None if t is None else t.repeat_interleave(k, 0)
+
+        preds = []
+        for br in branches:
+            mu, std = bundle.predict_outcome(
+                rep(br.z1), br.world(qs).flatten(0, 1), rep(br.extra), rep(br.views1)
+            )
+            preds.append((mu.view(n, k), std.view(n, k)))
+        mu, std = pool_outcomes(bundle, preds)
+        p = goal_probability(mu, std, goal)
     else:
-        # the clean classifier on the sampled final state (learned criterion)
+        # the clean classifier on the sampled final state (learned criterion; the door
+        # predicates do not change under the reflection)
         p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
     p = p.cpu()
     if k == 1:
-        return zs, qs, p, torch.zeros(n, dtype=torch.long)
+        return zs, qs, p, torch.zeros(n, dtype=torch.long), src
     pick = torch.tensor([pick_clear_start(qs[i], clouds[i], p[i].numpy()) for i in range(n)])
-    return zs, qs, p, pick
+    return zs, qs, p, pick, src
 
 
 def _closed_loop(
@@ -280,16 +334,11 @@ def _closed_loop(
         if not replan:
             break
         rows_r = [todo.index(i) for i in replan]
-        zb, cl = None, clouds[rows_r]
-        if n_views == 2:
-            zb, cb = second_view(
-                bundle, [eps[i] for i in replan], [theta[i] for i in replan],
-                [views[i] for i in replan],
-            )  # fmt: skip
-            cl = np.concatenate([cl, cb], 1)
-        _, qs, _, pick = _guided_samples(
-            bundle, goal, z[rows_r], cl, seed, rnd, scale, spec, frame_latents=zb
-        )
+        branches, cl = observe_branches(
+            bundle, [eps[i] for i in replan], clouds[rows_r], z[rows_r], spec, n_views,
+            [theta[i] for i in replan], [views[i] for i in replan],
+        )  # fmt: skip
+        _, qs, _, pick, _ = _guided_samples(bundle, goal, branches, cl, seed, rnd, scale, spec)
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]

@@ -29,6 +29,15 @@ def _check_goals(goals: list[str]) -> None:
             raise typer.BadParameter(f"unknown goal {g!r}; expected one of {GOALS}")
 
 
+def _mirror(bundle, mirror: bool | None) -> bool:
+    """--mirror/--no-mirror, default on when the checkpoint declares a mirror plane."""
+    if mirror is None:
+        return bundle.mirror_plane_x is not None
+    if mirror and bundle.mirror_plane_x is None:
+        raise typer.BadParameter("--mirror needs a checkpoint that declares mirror_plane_x")
+    return mirror
+
+
 def _dump(res, out: Path | None, as_json: bool, text: str) -> None:
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -81,6 +90,13 @@ def bidirectional(
         "target angle, which also locates the door frame and widens the clearance test "
         "(1 = the paper's protocol)",
     ),
+    mirror: bool = typer.Option(
+        None,
+        "--mirror/--no-mirror",
+        help="also read every observation through the scene's mirror plane: half the "
+        "candidates come from the reflected cloud, and both readings predict each one's "
+        "outcome (the same single view; default: on when the checkpoint declares the plane)",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -110,6 +126,7 @@ def bidirectional(
         at_target_tol=at_target_tol,
         outcome_scale=outcome_scale,
         views=views,
+        mirror=_mirror(b, mirror),
     )
     _dump(res, out, as_json, t1.format_table(res))
 
@@ -137,6 +154,13 @@ def ranking(
     views: int = typer.Option(
         1, "--views", help="2: the tables' second-view protocol (beyond the paper's)"
     ),
+    mirror: bool = typer.Option(
+        None,
+        "--mirror/--no-mirror",
+        help="also read every observation through the scene's mirror plane: half the "
+        "candidates come from the reflected cloud, and both readings predict each one's "
+        "outcome (the same single view; default: on when the checkpoint declares the plane)",
+    ),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
     as_json: bool = typer.Option(False, "--json"),
@@ -146,6 +170,7 @@ def ranking(
 
     _check_goals(goal or [])
     b = _bundle(checkpoint, threads)
+    mirror = _mirror(b, mirror)
     try:
         if goal:
             res = [
@@ -154,6 +179,7 @@ def ranking(
                     kinematic=kinematic,
                     save=None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}"),
                     views=views,
+                    mirror=mirror,
                 )
                 for g in goal
             ]  # fmt: skip
@@ -161,7 +187,7 @@ def ranking(
         else:
             res = rk.run(
                 b, episodes, seed, asset or None, sampler, steps, candidates,
-                kinematic=kinematic, save=save, plot=plot, views=views,
+                kinematic=kinematic, save=save, plot=plot, views=views, mirror=mirror,
             )  # fmt: skip
             text = rk.format_table(res)
     except ValueError as e:
@@ -233,6 +259,13 @@ def guided(
         help="clouds per observation: 2 adds a second viewpoint, which also locates the door "
         "frame and widens the clearance test (1 = the paper's protocol)",
     ),
+    mirror: bool = typer.Option(
+        None,
+        "--mirror/--no-mirror",
+        help="also read every observation through the scene's mirror plane: half the "
+        "candidates come from the reflected cloud, and both readings predict each one's "
+        "outcome (the same single view; default: on when the checkpoint declares the plane)",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
@@ -266,6 +299,7 @@ def guided(
             select=select,
             outcome_scale=outcome_scale,
             views=views,
+            mirror=_mirror(b, mirror),
         )
         for g in goals
     ]

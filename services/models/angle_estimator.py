@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from services.models.encoder import EncoderConfig, PointNet2Encoder
+from services.models.mirror import reflect_x
 
 
 @dataclass
@@ -30,6 +31,9 @@ class AngleEstimatorConfig(EncoderConfig):
     aux_frame: bool = False
     # knots of the monotone raw-reading -> angle map (0: raw readings, no calibration)
     calibration_knots: int = 0
+    # inference: also read the cloud reflected through the plane x = mirror_plane_x (the same
+    # angle, services/models/mirror.py) and average the two readings (each over test_subsets)
+    test_mirror: bool = False
 
 
 def fit_calibration(raw: np.ndarray, true: np.ndarray, knots: int) -> tuple[np.ndarray, ...]:
@@ -66,6 +70,8 @@ class DoorAngleEstimator(PointNet2Encoder):
 
     def __init__(self, cfg: AngleEstimatorConfig | None = None) -> None:
         cfg = dataclasses.replace(cfg or AngleEstimatorConfig(), aux_angle=True, aux_frame=False)
+        if cfg.test_mirror and cfg.mirror_plane_x is None:
+            raise ValueError("test_mirror needs mirror_plane_x: the plane the scenes mirror about")
         super().__init__(cfg)
         if cfg.calibration_knots:
             k = cfg.calibration_knots
@@ -76,15 +82,20 @@ class DoorAngleEstimator(PointNet2Encoder):
     def forward(self, points: Tensor, resample: bool = True) -> Tensor:  # type: ignore[override]
         """World-frame partial clouds [B, N, 3] -> door angles [B] (rad)."""
         assert self.angle_head is not None
-        return self.angle_head(super().forward(points, resample)).squeeze(-1)
+        angle = self.angle_head(super().forward(points, resample)).squeeze(-1)
+        if self.cfg.test_mirror and not self.training:
+            mirrored = reflect_x(points, self.cfg.mirror_plane_x)  # type: ignore[arg-type]
+            angle = 0.5 * (angle + self.angle_head(super().forward(mirrored, resample)).squeeze(-1))
+        return angle
 
     @classmethod
     def from_encoder(
-        cls, enc: PointNet2Encoder, test_subsets: int | None = None
+        cls, enc: PointNet2Encoder, test_subsets: int | None = None, test_mirror: bool = False
     ) -> DoorAngleEstimator:
         """An estimator that starts as `enc` and its angle head: before fine-tuning it reads
         exactly what the encoder's head reads (with the encoder's test_subsets unless
-        `test_subsets` is given: an inference option, the weights do not depend on it)."""
+        `test_subsets` is given; `test_mirror`: see AngleEstimatorConfig. Both are inference
+        options, the weights do not depend on them)."""
         if enc.angle_head is None:
             raise ValueError("the encoder has no angle head to start from (aux_angle=False)")
         fields = {f.name for f in dataclasses.fields(AngleEstimatorConfig)}
@@ -95,7 +106,7 @@ class DoorAngleEstimator(PointNet2Encoder):
             if test_subsets < 1:
                 raise ValueError(f"test_subsets must be >= 1, got {test_subsets}")
             cfg = dataclasses.replace(cfg, test_subsets=test_subsets)
-        est = cls(cfg)
+        est = cls(dataclasses.replace(cfg, test_mirror=test_mirror))
         state = {k: v for k, v in enc.state_dict().items() if not k.startswith("frame_head.")}
         est.load_state_dict(state, strict=True)
         return est.to(next(enc.parameters()).device)

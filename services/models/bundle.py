@@ -20,6 +20,7 @@ from services.models.decoder import DecoderConfig, FoldingDecoder
 from services.models.diffpush import DiffPush, DiffPushConfig
 from services.models.door_frame import from_door
 from services.models.encoder import EncoderConfig, PointNet2Encoder
+from services.models.mirror import reflect_x
 from services.models.outcome import (
     OutcomeConfig,
     PushOutcome,
@@ -378,6 +379,22 @@ class ModelBundle:
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
         return self.encoder(points.to(self.device).float())
+
+    @property
+    def mirror_plane_x(self) -> float | None:
+        """The plane x = c the training scenes are mirror-symmetric about (the encoder's
+        config), or None: then nothing is read through a reflection."""
+        return self.encoder.cfg.mirror_plane_x
+
+    def encode_mirrored(self, points: Tensor) -> Tensor:
+        """Latents [B, d_z] of clouds [B, N, 3] reflected through mirror_plane_x: the
+        mirror-image object's state (services/models/mirror.py). Samples drawn from them are
+        reflected back with `reflect_x` before they are executed."""
+        if self.mirror_plane_x is None:
+            raise ValueError("this checkpoint declares no mirror plane (encoder mirror_plane_x)")
+        if points.dim() != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points must be [B, N, 3], got {list(points.shape)}")
+        return self.encode(reflect_x(points, self.mirror_plane_x))
 
     @property
     def reads_angle(self) -> bool:

@@ -41,6 +41,10 @@ class EncoderConfig:
     # inference: average z over this many fixed random subsets of a larger cloud (each of
     # n_points, seeds 0..k-1), so every observed point is used rather than one subset
     test_subsets: int = 1
+    # the vertical plane x = this the training scenes are mirror-symmetric about (None: not
+    # known to be). z is not averaged over the reflection (it locates the door); what is
+    # invariant under it can be read twice (services/models/mirror.py).
+    mirror_plane_x: float | None = None
 
 
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:

@@ -103,9 +103,16 @@ class TrainConfig:
     angle_steps: int = 6000
     angle_batch: int = 64
     angle_lr: float = 3e-4
-    # point subsets the estimator averages at inference (the encoder's 4 -> 16: target
-    # reading 0.0304 -> 0.0281 rad on 600 held-out target clouds, 13 ms per cloud on 2 cores)
-    angle_test_subsets: int = 16
+    # point subsets the estimator averages at inference, per reading (the encoder's 4 -> 16:
+    # target reading 0.0304 -> 0.0281 rad on 600 held-out target clouds, 13 ms per cloud on 2
+    # cores), and whether it also reads each cloud's reflection (mirror_plane_x): 8 subsets of
+    # both cost the same as 16 of one and read 0.0270 (initial states: 0.0312 -> 0.0284)
+    angle_test_subsets: int = 8
+    angle_test_mirror: bool = True
+    # the plane x = c the collected scenes are mirror-symmetric about: sim.scene puts the
+    # object at x = 0 with symmetric jitter and views, hinges left or right equally often.
+    # Recorded in the encoder's config (services/models/mirror.py); None for other data.
+    mirror_plane_x: float | None = 0.0
     # knots of the angle estimator's read-out calibration (0: raw read-out)
     angle_calibration_knots: int = 40
     # rollout directories under --data the outcome stage trains on (`dimsam rollouts`)
@@ -223,7 +230,8 @@ def train_encoder(
     dims = _dims(cfg, data)
     cfgs = cfg.configs(dims)
     torch.manual_seed(cfg.seed)
-    enc = PointNet2Encoder(cfgs["encoder"]).to(dev)
+    enc_cfg = dataclasses.replace(cfgs["encoder"], mirror_plane_x=cfg.mirror_plane_x)
+    enc = PointNet2Encoder(enc_cfg).to(dev)
     dec = FoldingDecoder(cfgs["decoder"]).to(dev)
     clouds = _t(data.clouds.reshape(-1, *data.clouds.shape[2:]), dev)
     full = _t(data.full_clouds.reshape(-1, *data.full_clouds.shape[2:]), dev)
@@ -300,7 +308,8 @@ def train_angle_estimator(
     if not (enc_dir / CONFIG_NAME).exists():
         raise FileNotFoundError(f"{enc_dir}: the angle stage starts from a trained encoder")
     enc = PointNet2Encoder.from_pretrained(enc_dir, dev)
-    est = DoorAngleEstimator.from_encoder(enc, test_subsets=cfg.angle_test_subsets)
+    mirror = cfg.angle_test_mirror and enc.cfg.mirror_plane_x is not None
+    est = DoorAngleEstimator.from_encoder(enc, cfg.angle_test_subsets, test_mirror=mirror)
     est.train()
     clouds = _t(data.clouds.reshape(-1, *data.clouds.shape[2:]), dev)
     angles = _t(data.angles.reshape(-1), dev)

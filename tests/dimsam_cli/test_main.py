@@ -86,6 +86,20 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     res = json.loads(r.output[r.output.index("{") :])
     assert res["candidates"] == 2 and "best_in_hindsight" in res["errors"]
+    # `dimsam train` records the scene's mirror plane, so the audit reads through it, and
+    # rescoring (the observed reading alone) refuses that audit by name
+    assert res["mirror"] is True
+    r = runner.invoke(app, ["eval", "rescore", str(tmp_path / "a.npz"), "--checkpoint", str(ck)])
+    assert r.exit_code != 0 and "--no-mirror" in r.output
+    r = runner.invoke(
+        app,
+        ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--candidates", "2",
+         "--steps", "2", "--threads", "1", "--plot", str(tmp_path / "r.png"),
+         "--save", str(tmp_path / "a.npz"), "--no-mirror", "--json"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output[r.output.index("{") :])
+    assert res["mirror"] is False
     # its saved candidates rescore in other door frames; a missing file is refused by name
     r = runner.invoke(
         app, ["eval", "rescore", str(tmp_path / "a.npz"), "--checkpoint", str(ck), "--json"]
@@ -109,6 +123,23 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert res[0]["goal"] == "fully_closed" and "best_in_hindsight" in res[0]["success"]
     r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--goal", "ajar"])
     assert r.exit_code != 0 and "ajar" in r.output
+
+
+def test_mirror_defaults_to_what_the_checkpoint_declares() -> None:
+    import dataclasses
+
+    import typer
+
+    from dimsam_cli.commands.eval import _mirror
+    from services.models.bundle import ModelBundle
+    from shared_schemas import ModelDims
+
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
+    assert _mirror(b, None) is False and _mirror(b, False) is False
+    with pytest.raises(typer.BadParameter, match="mirror_plane_x"):
+        _mirror(b, True)
+    b.encoder.cfg = dataclasses.replace(b.encoder.cfg, mirror_plane_x=0.0)
+    assert _mirror(b, None) is True and _mirror(b, False) is False
 
 
 @pytest.mark.parametrize("table", ["guided", "bidirectional"])

@@ -13,12 +13,14 @@ import numpy as np  # noqa: E402
 
 from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
 from experiments.common import (  # noqa: E402
+    Branch,
     SamplingSpec,
     cloud_clearance,
     pick_clear_start,
     start_clearance_m,
 )
 from services.models.bundle import ModelBundle  # noqa: E402
+from services.models.classifiers import DOOR_RULES  # noqa: E402
 from shared_schemas import ModelDims  # noqa: E402
 
 
@@ -103,11 +105,11 @@ def test_table1_second_view(bundle: ModelBundle) -> None:
     )
     assert not torch.allclose(qa, qb)
     qs, aT = qa.view(n, 2, *qa.shape[1:]), torch.zeros(n)
-    s1 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs)
-    s2 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs, extra)
+    s1 = table1_bidirectional._outcome_score(bundle, [Branch(z1, zT)], aT, qs)
+    s2 = table1_bidirectional._outcome_score(bundle, [Branch(z1, zT, extra)], aT, qs)
     assert s1.shape == s2.shape == (n, 2) and not np.allclose(s1, s2)
     # the initial state's second view also predicts the outcomes
-    s3 = table1_bidirectional._outcome_score(bundle, z1, zT, aT, qs, extra, extra[:, :1])
+    s3 = table1_bidirectional._outcome_score(bundle, [Branch(z1, zT, extra, extra[:, :1])], aT, qs)
     assert not np.allclose(s2, s3)
     with pytest.raises(ValueError, match="views"):
         table1_bidirectional.run(bundle, episodes=1, views=3)
@@ -122,12 +124,48 @@ def test_table2_second_view(bundle: ModelBundle) -> None:
     # the same generators; the second view's latents move where the samples are placed
     z1, zb = torch.randn(2, bundle.dims.d_z), torch.randn(2, bundle.dims.d_z)
     spec = SamplingSpec("ddim", 2, candidates=2, select="classifier")
-    args = (bundle, "fully_open", z1, _far_cloud(2), 0, 0, 1.0, spec)
-    _, q1, _, _ = table2_guided._guided_samples(*args)
-    _, q2, _, _ = table2_guided._guided_samples(*args, frame_latents=zb)
+    rest = (_far_cloud(2), 0, 0, 1.0, spec)
+    _, q1, _, _, _ = table2_guided._guided_samples(bundle, "fully_open", [Branch(z1)], *rest)
+    _, q2, _, _, _ = table2_guided._guided_samples(
+        bundle, "fully_open", [Branch(z1, extra=zb)], *rest
+    )
     assert q1.shape == q2.shape and not torch.allclose(q1, q2)
     with pytest.raises(ValueError, match="views"):
         table2_guided.run(bundle, "fully_open", episodes=1, views=3)
+
+
+def test_mirror_splits_candidates_and_pools_both_readings(monkeypatch) -> None:
+    """--mirror: half the candidates from the reflected branch, every candidate scored by
+    both branches' predictions pooled (a closed loop re-plans the same way)."""
+    from experiments.common import candidate_split, mirror_branch, pool_outcomes
+
+    assert candidate_split(8, 2) == [4, 4] and candidate_split(3, 2) == [2, 1]
+    assert candidate_split(1, 2) == [1, 0] and candidate_split(5, 1) == [5]
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=256), seed=0)
+    with pytest.raises(ValueError, match="mirror_plane_x"):
+        mirror_branch(b, np.zeros((1, 8, 3), np.float32))
+    b.encoder.cfg = replace(b.encoder.cfg, mirror_plane_x=0.0)
+    kw = dict(episodes=2, seed=1, steps=2, sampler="ddim", methods=("diffusion",), retries=1)
+    res = table1_bidirectional.run(b, candidates=2, mirror=True, **kw)
+    assert res["mirror"] and res["results"]["diffusion"]["closed_loop"]["retries"] == 1
+    # pooling: the equal mixture of the branches' Gaussians
+    mu, sd = pool_outcomes(
+        b, [(torch.tensor([0.0]), torch.tensor([0.1])), (torch.tensor([0.4]), torch.tensor([0.1]))]
+    )
+    assert torch.allclose(mu, torch.tensor([0.2])) and torch.allclose(
+        sd, torch.tensor([(0.01 + 0.04) ** 0.5])
+    )
+    # both branches score every candidate: a reflected world q is what the reflected one reads
+    seen: list[torch.Tensor] = []
+    real = b.predict_outcome
+    monkeypatch.setattr(b, "predict_outcome", lambda z, q, *a: seen.append(q) or real(z, q, *a))
+    cloud = np.random.default_rng(0).normal(size=(2, 256, 3)).astype(np.float32)
+    z = b.encode(torch.from_numpy(cloud))
+    branches = [Branch(z, z), mirror_branch(b, cloud, cloud)]
+    qs = torch.randn(2, 3, b.dims.horizon, 3)
+    table1_bidirectional.outcome_prediction(b, branches, qs)
+    assert torch.equal(seen[0], qs.flatten(0, 1))
+    assert torch.allclose(seen[1][..., 0], -qs.flatten(0, 1)[..., 0])
 
 
 def test_table2_closed_loop_counts_unreachable_retries(bundle: ModelBundle, monkeypatch) -> None:
@@ -267,22 +305,27 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
     )
     qs_all = qs_all.view(n, k, *qs_all.shape[1:])
     for select, j in (("outcome", 1), ("clearance", 0)):
-        _, q = table1_bidirectional._candidates(
-            bundle, z1, zT, aT, _far_cloud(n), g(), replace(spec, select=select)
+        _, q, planes = table1_bidirectional._candidates(
+            bundle, [Branch(z1, zT)], aT, _far_cloud(n), g(), replace(spec, select=select)
         )
-        assert torch.equal(q, qs_all[:, j]), select
+        assert torch.equal(q, qs_all[:, j]) and planes == [None, None], select
 
 
 def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypatch) -> None:
     n, k = 2, 3
     z1 = torch.randn(n, bundle.dims.d_z)
     probs = torch.tensor([0.2, 0.9, 0.5, 0.7, 0.1, 0.8])
-    monkeypatch.setattr(bundle, "outcome_probability", lambda z, q, goal, *views: probs)
-    spec = SamplingSpec("ddim", 2, candidates=k, select="outcome")
-    _, _, p, pick = table2_guided._guided_samples(
-        bundle, "fully_open", z1, _far_cloud(n), 0, 0, 1.0, spec
+    # predicted outcomes whose P(fully_open) are `probs`
+    std = 0.1
+    mu = torch.distributions.Normal(0.0, 1.0).icdf(probs) * std + DOOR_RULES["fully_open"][1]
+    monkeypatch.setattr(
+        bundle, "predict_outcome", lambda z, q, *views: (mu, torch.full_like(mu, std))
     )
-    assert pick.tolist() == [1, 2] and torch.equal(p, probs.view(n, k))
+    spec = SamplingSpec("ddim", 2, candidates=k, select="outcome")
+    _, _, p, pick, _ = table2_guided._guided_samples(
+        bundle, "fully_open", [Branch(z1)], _far_cloud(n), 0, 0, 1.0, spec
+    )
+    assert pick.tolist() == [1, 2] and torch.allclose(p, probs.view(n, k), atol=1e-5)
     with pytest.raises(ValueError, match="select"):
         table2_guided.run(bundle, "fully_open", episodes=1, select="vote")
 

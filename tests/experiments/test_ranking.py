@@ -75,6 +75,52 @@ def test_two_view_audits_reproduce_the_two_view_tables(bundle: ModelBundle, tmp_
     assert g["success"]["picked_by_outcome"] == pytest.approx(t2["success_rate"])
 
 
+@pytest.mark.slow
+def test_mirrored_audits_reproduce_the_mirrored_tables(tmp_path) -> None:
+    """With the scene's mirror plane declared, half of each episode's candidates come from
+    the reflected clouds (reflected back into the world) and the picks are the tables'."""
+    import dataclasses
+
+    from experiments import table2_guided
+    from experiments.common import Branch, mirror_branch
+    from experiments.table1_bidirectional import draw_candidates
+
+    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=256), seed=0)
+    b.encoder.cfg = dataclasses.replace(b.encoder.cfg, mirror_plane_x=0.0)
+    kw = dict(episodes=3, seed=4, sampler="ddim", steps=2, candidates=4)
+    res = ranking.run(b, **kw, mirror=True, save=tmp_path / "m.npz", plot=None)
+    t1 = table1_bidirectional.run(b, **kw, select="outcome", methods=("diffusion",), mirror=True)
+    plain = table1_bidirectional.run(b, **kw, select="outcome", methods=("diffusion",))
+    assert res["mirror"] and t1["mirror"] and not plain["mirror"]
+    e = res["errors"]
+    assert e["picked_by_outcome"]["mean"] == pytest.approx(t1["results"]["diffusion"]["mean_error"])
+    d = np.load(tmp_path / "m.npz")
+    assert d["branch"].tolist() == [0, 0, 1, 1]
+    # the reflected branch's candidates are samples from the reflected latents, reflected back
+    cloud = np.random.default_rng(0).normal(size=(2, 256, 3)).astype(np.float32)
+    z = b.encode(torch.from_numpy(cloud))
+    m = mirror_branch(b, cloud, cloud)
+    spec = table1_bidirectional.SamplingSpec("ddim", 2, candidates=2, mirror=True)
+
+    def g():
+        return [torch.Generator().manual_seed(i) for i in range(4)]
+
+    _, qs, src = draw_candidates(b, [Branch(z, z), m], g(), spec)
+    gm = g()  # row i's reflected candidate is drawn by generator 2 i + 1
+    _, q_m, _ = draw_candidates(b, [m], [gm[1], gm[3]], dataclasses.replace(spec, candidates=1))
+    assert src == [0, 1] and torch.allclose(qs[:, 1], q_m[:, 0], atol=1e-5)
+    gkw = dict(episodes=3, seed=2, scale=1.0, sampler="ddim", steps=2, candidates=4)
+    gr = ranking.run_guided(b, "fully_closed", **gkw, mirror=True)
+    t2 = table2_guided.run(b, "fully_closed", **gkw, select="outcome", mirror=True, retries=1)
+    assert gr["success"]["picked_by_outcome"] == pytest.approx(t2["success_rate"])
+    assert t2["mirror"] and t2["closed_loop"]["retries"] == 1
+    with pytest.raises(ValueError, match="mirror_plane_x"):
+        ranking.run(
+            ModelBundle.random_init(ModelDims(d_z=16, n_points=256), seed=0),
+            episodes=1, candidates=2, mirror=True,
+        )  # fmt: skip
+
+
 def test_ranking_refuses_what_it_cannot_rank(bundle: ModelBundle) -> None:
     with pytest.raises(ValueError, match="views"):
         ranking.run(bundle, episodes=1, views=3)
