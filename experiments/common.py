@@ -4,6 +4,7 @@ sampling with each method, execution in PyBullet, summary statistics and plots."
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -268,6 +269,31 @@ def candidate_split(k: int, branches: int) -> list[int]:
     """How many of k candidates each branch draws: as evenly as possible, the first
     branches first (k = 8, 2 branches: 4 + 4; one candidate: the observed branch's)."""
     return [k // branches + (1 if b < k % branches else 0) for b in range(branches)]
+
+
+def draw_by_branch(
+    branches: list[Branch],
+    k: int,
+    g: list[torch.Generator],
+    draw: Callable[[Branch, int, list[torch.Generator]], tuple[torch.Tensor, torch.Tensor]],
+) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
+    """k candidates per row, split between the branches (candidate_split: the observed
+    branch's first). Generator i * k + j draws row i's candidate j whichever branch it comes
+    from. `draw(branch, c, gens)` returns (zs, qs) [n * c, T, .] of c candidates per row, the
+    rows' c together. Returns (zs [n, k, T, d_z] in each branch's own latent space, world
+    q [n, k, T, 3], the branch of each candidate [k])."""
+    n = len(branches[0].z1)
+    zs_all, qs_all, src = [], [], []
+    start = 0
+    for b, (branch, c) in enumerate(zip(branches, candidate_split(k, len(branches)), strict=True)):
+        if c == 0:
+            continue
+        zs, qs = draw(branch, c, [g[i * k + start + j] for i in range(n) for j in range(c)])
+        zs_all.append(zs.view(n, c, *zs.shape[1:]))
+        qs_all.append(branch.world(qs.view(n, c, *qs.shape[1:])))
+        src += [b] * c
+        start += c
+    return torch.cat(zs_all, 1), torch.cat(qs_all, 1), src
 
 
 def pool_outcomes(

@@ -18,7 +18,7 @@ from experiments.common import (
     Branch,
     SamplingSpec,
     batched,
-    candidate_split,
+    draw_by_branch,
     execute,
     frame_report,
     gens,
@@ -217,31 +217,21 @@ def draw_candidates(
     target: tuple[torch.Tensor, float] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
     """spec.candidates bidirectional samples per row, split between the branches
-    (candidate_split: the observed branch's first); generator i * k + j draws row i's
-    candidate j whichever branch it comes from. Returns (zs [n, k, T, d_z] in each branch's
-    own latent space, world q [n, k, T, 3], the branch of each candidate [k]). `target`:
-    outcome guidance towards (angles [n], scale)."""
-    n, T, k = len(branches[0].z1), bundle.dims.horizon, spec.candidates
-    zs_all, qs_all, src = [], [], []
-    start = 0
-    for b, (branch, c) in enumerate(zip(branches, candidate_split(k, len(branches)), strict=True)):
-        if c == 0:
-            continue
-        gb = [g[i * k + start + j] for i in range(n) for j in range(c)]
+    (draw_by_branch's split, generators and returns). `target`: outcome guidance towards
+    (angles [n], scale)."""
+
+    def draw(branch: Branch, c: int, gb: list[torch.Generator]):
         assert branch.zT is not None
 
-        def rep(t: torch.Tensor | None, c: int = c) -> torch.Tensor | None:
+        def rep(t: torch.Tensor | None) -> torch.Tensor | None:
             return None if t is None else t.repeat_interleave(c, 0)
 
         tgt = None if target is None else (rep(target[0]), target[1])
-        zs, qs = _bidirectional(
+        return _bidirectional(
             bundle, rep(branch.z1), rep(branch.zT), gb, spec, tgt, rep(branch.extra)
         )
-        zs_all.append(zs.view(n, c, T, -1))
-        qs_all.append(branch.world(qs.view(n, c, T, -1)))
-        src += [b] * c
-        start += c
-    return torch.cat(zs_all, 1), torch.cat(qs_all, 1), src
+
+    return draw_by_branch(branches, spec.candidates, g, draw)
 
 
 def _reader_name(bundle: ModelBundle) -> str:

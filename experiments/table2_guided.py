@@ -22,7 +22,7 @@ from experiments.common import (
     Branch,
     SamplingSpec,
     batched,
-    candidate_split,
+    draw_by_branch,
     execute,
     gens,
     load_assets,
@@ -234,25 +234,21 @@ def _guided_samples(
 ):
     """k = spec.candidates guided samples per episode (classifier guidance on z_T at
     `scale`, plus outcome guidance on q when spec.outcome_scale > 0), split between the
-    branches (candidate_split; generator i * k + j draws row i's candidate j); among those
+    branches (draw_by_branch); among those
     whose q_1 is clear of the observed cloud, picks the one the selection rule
     (SELECTIONS) scores best. A branch's `extra` [n, d_z] (a second view) also locates the
     door frame, and its `views1` join the outcome prediction.
     Returns (zs [n, k, T, d_z] in each branch's latent space, world qs [n, k, T, 3], p [n, k]
     (the score), pick [n], the branch of each candidate [k])."""
-    T, n, k = bundle.dims.horizon, len(branches[0].z1), spec.candidates
+    n, k = len(branches[0].z1), spec.candidates
     og = spec.outcome_scale
     g = gens(seed, n * k, 3_000_000 + 100_000 * round_)
-    zs_all, qs_all, src = [], [], []
-    start = 0
-    for b, (br, c) in enumerate(zip(branches, candidate_split(k, len(branches)), strict=True)):
-        if c == 0:
-            continue
-        gb = [g[i * k + start + j] for i in range(n) for j in range(c)]
+
+    def draw(br: Branch, c: int, gb: list[torch.Generator]):
         Z1 = br.z1.repeat_interleave(c, 0)
         ZB = None if br.extra is None else br.extra.repeat_interleave(c, 0)
-        zs, qs = batched(
-            lambda a, b, Z1=Z1, ZB=ZB, gb=gb: bundle.sample_trajectories(
+        return batched(
+            lambda a, b: bundle.sample_trajectories(
                 "guided",
                 Z1[a:b],
                 None,
@@ -266,11 +262,8 @@ def _guided_samples(
             len(Z1),
             spec.batch,
         )
-        zs_all.append(zs.view(n, c, T, -1))
-        qs_all.append(br.world(qs.view(n, c, T, -1)))
-        src += [b] * c
-        start += c
-    zs, qs = torch.cat(zs_all, 1), torch.cat(qs_all, 1)
+
+    zs, qs, src = draw_by_branch(branches, k, g, draw)
     if spec.select == "outcome":
         # what executing each candidate is predicted to do, not what it claims to do
         # (a second view of the initial state also joins the prediction: its own reading

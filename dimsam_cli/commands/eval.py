@@ -12,6 +12,11 @@ import typer
 app = typer.Typer(help="Evaluate the learned samplers in simulation (paper Tables I and II).")
 
 GOALS = ["fully_closed", "fully_open", "half_closed", "half_open"]
+MIRROR_HELP = (
+    "also read every observation through the scene's mirror plane: half the candidates come "
+    "from the reflected cloud, and both readings predict each one's outcome (the same single "
+    "view; default: on when the checkpoint declares the plane)"
+)
 
 
 def _bundle(checkpoint: Path | None, threads: int):
@@ -90,13 +95,7 @@ def bidirectional(
         "target angle, which also locates the door frame and widens the clearance test "
         "(1 = the paper's protocol)",
     ),
-    mirror: bool = typer.Option(
-        None,
-        "--mirror/--no-mirror",
-        help="also read every observation through the scene's mirror plane: half the "
-        "candidates come from the reflected cloud, and both readings predict each one's "
-        "outcome (the same single view; default: on when the checkpoint declares the plane)",
-    ),
+    mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -154,13 +153,7 @@ def ranking(
     views: int = typer.Option(
         1, "--views", help="2: the tables' second-view protocol (beyond the paper's)"
     ),
-    mirror: bool = typer.Option(
-        None,
-        "--mirror/--no-mirror",
-        help="also read every observation through the scene's mirror plane: half the "
-        "candidates come from the reflected cloud, and both readings predict each one's "
-        "outcome (the same single view; default: on when the checkpoint declares the plane)",
-    ),
+    mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
     as_json: bool = typer.Option(False, "--json"),
@@ -259,13 +252,7 @@ def guided(
         help="clouds per observation: 2 adds a second viewpoint, which also locates the door "
         "frame and widens the clearance test (1 = the paper's protocol)",
     ),
-    mirror: bool = typer.Option(
-        None,
-        "--mirror/--no-mirror",
-        help="also read every observation through the scene's mirror plane: half the "
-        "candidates come from the reflected cloud, and both readings predict each one's "
-        "outcome (the same single view; default: on when the checkpoint declares the plane)",
-    ),
+    mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
