@@ -224,7 +224,7 @@ class Branch:
 
     z1: torch.Tensor  # [n, d_z] the initial state
     zT: torch.Tensor | None = None  # [n, d_z] the target state (bidirectional sampling)
-    extra: torch.Tensor | None = None  # [n, V, d_z] other observations locating the frame
+    extra: torch.Tensor | None = None  # [n, (V,) d_z] other observations locating the frame
     views1: torch.Tensor | None = None  # [n, V', d_z] other views of the initial state
     plane_x: float | None = None  # set on a reflected branch
 

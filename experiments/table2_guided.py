@@ -234,10 +234,9 @@ def _guided_samples(
 ):
     """k = spec.candidates guided samples per episode (classifier guidance on z_T at
     `scale`, plus outcome guidance on q when spec.outcome_scale > 0), split between the
-    branches (draw_by_branch); among those
-    whose q_1 is clear of the observed cloud, picks the one the selection rule
-    (SELECTIONS) scores best. A branch's `extra` [n, d_z] (a second view) also locates the
-    door frame, and its `views1` join the outcome prediction.
+    branches (draw_by_branch); among those whose q_1 is clear of the observed cloud, picks
+    the one the selection rule (SELECTIONS) scores best. A branch's `extra` [n, d_z] (a
+    second view) also locates the door frame, and its `views1` join the outcome prediction.
     Returns (zs [n, k, T, d_z] in each branch's latent space, world qs [n, k, T, 3], p [n, k]
     (the score), pick [n], the branch of each candidate [k])."""
     n, k = len(branches[0].z1), spec.candidates
