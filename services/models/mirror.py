@@ -7,8 +7,8 @@ cloud reflected through that plane is as likely an observation as the cloud itse
 mirror-image object, whose door is at the *same* angle, hinged on the other side.
 
 The networks do not respect that symmetry exactly, and their errors on a cloud and on its
-reflection are partly independent (the angle readings' errors correlate at 0.86 on 1200
-held-out clouds). What is invariant under the reflection can be read twice and averaged:
+reflection are partly independent (the angle readings' errors correlate at 0.86 on 600
+held-out initial clouds). What is invariant under the reflection can be read twice and averaged:
 the door angle, and the outcome of a push (reflected with the object). Latents themselves
 are not averaged: z also locates the door, and the reflection moves it.
 """
