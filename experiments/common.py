@@ -70,6 +70,28 @@ def hinge_frame(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
     return world.door_basis(la)
 
 
+# a cloud with fewer points than this on the door panel does not show the door: its angle
+# is read from the body alone (session 10: 45 of 600 held-out initial clouds, read 0.109 rad
+# off on average against 0.019-0.021 with 30 or more door points)
+DOOR_VISIBLE_POINTS = 10
+
+
+def door_points(ep: Episode, cloud: np.ndarray, theta: float) -> int:
+    """How many points of `cloud` [N, 3] lie on the episode's door panel with the door at
+    `theta`: within 3 cm of its plane and inside its extent. Simulator truth, a diagnostic
+    the robot does not have."""
+    from sim.push.scripted import door_extent
+    from sim.world import get_world
+
+    world = get_world()
+    la = world.activate(ep.asset, ep.pose, theta)
+    length, h_min, h_max = door_extent(la)
+    origin, basis = world.door_basis(la)  # the door's current frame
+    r, v, h = ((np.asarray(cloud, dtype=np.float64) - origin) @ basis).T
+    on = (r > 0.02) & (r < length) & (h > h_min) & (h < h_max) & (np.abs(v) < 0.03)
+    return int(on.sum())
+
+
 def frame_report(bundle: ModelBundle, eps: list[Episode], z1, zT) -> dict[str, float] | None:
     """Errors of DiffPush's door-frame estimate against the simulator's, when it has one."""
     from services.models.door_frame import frame_errors

@@ -15,9 +15,11 @@ import numpy as np
 import torch
 
 from experiments.common import (
+    DOOR_VISIBLE_POINTS,
     Branch,
     SamplingSpec,
     batched,
+    door_points,
     draw_by_branch,
     execute,
     frame_report,
@@ -174,6 +176,7 @@ def run(
         "results": results,
         "mean_abs_angle_change": float(np.mean([abs(e.thetaT - e.theta1) for e in eps])),
         "door_frame_error": frame_report(bundle, eps, z1, zT),
+        "door_visibility": _door_visibility(bundle, eps, obs, aT, per),
         "seconds": round(time.time() - t0, 1),
         "per_episode": per,
     }
@@ -430,6 +433,43 @@ def _replan_branch(
     return Branch(z[replan], start.zT[idx], extra, zb[replan][:, None], start.plane_x)
 
 
+def _door_visibility(
+    bundle: ModelBundle, eps: list, obs: dict, aT: torch.Tensor, per: dict[str, list[dict]]
+) -> dict[str, Any] | None:
+    """How the first views show the door (simulator truth): clouds with fewer than
+    DOOR_VISIBLE_POINTS door points, the reading error with and without the door in view,
+    and each method's error split by whether its initial cloud shows the door."""
+    if not bundle.reads_angle:
+        return None
+    n1 = np.array([door_points(e, c, e.theta1) for e, c in zip(eps, obs["cloud1"], strict=True)])
+    nT = np.array([door_points(e, c, e.thetaT) for e, c in zip(eps, obs["cloudT"], strict=True)])
+    a1 = bundle.read_angle(torch.from_numpy(obs["cloud1"])).cpu().numpy()
+    e1 = np.abs(a1 - [e.theta1 for e in eps])
+    eT = np.abs(aT.numpy() - [e.thetaT for e in eps])
+    seen1, seenT = n1 >= DOOR_VISIBLE_POINTS, nT >= DOOR_VISIBLE_POINTS
+
+    def mean(x: np.ndarray, m: np.ndarray) -> float | None:
+        return float(x[m].mean()) if m.any() else None
+
+    out: dict[str, Any] = {
+        "min_door_points": DOOR_VISIBLE_POINTS,
+        "initial_clouds_without_door": int((~seen1).sum()),
+        "target_clouds_without_door": int((~seenT).sum()),
+        "initial_reading_error": {"door_in_view": mean(e1, seen1), "no_door": mean(e1, ~seen1)},
+        "target_reading_error": {"door_in_view": mean(eT, seenT), "no_door": mean(eT, ~seenT)},
+        "mean_error_by_initial_view": {},
+    }
+    for method, rows in per.items():
+        err = np.array([r["error"] for r in rows])
+        out["mean_error_by_initial_view"][method] = {
+            "door_in_view": mean(err, seen1),
+            "no_door": mean(err, ~seen1),
+        }
+        for r, k in zip(rows, n1, strict=True):
+            r["initial_door_points"] = int(k)
+    return out
+
+
 def format_table(res: dict[str, Any]) -> str:
     lines = [
         f"Table I  episodes={res['episodes']} seed={res['seed']} "
@@ -458,6 +498,15 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(
             f"DiffPush door frame from (z_1, z_T): origin {100 * fe['origin_m']:.1f} cm, "
             f"e_r {fe['e_r_deg']:.1f} deg, side flips {100 * fe['side_flips']:.0f} %"
+        )
+    dv = res.get("door_visibility")
+    if dv and dv["mean_error_by_initial_view"].get("diffusion"):
+        d = dv["mean_error_by_initial_view"]["diffusion"]
+        seen, no = (("-" if v is None else f"{v:.3f}") for v in (d["door_in_view"], d["no_door"]))
+        lines.append(
+            f"initial clouds showing no door (< {dv['min_door_points']} points): "
+            f"{dv['initial_clouds_without_door']}; diffusion open loop {seen} rad where the "
+            f"door is in view, {no} where it is not"
         )
     if "target_reading_error" in res:
         lines.append(

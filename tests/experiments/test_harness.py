@@ -232,6 +232,40 @@ def test_table1_strict_error_leaves_unreachable_pushes_unexecuted(bundle, monkey
     assert "with an unreachable start" in table1_bidirectional.format_table(res)
 
 
+def test_door_points_count_the_cloud_on_the_door_panel() -> None:
+    from experiments.common import door_points, load_assets, make_episodes
+    from sim.push.scripted import door_extent
+    from sim.world import get_world
+
+    ep = make_episodes(load_assets(None), 1, seed=0)[0]
+    world = get_world()
+    la = world.activate(ep.asset, ep.pose, ep.theta1)
+    length, h0, h1 = door_extent(la)
+    origin, basis = world.door_basis(la)
+    r = np.linspace(0.05, length - 0.01, 20)
+    on = origin + r[:, None] * basis[:, 0] + (0.5 * (h0 + h1)) * basis[:, 2]
+    assert door_points(ep, on, ep.theta1) == 20
+    # the same points 10 cm off the panel's plane, or with the door elsewhere, are not on it
+    assert door_points(ep, on + 0.1 * basis[:, 1], ep.theta1) == 0
+    assert door_points(ep, on, ep.theta1 + 0.5 if ep.theta1 < 1.0 else ep.theta1 - 0.5) < 5
+
+
+def test_table1_reports_door_visibility(bundle: ModelBundle) -> None:
+    kw = dict(episodes=3, seed=0, steps=2, sampler="ddim", methods=("diffusion",))
+    res = table1_bidirectional.run(bundle, **kw)
+    dv = res["door_visibility"]
+    assert 0 <= dv["initial_clouds_without_door"] <= 3 and dv["min_door_points"] > 0
+    split = dv["mean_error_by_initial_view"]["diffusion"]
+    errs = [r["error"] for r in res["per_episode"]["diffusion"]]
+    seen = [
+        r["initial_door_points"] >= dv["min_door_points"] for r in res["per_episode"]["diffusion"]
+    ]
+    if any(seen):
+        shown = [e for e, s in zip(errs, seen, strict=True) if s]
+        assert split["door_in_view"] == pytest.approx(np.mean(shown))
+    assert "door" in table1_bidirectional.format_table(res)
+
+
 def test_pick_clear_start() -> None:
     cloud = np.random.default_rng(0).uniform(-0.1, 0.1, (200, 3)) * [1, 1, 0]  # a flat patch
     q = torch.zeros(3, 4, 3)
