@@ -255,13 +255,11 @@ class Branch:
         own inverse, world waypoints as this branch sees them)."""
         return q if self.plane_x is None else reflect_x(q, self.plane_x)
 
-    def rows(self, idx: list[int] | torch.Tensor) -> Branch:
-        def take(t: torch.Tensor | None) -> torch.Tensor | None:
-            return None if t is None else t[idx]
 
-        return Branch(
-            self.z1[idx], take(self.zT), take(self.extra), take(self.views1), self.plane_x
-        )
+def check_views(views: int) -> None:
+    """The harnesses' `views`: 1 (the paper's protocol) or 2."""
+    if views not in (1, 2):
+        raise ValueError(f"views must be 1 or 2, got {views}")
 
 
 def mirror_branch(

@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from experiments.common import (
     SamplingSpec,
+    check_views,
     cloud_clearance,
     execute,
     gens,
@@ -79,7 +80,7 @@ def run(
     """Table I's candidates, all executed (same episodes, generators and selection rule;
     `views` = 2 and `mirror`: Table I's options, see table1_bidirectional.run)."""
     _check_rankable(bundle, candidates)
-    _check_views(views)
+    check_views(views)
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
     spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror)
@@ -208,7 +209,7 @@ def run_guided(
     """Table II's candidates for `goal`, all executed (same episodes, generators, guidance;
     `views` = 2 and `mirror`: Table II's options, see table2_guided.run)."""
     _check_rankable(bundle, candidates)
-    _check_views(views)
+    check_views(views)
     try:
         bundle.door.index(goal)  # before any work
     except KeyError:
@@ -316,11 +317,6 @@ def _enclosed_line(es: dict[str, Any]) -> str:
         f"starts behind a door whose gap is narrower than the tool: {100 * es['candidates']:.1f} % "
         f"of candidates, {100 * es['picked']:.0f} % of picks"
     )
-
-
-def _check_views(views: int) -> None:
-    if views not in (1, 2):
-        raise ValueError(f"views must be 1 or 2, got {views}")
 
 
 def _check_rankable(bundle: ModelBundle, candidates: int) -> None:

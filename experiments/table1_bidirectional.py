@@ -19,6 +19,7 @@ from experiments.common import (
     Branch,
     SamplingSpec,
     batched,
+    check_views,
     door_points,
     draw_by_branch,
     execute,
@@ -83,8 +84,7 @@ def run(
     clouds, no extra view; SamplingSpec.mirror)."""
     t0 = time.time()
     T = bundle.dims.horizon
-    if views not in (1, 2):
-        raise ValueError(f"views must be 1 or 2, got {views}")
+    check_views(views)
     select = resolve_selection(bundle, select, SELECTIONS, "clearance")
     spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch, mirror)
     eps = make_episodes(load_assets(assets), episodes, seed)
@@ -438,7 +438,8 @@ def _door_visibility(
 ) -> dict[str, Any] | None:
     """How the first views show the door (simulator truth): clouds with fewer than
     DOOR_VISIBLE_POINTS door points, the reading error with and without the door in view,
-    and each method's error split by whether its initial cloud shows the door."""
+    and each method's error split by whether its initial cloud shows the door. Also records
+    each episode's count in its `per` rows (`initial_door_points`)."""
     if not bundle.reads_angle:
         return None
     n1 = np.array([door_points(e, c, e.theta1) for e, c in zip(eps, obs["cloud1"], strict=True)])

@@ -22,6 +22,7 @@ from experiments.common import (
     Branch,
     SamplingSpec,
     batched,
+    check_views,
     draw_by_branch,
     execute,
     gens,
@@ -82,8 +83,7 @@ def run(
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
-    if views not in (1, 2):
-        raise ValueError(f"views must be 1 or 2, got {views}")
+    check_views(views)
     select = resolve_selection(bundle, select, SELECTIONS, "classifier")
     spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch, mirror)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
@@ -216,9 +216,10 @@ def observe_branches(
     # a second view locates the door frame and joins the outcome prediction
     branches = [Branch(z1, extra=extra, views1=None if extra is None else extra[:, None])]
     if spec.mirror:
-        m = mirror_branch(bundle, cloud1, None, None if c1b is None else [c1b])
-        ex = None if m.extra is None else m.extra[:, 0]
-        branches.append(Branch(m.z1, extra=ex, views1=m.extra, plane_x=m.plane_x))
+        m = mirror_branch(bundle, cloud1)
+        ex = None if c1b is None else bundle.encode_mirrored(torch.from_numpy(c1b))
+        views1 = None if ex is None else ex[:, None]
+        branches.append(Branch(m.z1, extra=ex, views1=views1, plane_x=m.plane_x))
     return branches, clouds
 
 
