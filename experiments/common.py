@@ -210,6 +210,25 @@ def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str,
     }
 
 
+def scripted_expert(ep: Episode, target: float, seed: int, horizon: int) -> dict[str, Any] | None:
+    """The data's scripted demonstrator (sim.push.scripted.plan_push, default PushConfig) fed
+    the simulator's *true* door geometry and angle, pushing from ep.theta1 towards `target`;
+    its q_1..q_{T-1} executed like a learned sample (`execute`). None when it refuses: it
+    opens a handle-less door only from a gap the tool fits in with margin (open_start_min).
+    A reference the robot does not have: what the demonstrations teach, at best."""
+    from sim.push.scripted import plan_push
+    from sim.world import get_world
+
+    world = get_world()
+    la = world.activate(ep.asset, ep.pose, ep.theta1)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, ep.index, 0x5C1]))
+    try:
+        plan = plan_push(world, la, ep.theta1, target, rng)
+    except ValueError:
+        return None
+    return execute(ep, plan.waypoints[: horizon - 1])
+
+
 def gens(seed: int, n: int, offset: int = 0) -> list[torch.Generator]:
     return [torch.Generator().manual_seed(seed * 1_000_003 + offset + i) for i in range(n)]
 

@@ -35,6 +35,7 @@ from experiments.common import (
     plot_trajectory,
     pool_outcomes,
     resolve_selection,
+    scripted_expert,
     second_view,
 )
 from services.models.bundle import ModelBundle
@@ -174,6 +175,7 @@ def run(
         "assets": sorted({e.asset.asset_id for e in eps}),
         "model_version": bundle.version,
         "results": results,
+        "scripted_expert": _scripted_expert(eps, seed, T),
         "mean_abs_angle_change": float(np.mean([abs(e.thetaT - e.theta1) for e in eps])),
         "door_frame_error": frame_report(bundle, eps, z1, zT),
         "door_visibility": _door_visibility(bundle, eps, obs, aT, per),
@@ -433,6 +435,29 @@ def _replan_branch(
     return Branch(z[replan], start.zT[idx], extra, zb[replan][:, None], start.plane_x)
 
 
+def _scripted_expert(eps: list, seed: int, T: int) -> dict[str, Any]:
+    """The reference of experiments.common.scripted_expert (the data's demonstrator with the
+    simulator's true state) on the same episodes; a refused push leaves the door where it
+    was."""
+    errs, refused, unreachable = [], 0, 0
+    for e in eps:
+        r = scripted_expert(e, e.thetaT, seed, T)
+        if r is None:
+            refused += 1
+            errs.append(abs(e.theta1 - e.thetaT))
+            continue
+        errs.append(abs(r["final_angle"] - e.thetaT))
+        unreachable += not r["start_reachable"]
+    m, se = mean_se(errs)
+    return {
+        "mean_error": m,
+        "stderr": se,
+        "median_error": float(np.median(errs)),
+        "refused": refused,
+        "unreachable_start_rate": unreachable / len(eps),
+    }
+
+
 def _door_visibility(
     bundle: ModelBundle, eps: list, obs: dict, aT: torch.Tensor, per: dict[str, list[dict]]
 ) -> dict[str, Any] | None:
@@ -494,6 +519,13 @@ def format_table(res: dict[str, Any]) -> str:
                 f"{c['unreachable_start_episodes']} with an unreachable start, strict "
                 f"{c['mean_error_reachable_starts']:.3f})"
             )
+    ex = res.get("scripted_expert")
+    if ex:
+        lines.append(
+            f"{'scripted expert (true state, the data demonstrator)':12s}: mean err "
+            f"{ex['mean_error']:.3f} ({ex['stderr']:.3f}), median {ex['median_error']:.3f}, "
+            f"refused {ex['refused']}"
+        )
     fe = res.get("door_frame_error")
     if fe:
         lines.append(

@@ -35,6 +35,7 @@ from experiments.common import (
     plot_trajectory,
     pool_outcomes,
     resolve_selection,
+    scripted_expert,
     second_view,
 )
 from services.models.bundle import ModelBundle
@@ -136,6 +137,7 @@ def run(
         "n_nontrivial": int((~triv).sum()),
         "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
         "n_infeasible_starts": int((~feasible).sum()),
+        "scripted_expert": _scripted_expert(goal, eps, seed, T),
         "mean_p_goal_sampled": float(np.mean([r["p_goal"] for r in rows])),
         # executed starts behind a door whose gap is narrower than the tool (teleported
         # there), and how many of them count as successes
@@ -179,6 +181,32 @@ def _feasible(goal: str, rows: list[dict[str, Any]]) -> np.ndarray:
             for r in rows
         ]
     )
+
+
+def _scripted_expert(goal: str, eps: list, seed: int, T: int) -> dict[str, Any]:
+    """experiments.common.scripted_expert (the data's demonstrator with the simulator's true
+    state) on the same episodes, pushing to the joint's stop on the goal's side (closed, or
+    its upper limit capped at the data's 1.57 rad), where overshoot is free. A start that
+    already meets the goal is left alone; a refused push fails."""
+    from sim.push.scripted import PushConfig
+
+    opening = DOOR_RULES[goal][0] == ">"
+    ok, ok_reachable, refused = [], [], 0
+    for e in eps:
+        if satisfied(goal, e.theta1):
+            ok.append(True)
+            ok_reachable.append(True)
+            continue
+        target = min(PushConfig().max_angle, e.asset.theta_max) if opening else 0.0
+        r = scripted_expert(e, target, seed, T)
+        refused += r is None
+        ok.append(r is not None and satisfied(goal, r["final_angle"]))
+        ok_reachable.append(ok[-1] and r is not None and r["start_reachable"])
+    return {
+        "success_rate": float(np.mean(ok)),
+        "success_rate_reachable_starts": float(np.mean(ok_reachable)),
+        "refused": refused,
+    }
 
 
 def _door_gap(ep) -> dict[str, Any]:
@@ -377,6 +405,14 @@ def format_table(res_list: list[dict[str, Any]]) -> str:
                 f"{100 * (c['success_rate_feasible'] or 0):5.1f}%  "
                 f"mean attempts {c['mean_attempts']:.2f}  "
                 f"reachable starts only {100 * c['success_rate_reachable_starts']:5.1f}%"
+            )
+    for r in res_list:
+        ex = r.get("scripted_expert")
+        if ex:
+            lines.append(
+                f"scripted expert (true state, the data demonstrator) {r['goal']:14s} "
+                f"{100 * ex['success_rate']:6.1f}%  refused {ex['refused']}  reachable starts "
+                f"only {100 * ex['success_rate_reachable_starts']:5.1f}%"
             )
     lines.append("paper: fully_closed 94%, fully_open 92%, half_closed 100%, half_open 90%")
     return "\n".join(lines)

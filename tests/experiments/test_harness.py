@@ -54,6 +54,7 @@ def test_table2_runs(bundle: ModelBundle) -> None:
     # an episode the classifier never accepted used every retry
     assert c["stopped_by_classifier"] == 1.0 or c["mean_attempts"] > 1.0
     assert "closed loop" in table2_guided.format_table([res])
+    assert "scripted expert" in table2_guided.format_table([res])
     # closing goals are reachable from every start
     assert res["n_infeasible_starts"] == 0 and res["success_rate_feasible"] == res["success_rate"]
 
@@ -264,6 +265,29 @@ def test_table1_reports_door_visibility(bundle: ModelBundle) -> None:
         shown = [e for e, s in zip(errs, seen, strict=True) if s]
         assert split["door_in_view"] == pytest.approx(np.mean(shown))
     assert "door" in table1_bidirectional.format_table(res)
+    assert res["scripted_expert"]["mean_error"] >= 0
+    assert "scripted expert" in table1_bidirectional.format_table(res)
+
+
+def test_scripted_expert_reference() -> None:
+    """The data's demonstrator, given the true state, lands Table I's pushes near their
+    targets and closes every door; it refuses to open a closed handle-less door."""
+    from experiments.common import load_assets, make_episodes, scripted_expert
+    from sim.push.scripted import handle_extent
+    from sim.world import get_world
+
+    eps = make_episodes(load_assets(None), 6, seed=0)
+    errs = [abs(scripted_expert(e, e.thetaT, 0, 8)["final_angle"] - e.thetaT) for e in eps]
+    assert np.median(errs) < 0.05, errs
+    res = table1_bidirectional._scripted_expert(eps, 0, 8)
+    assert res["mean_error"] == pytest.approx(np.mean(errs)) and res["refused"] == 0
+    closing = table2_guided._scripted_expert("fully_closed", eps, 0, 8)
+    assert closing["success_rate"] == 1.0 and closing["refused"] == 0
+    plain = next(e for e in eps if handle_extent(get_world().load(e.asset)) is None)
+    shut = replace(plain, theta1=0.0)
+    assert scripted_expert(shut, 1.4, 0, 8) is None
+    opening = table2_guided._scripted_expert("fully_open", [shut], 0, 8)
+    assert opening == {"success_rate": 0.0, "success_rate_reachable_starts": 0.0, "refused": 1}
 
 
 def test_pick_clear_start() -> None:
