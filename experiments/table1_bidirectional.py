@@ -522,7 +522,7 @@ def format_table(res: dict[str, Any]) -> str:
     ex = res.get("scripted_expert")
     if ex:
         lines.append(
-            f"{'scripted expert (true state, the data demonstrator)':12s}: mean err "
+            "scripted expert (true state, the data demonstrator): mean err "
             f"{ex['mean_error']:.3f} ({ex['stderr']:.3f}), median {ex['median_error']:.3f}, "
             f"refused {ex['refused']}"
         )
