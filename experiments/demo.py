@@ -46,6 +46,10 @@ class DemoConfig:
     out: Path = Path("outputs/demo")
     checkpoints: Path | None = None
     startup_timeout_s: float = 180.0
+    # read every cloud twice, also through the service's mirror plane when it declares one:
+    # half the samples come from the mirrored reading, and both predict each one's outcome
+    # (Tables I and II's protocol)
+    mirror: bool = True
 
 
 @dataclass
@@ -59,6 +63,7 @@ class Episode:
     error: float | None = None
     sample_ms: float = 0.0
     chosen_prob: float | None = None
+    chosen_branch: str | None = None  # the reading the executed sample was drawn from
 
 
 @dataclass
@@ -139,6 +144,8 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
             )
         http.wait_ready(timeout=5.0)
         info = http.models()
+        mirror = cfg.mirror and info.mirror_plane_x is not None
+        result.transport_check["mirror_plane_x"] = info.mirror_plane_x if mirror else None
         zc = ZenohSamplerClient(f"tcp/127.0.0.1:{zenoh_port}", timeout=300.0)
         try:
             for ep in range(cfg.episodes):
@@ -148,14 +155,16 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 pose = sample_object_pose(get_world().load(asset), rng)
                 theta0 = float(rng.uniform(0.5, 1.5))
                 cloud = observe(asset, pose, theta0, viewpoint=int(rng.integers(1 << 30)))
-                z1 = http.encode(cloud).latents[0]
+                enc = http.encode(cloud, mirror=mirror)
+                z1 = enc.latents[0]
+                z1m = enc.mirrored_latents[0] if enc.mirrored_latents is not None else None
                 if ep == 0:
                     zz = zc.encode(cloud).latents[0]
-                    result.transport_check = {
-                        "http_vs_zenoh_max_abs_diff": float(np.max(np.abs(zz - z1))),
-                        "replicas": zc.replicas(),
-                        "dims": info.dims.model_dump(),
-                    }
+                    result.transport_check.update(
+                        http_vs_zenoh_max_abs_diff=float(np.max(np.abs(zz - z1))),
+                        replicas=zc.replicas(),
+                        dims=info.dims.model_dump(),
+                    )
                 # Guided: close the door from wherever it is.
                 t0 = time.perf_counter()
                 s = http.guided(
@@ -165,6 +174,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                     seed=cfg.seed * 1000 + ep,
                     steps=cfg.steps,
                     sampler=cfg.sampler,
+                    z1_mirrored=z1m,
                 )
                 ms = 1e3 * (time.perf_counter() - t0)
                 # rank by what executing each sample is predicted to do when the service has a
@@ -183,6 +193,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         bool(door_classes(final)[GOAL]),
                         sample_ms=ms,
                         chosen_prob=float(probs[best]),
+                        chosen_branch=s.branches[best] if s.branches else None,
                     )
                 )
                 if ep == 0:
@@ -194,18 +205,28 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 # Bidirectional: reach a second observed state.
                 target = float(rng.uniform(0.15, 1.5))
                 cloud_t = observe(asset, pose, target, viewpoint=int(rng.integers(1 << 30)))
-                zt = http.encode(cloud_t).latents[0]
+                enc_t = http.encode(cloud_t, mirror=mirror)
+                zt = enc_t.latents[0]
+                ztm = enc_t.mirrored_latents[0] if enc_t.mirrored_latents is not None else None
                 t0 = time.perf_counter()
                 s = http.bidirectional(
                     z1,
                     zt,
-                    num_samples=1,
+                    num_samples=cfg.num_samples,
                     seed=cfg.seed * 1000 + ep,
                     steps=cfg.steps,
                     sampler=cfg.sampler,
+                    z1_mirrored=z1m,
+                    zT_mirrored=ztm,
                 )
                 ms = 1e3 * (time.perf_counter() - t0)
-                final = _execute(asset, pose, theta0, s.q[0])
+                # the sample whose predicted outcome is nearest the angle read from the target
+                # cloud, when the service predicts outcomes and reads angles
+                best = 0
+                if s.predicted_final_angle and enc_t.door_angles:
+                    gap = np.abs(np.asarray(s.predicted_final_angle) - enc_t.door_angles[0])
+                    best = int(np.argmin(gap))
+                final = _execute(asset, pose, theta0, s.q[best])
                 err = abs(final - target)
                 result.episodes.append(
                     Episode(
@@ -217,6 +238,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         err < 0.1,
                         error=err,
                         sample_ms=ms,
+                        chosen_branch=s.branches[best] if s.branches else None,
                     )
                 )
         finally:

@@ -74,6 +74,12 @@ class EncodeRequest(Request):
     """Partial point clouds (world frame) -> latent object states."""
 
     points: Tensor = Field(description="[N, 3] or [B, N, 3] partial point cloud(s)")
+    mirror: bool = Field(
+        False,
+        description="also encode each cloud reflected through the scene's mirror plane "
+        "(mirrored_latents): a second reading of the same observation that DiffPush requests "
+        "take as z1_mirrored / zT_mirrored (needs a checkpoint that declares mirror_plane_x)",
+    )
 
     @field_validator("points")
     @classmethod
@@ -100,6 +106,12 @@ class EncodeResponse(_Base):
         None,
         description="door angle (rad) read from each cloud: by the checkpoint's door-angle "
         "estimator, else by the encoder's angle head on z (None when it has neither)",
+    )
+    mirrored_latents: Tensor | None = Field(
+        None, description="mirror requested: [B, d_z] latents of the reflected clouds"
+    )
+    mirror_plane_x: float | None = Field(
+        None, description="mirror requested: the plane x = c the clouds were reflected through"
     )
 
 
@@ -133,7 +145,7 @@ class DecodeResponse(_Base):
 
 
 class _LatentCondition(SamplingOptions):
-    @field_validator("z1", "zT", check_fields=False)
+    @field_validator("z1", "zT", "z1_mirrored", "zT_mirrored", check_fields=False)
     @classmethod
     def _latent(cls, v: FloatArray | None) -> FloatArray | None:
         if v is None:
@@ -147,7 +159,7 @@ class _LatentCondition(SamplingOptions):
 
     def check(self, dims: ModelDims, limits: Limits) -> None:
         super().check(dims, limits)
-        for name in ("z1", "zT"):
+        for name in ("z1", "zT", "z1_mirrored", "zT_mirrored"):
             value = getattr(self, name, None)
             if value is not None:
                 _check_dz(value, dims, name)
@@ -157,12 +169,23 @@ class DiffPushForwardRequest(_LatentCondition):
     """p(q_1, z_2, ..., q_T | o, z_1)."""
 
     z1: Tensor = Field(description="[d_z] initial latent state")
+    z1_mirrored: Tensor | None = Field(
+        None,
+        description="[d_z] the initial cloud's mirrored reading (EncodeRequest.mirror): half "
+        "the samples are drawn from it and reflected back, and every sample's outcome is "
+        "predicted from both readings",
+    )
 
 
 class DiffPushBackwardRequest(_LatentCondition):
     """p(z_1, q_1, ..., q_T | o, z_T): the pre-image of z_T."""
 
     zT: Tensor = Field(description="[d_z] final latent state")
+    zT_mirrored: Tensor | None = Field(
+        None,
+        description="[d_z] the final cloud's mirrored reading (EncodeRequest.mirror): half "
+        "the samples are drawn from it and reflected back",
+    )
 
 
 class DiffPushBidirectionalRequest(_LatentCondition):
@@ -170,6 +193,22 @@ class DiffPushBidirectionalRequest(_LatentCondition):
 
     z1: Tensor = Field(description="[d_z] initial latent state")
     zT: Tensor = Field(description="[d_z] final latent state")
+    z1_mirrored: Tensor | None = Field(
+        None,
+        description="[d_z] the initial cloud's mirrored reading (EncodeRequest.mirror): half "
+        "the samples are drawn from it and reflected back, and every sample's outcome is "
+        "predicted from both readings",
+    )
+    zT_mirrored: Tensor | None = Field(
+        None, description="[d_z] the final cloud's mirrored reading (see z1_mirrored)"
+    )
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        super().check(dims, limits)
+        # a mirrored branch conditions on both states: half of one would mix two objects
+        if (self.z1_mirrored is None) != (self.zT_mirrored is None):
+            missing = "zT_mirrored" if self.zT_mirrored is None else "z1_mirrored"
+            raise ContractError("required with the other mirrored reading", missing)
 
 
 class GuidanceTerm(_Base):
@@ -181,6 +220,12 @@ class GuidedDiffPushRequest(_LatentCondition):
     """p(... | o, z_1, c(z_T) = True) by classifier guidance on the final state."""
 
     z1: Tensor = Field(description="[d_z] initial latent state")
+    z1_mirrored: Tensor | None = Field(
+        None,
+        description="[d_z] the initial cloud's mirrored reading (EncodeRequest.mirror): half "
+        "the samples are drawn from it and reflected back, and every sample's outcome is "
+        "predicted from both readings",
+    )
     guidance: list[GuidanceTerm] = Field(min_length=1, max_length=8)
     outcome_scale: float = Field(
         0.0,
@@ -218,6 +263,13 @@ class TrajectorySamples(_Base):
         "of holding after executing the sample (rank candidates by this, not by the sampled "
         "z_T, which a sample can claim without its q achieving it)",
     )
+    branches: list[Literal["observed", "mirrored"]] | None = Field(
+        None,
+        description="with mirrored readings: the reading each sample was drawn from (the "
+        "observed ones first). q is always in the world frame; z of a mirrored sample is the "
+        "mirror-image object's (decode it and reflect through mirror_plane_x)",
+    )
+    mirror_plane_x: float | None = Field(None, description="with mirrored readings: the plane")
 
 
 # --- classifiers -----------------------------------------------------------------------------
@@ -319,6 +371,11 @@ class ModelsResponse(_Base):
     classifiers: list[str]
     samplers: list[SamplerName]
     default_steps: int
+    mirror_plane_x: float | None = Field(
+        None,
+        description="the plane x = c the training scenes are mirror-symmetric about; set when "
+        "EncodeRequest.mirror and the *_mirrored conditions are served",
+    )
 
 
 class HealthResponse(_Base):

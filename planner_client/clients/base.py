@@ -65,8 +65,17 @@ class SamplerClientBase(ABC):
     def call(self, op: Operation, request: BaseModel | None, response: type[M]) -> M:
         """Send ``request`` for ``op`` and parse the reply as ``response``."""
 
-    def encode(self, points: ArrayLike, object_type: str | None = None) -> EncodeResponse:
-        req = _build(EncodeRequest, points=points, object_type=object_type or self.object_type)
+    def encode(
+        self, points: ArrayLike, object_type: str | None = None, mirror: bool = False
+    ) -> EncodeResponse:
+        """Latents of the cloud(s); `mirror` also returns the reflected clouds' latents
+        (mirrored_latents), which the DiffPush calls take as z1_mirrored / zT_mirrored."""
+        req = _build(
+            EncodeRequest,
+            points=points,
+            object_type=object_type or self.object_type,
+            mirror=mirror or None,
+        )
         return self.call(Operation.ENCODE, req, EncodeResponse)
 
     def decode(
@@ -100,12 +109,15 @@ class SamplerClientBase(ABC):
         steps: int | None = None,
         sampler: str = "ddpm",
         object_type: str | None = None,
+        z1_mirrored: ArrayLike | None = None,
     ) -> TrajectorySamples:
-        """p(q_1, z_2, ..., q_T | o, z_1)."""
+        """p(q_1, z_2, ..., q_T | o, z_1); with `z1_mirrored` half the samples come from the
+        mirrored reading (see GuidedDiffPushRequest.z1_mirrored)."""
         return self._sample(
             Operation.DIFFPUSH_FORWARD,
             DiffPushForwardRequest,
             z1=z1,
+            z1_mirrored=z1_mirrored,
             num_samples=num_samples,
             seed=seed,
             steps=steps,
@@ -121,12 +133,14 @@ class SamplerClientBase(ABC):
         steps: int | None = None,
         sampler: str = "ddpm",
         object_type: str | None = None,
+        zT_mirrored: ArrayLike | None = None,
     ) -> TrajectorySamples:
         """p(z_1, q_1, ..., q_T | o, z_T)."""
         return self._sample(
             Operation.DIFFPUSH_BACKWARD,
             DiffPushBackwardRequest,
             zT=zT,
+            zT_mirrored=zT_mirrored,
             num_samples=num_samples,
             seed=seed,
             steps=steps,
@@ -143,13 +157,17 @@ class SamplerClientBase(ABC):
         steps: int | None = None,
         sampler: str = "ddpm",
         object_type: str | None = None,
+        z1_mirrored: ArrayLike | None = None,
+        zT_mirrored: ArrayLike | None = None,
     ) -> TrajectorySamples:
-        """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T)."""
+        """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T); the mirrored readings go together."""
         return self._sample(
             Operation.DIFFPUSH_BIDIRECTIONAL,
             DiffPushBidirectionalRequest,
             z1=z1,
             zT=zT,
+            z1_mirrored=z1_mirrored,
+            zT_mirrored=zT_mirrored,
             num_samples=num_samples,
             seed=seed,
             steps=steps,
@@ -167,13 +185,17 @@ class SamplerClientBase(ABC):
         sampler: str = "ddpm",
         object_type: str | None = None,
         outcome_scale: float = 0.0,
+        z1_mirrored: ArrayLike | None = None,
     ) -> TrajectorySamples:
         """p(... | o, z_1, c(z_T) = True) for each (classifier, scale) in ``guidance``;
-        ``outcome_scale`` > 0 also guides the waypoints by the service's push-outcome model."""
+        ``outcome_scale`` > 0 also guides the waypoints by the service's push-outcome model;
+        ``z1_mirrored`` (encode(..., mirror=True)) draws half the samples from the mirrored
+        reading and predicts every sample's outcome from both."""
         return self._sample(
             Operation.DIFFPUSH_GUIDED,
             GuidedDiffPushRequest,
             z1=z1,
+            z1_mirrored=z1_mirrored,
             guidance=_guidance(guidance),
             num_samples=num_samples,
             seed=seed,

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel
 
+from services.models.mirror import reflect_x
 from shared_schemas import (
     ClassifyRequest,
     ClassifyResponse,
@@ -46,6 +47,8 @@ from shared_schemas import (
 )
 
 log = logging.getLogger("dimsam.engine")
+
+_MIRRORED = ("z1_mirrored", "zT_mirrored")
 
 DEFAULT_TRAINING_STEPS = 250
 SAMPLERS: list[Any] = ["ddpm", "ddim"]
@@ -124,6 +127,12 @@ def _rows(fields: dict[str, Any], a: int, b: int) -> dict[str, Any]:
     return out
 
 
+def _plane(bundle: Any) -> float | None:
+    """The mirror plane a bundle declares (ModelBundle.mirror_plane_x), else None."""
+    value = getattr(bundle, "mirror_plane_x", None)
+    return None if value is None else float(value)
+
+
 def _fresh_seed() -> int:
     # Leaves headroom so seed + i stays below 2**63 for every row.
     return secrets.randbits(62)
@@ -181,6 +190,7 @@ class SamplerEngine:
             classifiers=list(first.classifier_names),
             samplers=SAMPLERS,
             default_steps=self.default_steps(first),
+            mirror_plane_x=_plane(first),
         )
 
     # --- validation and grouping ------------------------------------------------------------
@@ -214,11 +224,17 @@ class SamplerEngine:
                 )
         if isinstance(req, EncodeRequest) and req.points.shape[1] < 1:
             raise ContractError("empty point cloud", "points")
+        no_plane = "this checkpoint declares no mirror plane (encoder mirror_plane_x)"
+        if isinstance(req, EncodeRequest) and req.mirror and _plane(bundle) is None:
+            raise ContractError(f"{no_plane}; send mirror false", "mirror")
+        for name in _MIRRORED:
+            if getattr(req, name, None) is not None and _plane(bundle) is None:
+                raise ContractError(f"{no_plane}; leave {name} out", name)
 
     def batch_key(self, op: Operation, req: Any) -> Hashable:
         """Requests with equal keys may be merged into one forward pass."""
         if op is Operation.ENCODE:
-            return (op, req.object_type, int(req.points.shape[1]))
+            return (op, req.object_type, int(req.points.shape[1]), bool(req.mirror))
         if op is Operation.DECODE:
             return (op, req.object_type, int(req.num_points))
         if op in _MODES:
@@ -227,7 +243,8 @@ class SamplerEngine:
             guided = isinstance(req, GuidedDiffPushRequest)
             guidance = tuple((g.classifier, float(g.scale)) for g in req.guidance) if guided else ()
             outcome = float(req.outcome_scale) if guided else 0.0
-            return (op, req.object_type, int(steps), req.sampler, guidance, outcome)
+            mirror = any(getattr(req, m, None) is not None for m in _MIRRORED)
+            return (op, req.object_type, int(steps), req.sampler, guidance, outcome, mirror)
         if op is Operation.CLASSIFY:
             names = req.classifiers
             return (op, req.object_type, tuple(names) if names is not None else None)
@@ -291,12 +308,19 @@ class SamplerEngine:
         if getattr(bundle, "reads_angle", False):  # an optional ModelBundle capability
             read = bundle.read_angle  # type: ignore[attr-defined]
             angles = _numpy(read(points, latents=zt)).tolist()  # the head reuses z
+        plane = _plane(bundle) if reqs[0].mirror else None  # batch_key: one value per batch
+        zm = None
+        if plane is not None:
+            with torch.no_grad():
+                zm = _numpy(bundle.encode(reflect_x(points, plane)))
         sizes = [int(r.points.shape[0]) for r in reqs]
         return [
             EncodeResponse(
                 latents=z[a:b],
                 model_version=bundle.version,
                 door_angles=None if angles is None else angles[a:b],
+                mirrored_latents=None if zm is None else zm[a:b],
+                mirror_plane_x=plane,
             )
             for a, b in self._splits(sizes)
         ]
@@ -326,15 +350,40 @@ class SamplerEngine:
         for r, s in zip(reqs, seeds, strict=True):
             gens.extend(_generators(s, r.num_samples))
 
-        def cond(name: str) -> torch.Tensor | None:
-            values = [getattr(r, name, None) for r in reqs]
-            if values[0] is None:
-                return None
-            rep = [
-                np.broadcast_to(v[None], (r.num_samples, v.shape[-1]))
-                for v, r in zip(values, reqs, strict=True)
+        # Each request's samples: the observed reading's first, then (with mirrored readings)
+        # its last num_samples // 2 drawn from the mirrored ones and reflected back to world.
+        # batch_key keeps requests with and without mirrored readings apart.
+        n_mirror = [
+            r.num_samples // 2 if any(getattr(r, m, None) is not None for m in _MIRRORED) else 0
+            for r in reqs
+        ]
+        mirrored = torch.tensor(
+            [
+                j >= r.num_samples - k
+                for r, k in zip(reqs, n_mirror, strict=True)
+                for j in range(r.num_samples)
             ]
-            return self._tensor(rep)
+        )
+        has_mirror = any(getattr(first, m, None) is not None for m in _MIRRORED)
+        plane = _plane(bundle) if has_mirror else None
+
+        def rows_of(name: str, swap: bool) -> torch.Tensor | None:
+            """The condition `name` of every sample row, from the reading the row was drawn
+            from, or (swap) from the other reading; None when the requests lack it."""
+            rows = []
+            for r, k in zip(reqs, n_mirror, strict=True):
+                own, alt = getattr(r, name, None), getattr(r, f"{name}_mirrored", None)
+                if own is None or (swap and alt is None):
+                    return None
+                if swap:
+                    own, alt = alt, own
+                rows.append(np.broadcast_to(own[None], (r.num_samples - k, own.shape[-1])))
+                if k:
+                    rows.append(np.broadcast_to(alt[None], (k, own.shape[-1])))
+            return self._tensor(rows)
+
+        def cond(name: str) -> torch.Tensor | None:
+            return rows_of(name, swap=False)
 
         guidance: list[tuple[str, float]] = []
         outcome: list[tuple[str, float]] = []
@@ -361,8 +410,17 @@ class SamplerEngine:
             final = {}
         # bidirectional samples know both states: the outcome model reads q in their frame
         zt = z[:, -1] if mode == "bidirectional" else None
-        pred = self._predicted_outcomes(bundle, z[:, 0], q, [g for g, _ in guidance], zt)
-        zn, qn = _numpy(z), _numpy(q)
+        other = None
+        if plane is not None and mode != "backward":  # backward: no other z_1 is known
+            other = (rows_of("z1", True), rows_of("zT", True) if zt is not None else None)
+        q_world = q
+        if plane is not None:
+            q_world = torch.where(mirrored[:, None, None], reflect_x(q, plane), q)
+        pred = self._predicted_outcomes(
+            bundle, z[:, 0], q, [g for g, _ in guidance], zt, other, plane
+        )
+        zn, qn = _numpy(z), _numpy(q_world)
+        branch = ["mirrored" if m else "observed" for m in mirrored.tolist()]
         out: list[BaseModel] = []
         for (a, b), r, s in zip(
             self._splits([r.num_samples for r in reqs]), reqs, seeds, strict=True
@@ -378,6 +436,8 @@ class SamplerEngine:
                     final_probabilities=(
                         {k: [float(x) for x in v[a:b]] for k, v in final.items()} if final else None
                     ),
+                    branches=branch[a:b] if plane is not None else None,
+                    mirror_plane_x=plane,
                     **_rows(pred, a, b),
                 )
             )
@@ -390,17 +450,27 @@ class SamplerEngine:
         q: torch.Tensor,
         goals: list[str],
         zT: torch.Tensor | None = None,
+        other: tuple[torch.Tensor | None, torch.Tensor | None] | None = None,
+        plane: float | None = None,
     ) -> dict[str, Any]:
-        """The push-outcome model's prediction for each sample, when the bundle has one."""
-        if getattr(bundle, "outcome", None) is None:
+        """The push-outcome model's prediction for each sample, when the bundle has one.
+        z1 / q / zT are each row's own reading's (q in that reading's frame). `other`: the
+        rows' other reading (z1, zT) through the mirror plane, where every row has one; the
+        prediction is then the equal mixture of both readings' (the outcome is invariant
+        under the reflection, the networks' errors on the two readings only partly agree)."""
+        outcome = getattr(bundle, "outcome", None)
+        if outcome is None:
             return {}
         from services.models.classifiers import DOOR_RULES
         from services.models.outcome import goal_probability
 
+        predict = bundle.predict_outcome  # type: ignore[attr-defined]
         with torch.no_grad():
-            mu, std = bundle.predict_outcome(  # type: ignore[attr-defined]
-                z1.detach(), q.detach(), None if zT is None else zT.detach()
-            )
+            mu, std = predict(z1.detach(), q.detach(), None if zT is None else zT.detach())
+            if other is not None and other[0] is not None and plane is not None:
+                z1o, zTo = other
+                mu2, std2 = predict(z1o, reflect_x(q.detach(), plane), zTo)
+                mu, std = outcome.mixture(torch.stack([mu, mu2]), torch.stack([std, std2]))
         out: dict[str, Any] = {
             "predicted_final_angle": _numpy(mu),
             "predicted_final_std": _numpy(std),

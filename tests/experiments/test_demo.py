@@ -21,6 +21,10 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
         assert np.isfinite(e.final_angle) and -0.2 < e.final_angle < 2.0
     assert result.transport_check["http_vs_zenoh_max_abs_diff"] < 1e-5
     assert len(result.transport_check["replicas"]) == 1
+    # the committed checkpoint declares its mirror plane: half of each request's samples come
+    # from the mirrored reading (num_samples 2: one each)
+    assert result.transport_check["mirror_plane_x"] == 0.0
+    assert all(e.chosen_branch in ("observed", "mirrored") for e in result.episodes)
     gif = Path(result.renders[0])
     assert gif.exists() and gif.stat().st_size > 10_000
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -39,6 +39,24 @@ EXAMPLES: list[BaseModel] = [
         latents=z(), obstacle_pose=[0.1, 0, 0.2, 0.3], obstacle_size=[0.1, 0.1, 0.1]
     ),
     S.EncodeResponse(latents=np.zeros((1, 16), np.float32), model_version="1"),
+    S.EncodeResponse(
+        latents=np.zeros((1, 16), np.float32),
+        model_version="1",
+        mirrored_latents=np.ones((1, 16), np.float32),
+        mirror_plane_x=0.0,
+    ),
+    S.EncodeRequest(points=np.zeros((2, 4, 3), np.float32), mirror=True),
+    S.DiffPushBidirectionalRequest(z1=z(), zT=z(), z1_mirrored=z(), zT_mirrored=z()),
+    S.TrajectorySamples(
+        z=np.zeros((2, 8, 16), np.float32),
+        q=np.zeros((2, 8, 3), np.float32),
+        model_version="1",
+        sampler="ddim",
+        steps=50,
+        seed=3,
+        branches=["observed", "mirrored"],
+        mirror_plane_x=0.0,
+    ),
     S.TrajectorySamples(
         z=np.zeros((2, 8, 16), np.float32),
         q=np.zeros((2, 8, 3), np.float32),

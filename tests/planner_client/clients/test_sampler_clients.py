@@ -98,6 +98,16 @@ def test_typed_errors_and_local_validation(clients: dict[str, Any]) -> None:
             c.forward(Z1, object_type="fridge")
         assert info.value.code == "not_found" and not info.value.retryable
         assert c.classify(Z1).model_version  # still fine afterwards
+        # the random-init test model declares no mirror plane: mirrored work is refused
+        with pytest.raises(SamplerError) as info:
+            c.encode(np.random.default_rng(0).random((8, 3)), mirror=True)
+        assert (info.value.code, info.value.field) == ("invalid_argument", "mirror"), name
+        with pytest.raises(SamplerError) as info:
+            c.guided(Z1, ["fully_closed"], z1_mirrored=ZT)
+        assert info.value.field == "z1_mirrored", name
+        with pytest.raises(SamplerError) as info:  # half a pair
+            c.bidirectional(Z1, ZT, zT_mirrored=ZT)
+        assert info.value.field == "z1_mirrored", name
 
 
 def test_unreachable_services_raise(clients: dict[str, Any]) -> None:

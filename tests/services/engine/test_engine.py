@@ -309,3 +309,130 @@ def test_encode_returns_door_angles_per_request() -> None:
     b.encoder.angle_head = None
     del b.models["angle_estimator"]
     assert eng.run(Operation.ENCODE, reqs[1]).door_angles is None
+
+
+def _mirror_engine(plane: float = 0.03) -> SamplerEngine:
+    import dataclasses
+
+    b = ModelBundle.random_init(DIMS, 0)
+    b.encoder.cfg = dataclasses.replace(b.encoder.cfg, mirror_plane_x=plane)
+    return SamplerEngine({"microwave": b})
+
+
+def test_mirrored_readings_draw_half_the_samples_and_pool_outcomes() -> None:
+    from services.models.mirror import reflect_x
+
+    eng = _mirror_engine()
+    b = eng.bundles["microwave"]
+    assert eng.models().mirror_plane_x == 0.03
+    pts = np.random.default_rng(4).random((2, 64, 3)).astype(np.float32)
+    enc = eng.run(Operation.ENCODE, EncodeRequest(points=pts, mirror=True))
+    assert enc.mirror_plane_x == 0.03 and enc.mirrored_latents is not None
+    with torch.no_grad():
+        want = b.encode(reflect_x(torch.from_numpy(pts), 0.03))
+    np.testing.assert_allclose(enc.mirrored_latents, want.numpy(), atol=1e-5)
+    assert eng.run(Operation.ENCODE, EncodeRequest(points=pts)).mirrored_latents is None
+    z1, z1m = enc.latents[0], enc.mirrored_latents[0]
+
+    def req(**kw: object) -> GuidedDiffPushRequest:
+        return GuidedDiffPushRequest.model_validate(
+            {
+                "z1": z1,
+                "guidance": [{"classifier": "fully_open", "scale": 2.0}],
+                "steps": 3,
+                "num_samples": 5,
+                "seed": 7,
+                "sampler": "ddim",
+                **kw,
+            }
+        )
+
+    plain = eng.run(Operation.DIFFPUSH_GUIDED, req())
+    mir = eng.run(Operation.DIFFPUSH_GUIDED, req(z1_mirrored=z1m))
+    assert plain.branches is None and plain.mirror_plane_x is None
+    assert mir.branches == ["observed"] * 3 + ["mirrored"] * 2 and mir.mirror_plane_x == 0.03
+    # observed rows: the plain request's (the same generators seed + i)
+    np.testing.assert_allclose(mir.q[:3], plain.q[:3], atol=ATOL)
+    # mirrored rows: drawn from z1_mirrored with generators seed + 3, seed + 4, q reflected back
+    zs, qs = b.sample_trajectories(
+        "guided",
+        torch.from_numpy(np.stack([z1m, z1m])),
+        None,
+        [torch.Generator().manual_seed(7 + i) for i in (3, 4)],
+        steps=3,
+        sampler="ddim",
+        guidance=[("fully_open", 2.0)],
+    )
+    assert np.array_equal(mir.z[3:, 0], np.stack([z1m, z1m]))  # inpainted exactly
+    np.testing.assert_allclose(mir.z[3:], zs.detach().numpy(), atol=ATOL)
+    np.testing.assert_allclose(mir.q[3:], reflect_x(qs.detach(), 0.03).numpy(), atol=ATOL)
+    assert not np.allclose(mir.q[3:], plain.q[3:], atol=1e-3)
+    # every sample's outcome: the mixture of both readings' predictions
+    q_world = torch.from_numpy(mir.q)
+    own = torch.from_numpy(np.stack([z1] * 3 + [z1m] * 2))
+    alt = torch.from_numpy(np.stack([z1m] * 3 + [z1] * 2))
+    q_own = torch.cat([q_world[:3], reflect_x(q_world[3:], 0.03)])
+    with torch.no_grad():
+        m1, s1 = b.predict_outcome(own, q_own)
+        m2, s2 = b.predict_outcome(alt, reflect_x(q_own, 0.03))
+        mu, _ = b.outcome.mixture(torch.stack([m1, m2]), torch.stack([s1, s2]))
+    np.testing.assert_allclose(mir.predicted_final_angle, mu.numpy(), atol=1e-4)
+    assert mir.outcome_probabilities is not None
+    # one sample: drawn from the observed reading, its outcome still read twice
+    one = eng.run(Operation.DIFFPUSH_GUIDED, req(z1_mirrored=z1m, num_samples=1))
+    assert one.branches == ["observed"]
+    np.testing.assert_allclose(one.q, plain.q[:1], atol=ATOL)
+    assert not np.allclose(one.predicted_final_angle, plain.predicted_final_angle[:1])
+
+
+def test_mirrored_bidirectional_and_backward() -> None:
+    eng = _mirror_engine()
+    rng = np.random.default_rng(5)
+    z1, zT, z1m, zTm = (rng.normal(size=DIMS.d_z).astype(np.float32) for _ in range(4))
+    out = eng.run(
+        Operation.DIFFPUSH_BIDIRECTIONAL,
+        DiffPushBidirectionalRequest(
+            z1=z1, zT=zT, z1_mirrored=z1m, zT_mirrored=zTm, num_samples=4, steps=3, seed=1
+        ),
+    )
+    assert out.branches == ["observed"] * 2 + ["mirrored"] * 2
+    assert np.array_equal(out.z[:2, 0], np.stack([z1, z1]))
+    assert np.array_equal(out.z[2:, -1], np.stack([zTm, zTm]))
+    back = eng.run(
+        Operation.DIFFPUSH_BACKWARD,
+        DiffPushBackwardRequest(zT=zT, zT_mirrored=zTm, num_samples=3, steps=3, seed=1),
+    )
+    assert back.branches == ["observed"] * 2 + ["mirrored"]
+    assert np.array_equal(back.z[2:, -1], zTm[None])
+    # requests with and without mirrored readings never share a forward pass
+    k = eng.batch_key
+    op = Operation.DIFFPUSH_BACKWARD
+    assert k(op, DiffPushBackwardRequest(zT=zT)) != k(
+        op, DiffPushBackwardRequest(zT=zT, zT_mirrored=zTm)
+    )
+
+
+def test_mirrored_inputs_are_validated(engine: SamplerEngine, z: np.ndarray) -> None:
+    # half a mirrored pair is refused, naming the missing field
+    op = Operation.DIFFPUSH_BIDIRECTIONAL
+    for given, missing in (("z1_mirrored", "zT_mirrored"), ("zT_mirrored", "z1_mirrored")):
+        with pytest.raises(ContractError) as info:
+            _mirror_engine().validate(op, DiffPushBidirectionalRequest(z1=z, zT=z, **{given: z}))
+        assert info.value.field == missing
+    # a checkpoint without a mirror plane refuses mirrored work, naming the field
+    pts = np.random.default_rng(0).random((1, 64, 3))
+    for op, req, field in [
+        (Operation.ENCODE, EncodeRequest(points=pts, mirror=True), "mirror"),
+        (Operation.DIFFPUSH_FORWARD, DiffPushForwardRequest(z1=z, z1_mirrored=z), "z1_mirrored"),
+        (Operation.DIFFPUSH_BACKWARD, DiffPushBackwardRequest(zT=z, zT_mirrored=z), "zT_mirrored"),
+    ]:
+        with pytest.raises(ContractError) as info:
+            engine.validate(op, req)
+        assert info.value.field == field
+    assert engine.models().mirror_plane_x is None
+    # a wrong-sized mirrored latent names its field
+    with pytest.raises(ContractError) as info:
+        _mirror_engine().validate(
+            Operation.DIFFPUSH_FORWARD, DiffPushForwardRequest(z1=z, z1_mirrored=z[:5])
+        )
+    assert info.value.field == "z1_mirrored"
