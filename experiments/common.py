@@ -214,7 +214,7 @@ def scripted_expert(ep: Episode, target: float, seed: int, horizon: int) -> dict
     """The data's scripted demonstrator (sim.push.scripted.plan_push, default PushConfig) fed
     the simulator's *true* door geometry and angle, pushing from ep.theta1 towards `target`;
     its q_1..q_{T-1} executed like a learned sample (`execute`). None when it refuses: it
-    opens a handle-less door only from a gap the tool fits in with margin (open_start_min).
+    opens a handle-less door only from a gap the tool fits in with margin (`narrow_open_floor`).
     A reference the robot does not have: what the demonstrations teach, at best."""
     from sim.push.scripted import plan_push
     from sim.world import get_world

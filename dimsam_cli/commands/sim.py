@@ -200,12 +200,20 @@ def collect(
         [], help="External URDF(s) to use instead of the split's assets."
     ),
     door_joint: str | None = typer.Option(None, help="Door joint name for --asset-urdf."),
+    narrow_open_p: float = typer.Option(
+        0.0,
+        min=0.0,
+        max=1.0,
+        help="Chance a handle-less opening starts from a gap narrower than 0.12 rad "
+        "(PushConfig.narrow_open_p).",
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Collect scripted push trajectories + collision labels (sharded npz, resumable)."""
     from sim.dataset.collect import CollectConfig
     from sim.dataset.collect import collect as run
     from sim.objects.urdf_asset import load_urdf_asset
+    from sim.push.scripted import PushConfig
 
     cfg = CollectConfig(
         split=split,
@@ -218,6 +226,7 @@ def collect(
         collision_per_traj=collision_per_traj,
         n_assets=n_assets,
         workers=workers,
+        push=PushConfig(narrow_open_p=narrow_open_p),
     )
     assets = [load_urdf_asset(str(u), door_joint=door_joint) for u in asset_urdf] or None
     if assets is None and split not in ("train", "heldout"):

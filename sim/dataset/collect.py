@@ -33,7 +33,14 @@ from sim.perception.camera import CameraConfig, sample_viewpoint
 from sim.perception.degrade import NO_DEGRADE, DegradeConfig, sample_degrade
 from sim.perception.observe import observe_loaded
 from sim.push.execute import ExecConfig, ExecutionResult, execute_loaded
-from sim.push.scripted import PushConfig, PushPlan, handle_extent, plan_push, sample_angles
+from sim.push.scripted import (
+    PushConfig,
+    PushPlan,
+    door_extent,
+    handle_extent,
+    plan_push,
+    sample_angles,
+)
 from sim.scene import TABLE_TOP_Z, relative_pose_in_object, sample_object_pose
 from sim.world import World
 
@@ -120,7 +127,8 @@ def simulate_trajectory(
     la = world.load(asset)
     pose = sample_object_pose(la, rng)
     has_handle = handle_extent(la) is not None
-    direction, start, target = sample_angles(rng, cfg.push, asset.theta_max, has_handle)
+    length = door_extent(la)[0]
+    direction, start, target = sample_angles(rng, cfg.push, asset.theta_max, has_handle, length)
     world.activate(asset, pose, start)
     try:
         plan = plan_push(world, la, start, target, rng, cfg.push)

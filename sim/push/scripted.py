@@ -37,6 +37,14 @@ class PushConfig:
     min_delta: float = 0.08  # smallest angle change a trajectory asks for
     close_start_min: float = 0.10
     open_start_min: float = 0.12  # the tool needs a gap between door and body
+    # Handle-less doors ajar by less than open_start_min: plan_push opens them from the
+    # narrow_open_floor up, the contact moved out towards the free edge until the gap there
+    # clears the tool by narrow_gap_margin. With narrow_open_p > 0 the data also starts that
+    # many handle-less openings in the band. Off by default: retrained on such data (p = 0.1)
+    # the samplers opened no more of Table II's narrow starts (docs/RESULTS.md, session 12).
+    narrow_open_p: float = 0.0
+    narrow_open_min: float = 0.05
+    narrow_gap_margin: float = 0.004  # m of free gap beyond the tool's diameter
     p_extreme_target: float = 0.25  # chance the target is fully closed / fully open
     radius_frac_close: tuple[float, float] = (0.35, 0.95)
     radius_frac_open: tuple[float, float] = (0.6, 0.95)
@@ -155,11 +163,26 @@ def door_point_world(world: World, la: LoadedAsset, angle: float, rvh: np.ndarra
     return origin + np.asarray(rvh) @ basis.T
 
 
+def narrow_open_floor(cfg: PushConfig, door_length: float) -> float:
+    """Smallest start angle a handle-less door opens from: the gap at the outermost contact
+    radius clears the tool by `narrow_gap_margin`."""
+    need = 2 * TIP_RADIUS + cfg.narrow_gap_margin
+    reach = cfg.radius_frac_open[1] * door_length
+    if need >= reach:
+        return float("inf")
+    return max(cfg.narrow_open_min, float(np.arcsin(need / reach)))
+
+
 def sample_angles(
-    rng: np.random.Generator, cfg: PushConfig, theta_max: float, has_handle: bool = False
+    rng: np.random.Generator,
+    cfg: PushConfig,
+    theta_max: float,
+    has_handle: bool = False,
+    door_length: float | None = None,
 ) -> tuple[int, float, float]:
     """(direction, start, target) covering opening and closing, small and large changes.
-    Doors with a handle can also be opened from closed (the handle primitive)."""
+    Doors with a handle can also be opened from closed (the handle primitive); handle-less
+    doors from a narrow gap when `door_length` is given (see `narrow_open_floor`)."""
     hi = min(cfg.max_angle, theta_max)
     direction = 1 if rng.random() < 0.5 else -1
     if direction < 0:
@@ -172,7 +195,13 @@ def sample_angles(
             closed = rng.random() < cfg.closed_start_p
             start = 0.0 if closed else rng.uniform(0.0, hi - cfg.min_delta)
         else:
-            start = rng.uniform(cfg.open_start_min, hi - cfg.min_delta)
+            floor = narrow_open_floor(cfg, door_length) if door_length else float("inf")
+            # p = 0 draws nothing, so the default data are those of earlier versions
+            narrow = cfg.narrow_open_p > 0 and floor < cfg.open_start_min
+            if narrow and rng.random() < cfg.narrow_open_p:
+                start = rng.uniform(floor, cfg.open_start_min)
+            else:
+                start = rng.uniform(cfg.open_start_min, hi - cfg.min_delta)
         target = (
             hi if rng.random() < cfg.p_extreme_target else rng.uniform(start + cfg.min_delta, hi)
         )
@@ -198,13 +227,23 @@ def plan_push(
         handle = handle_extent(la)
         if handle is not None and (start < cfg.open_start_min or rng.random() < cfg.handle_open_p):
             return plan_handle_push(world, la, handle, start, target, rng, cfg, height_frac)
-        if start < cfg.open_start_min:
-            raise ValueError(
-                f"cannot open from {start:.3f} rad: no gap for the tool "
-                f"(< {cfg.open_start_min}) and the door has no handle"
-            )
     length, h_lo, h_hi = door_extent(la)
     rng_r = cfg.radius_frac_open if direction > 0 else cfg.radius_frac_close
+    if direction > 0 and start < cfg.open_start_min:
+        # a narrow gap: only contacts far enough out clear the tool
+        floor = narrow_open_floor(cfg, length)
+        if start < floor:
+            raise ValueError(
+                f"cannot open from {start:.3f} rad: the gap is narrower than the tool and "
+                f"the door has no handle (it opens from {min(floor, cfg.open_start_min):.3f} rad)"
+            )
+        r_fit = (2 * TIP_RADIUS + cfg.narrow_gap_margin) / np.sin(start) / length
+        rng_r = (max(rng_r[0], float(r_fit)), rng_r[1])
+        if radius_frac is not None and radius_frac < rng_r[0]:
+            raise ValueError(
+                f"radius_frac {radius_frac:.2f} leaves no gap for the tool at {start:.3f} rad "
+                f"(needs >= {rng_r[0]:.2f})"
+            )
     rf = float(rng.uniform(*rng_r)) if radius_frac is None else radius_frac
     hf = float(rng.uniform(*cfg.height_frac)) if height_frac is None else height_frac
     r = rf * length

@@ -7,7 +7,16 @@ import pytest
 
 from sim.objects.assets import get_assets
 from sim.push.execute import execute_waypoints
-from sim.push.scripted import HORIZON, PushConfig, handle_extent, plan_push, sample_angles
+from sim.push.scripted import (
+    HORIZON,
+    PushConfig,
+    door_extent,
+    handle_extent,
+    narrow_open_floor,
+    plan_push,
+    sample_angles,
+)
+from sim.robot.gripper import TIP_RADIUS
 from sim.scene import sample_object_pose
 from sim.world import get_world
 
@@ -132,6 +141,55 @@ def test_handle_push_opens_a_closed_door() -> None:
     world.activate(plain, sample_object_pose(la, np.random.default_rng(0)), 0.0)
     with pytest.raises(ValueError, match="no handle"):
         plan_push(world, la, 0.0, 1.0, np.random.default_rng(0))
+
+
+def test_narrow_gap_openings_fit_the_tool_and_open_the_door() -> None:
+    cfg = PushConfig()
+    world = get_world()
+    plain = [a for a in get_assets("heldout") if not a.params["handle"]]
+    rows = []
+    for i, a in enumerate(plain):
+        la = world.load(a)
+        length = door_extent(la)[0]
+        floor = narrow_open_floor(cfg, length)
+        assert cfg.narrow_open_min <= floor < cfg.open_start_min, (a.asset_id, floor)
+        rng = np.random.default_rng(20 + i)
+        pose = sample_object_pose(la, rng)
+        s = float(rng.uniform(floor, cfg.open_start_min))
+        t = float(rng.uniform(0.5, 1.4))
+        world.activate(a, pose, s)
+        plan = plan_push(world, la, s, t, rng, cfg)
+        # the contact sits where the gap clears the tool with the configured margin
+        assert plan.primitive == "face"
+        assert plan.radius * np.sin(s) - 2 * TIP_RADIUS >= cfg.narrow_gap_margin - 1e-9
+        res = execute_waypoints(a, pose, s, plan.waypoints)
+        assert not res.start_in_collision
+        rows.append(abs(res.final_angle - t) < 0.1 + 0.1 * (t - s))
+        # below the floor there is no way in, and a contact too close to the hinge is refused
+        with pytest.raises(ValueError, match="narrower than the tool"):
+            plan_push(world, la, 0.5 * floor, t, rng, cfg)
+        with pytest.raises(ValueError, match="radius_frac"):
+            plan_push(world, la, floor, t, rng, cfg, radius_frac=0.3)
+    assert len(rows) >= 3 and np.mean(rows) >= 0.9, rows
+
+
+def test_sample_angles_draws_narrow_starts_only_when_asked() -> None:
+    cfg = PushConfig(narrow_open_p=0.1)
+    rng = np.random.default_rng(0)
+    draws = [sample_angles(rng, cfg, 1.6, False, 0.35) for _ in range(4000)]
+    opening = [s for d, s, _ in draws if d > 0]
+    narrow = np.mean([s < cfg.open_start_min for s in opening])
+    assert abs(narrow - cfg.narrow_open_p) < 0.03, narrow
+    assert min(opening) >= narrow_open_floor(cfg, 0.35)
+    # without a door length, or with the default p = 0, no narrow starts, and the default
+    # draws exactly what the door-length-free call does (the data of earlier versions)
+    legacy = [sample_angles(rng, cfg, 1.6, False) for _ in range(1000)]
+    assert min(s for d, s, _ in legacy if d > 0) >= cfg.open_start_min
+    r1, r2 = np.random.default_rng(1), np.random.default_rng(1)
+    default = PushConfig()
+    assert default.narrow_open_p == 0.0
+    for _ in range(500):
+        assert sample_angles(r1, default, 1.6, False, 0.35) == sample_angles(r2, default, 1.6)
 
 
 def test_execution_result_and_free_space_motion() -> None:
