@@ -14,11 +14,17 @@ app = typer.Typer(help="Run the end-to-end demo (service + planner side + simula
 def demo(
     episodes: int = typer.Option(4, min=1, max=100, help="held-out episodes"),
     seed: int = typer.Option(0, min=0),
-    num_samples: int = typer.Option(8, min=1, max=64, help="guided candidates per episode"),
+    num_samples: int = typer.Option(
+        8, min=1, max=64, help="candidates per request (guided and bidirectional)"
+    ),
     sampler: str = typer.Option("ddim", help="ddpm | ddim"),
     steps: int = typer.Option(50, min=1, help="denoising steps"),
     out: Path = typer.Option(Path("outputs/demo"), help="output folder"),
     checkpoints: Path = typer.Option(None, help="checkpoint dir (default: committed ones)"),
+    mirror: bool = typer.Option(
+        True,
+        help="also read every cloud through the service's mirror plane (when it declares one)",
+    ),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Serve the samplers in their own process, then close and move unseen microwave doors
@@ -37,6 +43,7 @@ def demo(
         steps=steps,
         out=out,
         checkpoints=checkpoints,
+        mirror=mirror,
     )
     console = Console(stderr=True)
     with Progress(console=console, transient=True) as bar:
