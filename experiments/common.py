@@ -14,6 +14,12 @@ import torch
 
 from services.models.bundle import ModelBundle
 from services.models.mirror import reflect_x
+from sim.perception.clearance import (  # noqa: F401 - the harnesses import them from here
+    START_MARGIN_M,
+    cloud_clearance,
+    pick_by_clearance,
+    start_clearance_m,
+)
 
 
 @dataclass
@@ -154,40 +160,12 @@ def resolve_selection(bundle: ModelBundle, select: str, choices: dict, fallback:
     return select
 
 
-# the pre-contact waypoint must leave room for the tool tip (sim.robot.gripper.TIP_RADIUS)
-# plus this much sensor noise; this is what a robot can check on the cloud it has
-START_MARGIN_M = 0.008
-
-
-def start_clearance_m() -> float:
-    from sim.robot.gripper import TIP_RADIUS
-
-    return TIP_RADIUS + START_MARGIN_M
-
-
-def cloud_clearance(points: np.ndarray | torch.Tensor, cloud: np.ndarray) -> np.ndarray:
-    """Distance from each of `points` [k, 3] to the nearest point of the observed `cloud`."""
-    p = torch.as_tensor(np.asarray(points, dtype=np.float32))
-    c = torch.as_tensor(np.asarray(cloud, dtype=np.float32))
-    return torch.cdist(p, c).min(1).values.numpy()
-
-
 def pick_clear_start(q: torch.Tensor, cloud: np.ndarray, score: np.ndarray | None = None) -> int:
     """Candidate to execute among q [k, T, 3]: those whose pre-contact waypoint q_1 is clear of
     the observed initial cloud (the paper checks the initial state against the partial cloud);
     among them the best `score` (default: the first, i.e. seed order). If none is clear, the
-    one with the most clearance."""
-    return pick_by_clearance(cloud_clearance(q[:, 0], cloud), score)
-
-
-def pick_by_clearance(clearance: np.ndarray, score: np.ndarray | None = None) -> int:
-    """pick_clear_start's rule on q_1's clearances [k] (m) to the observed cloud."""
-    ok = clearance >= start_clearance_m()
-    if not ok.any():
-        return int(clearance.argmax())
-    if score is None:
-        return int(np.flatnonzero(ok)[0])
-    return int(np.where(ok, np.asarray(score, dtype=float), -np.inf).argmax())
+    one with the most clearance (sim.perception.clearance, the demo's rule too)."""
+    return pick_by_clearance(cloud_clearance(q[:, 0].detach().cpu().numpy(), cloud), score)
 
 
 def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str, Any]:

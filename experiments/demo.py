@@ -28,6 +28,7 @@ import numpy as np
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient
 from sim.dataset.labels import door_classes
 from sim.objects.assets import get_assets
+from sim.perception.clearance import cloud_clearance, pick_by_clearance
 from sim.push.execute import execute_waypoints, observe
 from sim.scene import sample_object_pose
 from sim.world import get_world
@@ -181,7 +182,8 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 # push-outcome model, else by the classifier on the sampled final state
                 ranked = s.outcome_probabilities or s.final_probabilities or {}
                 probs = np.asarray(ranked.get(GOAL, [0.0] * len(s.q)))
-                best = int(np.argmax(probs))
+                # among the candidates whose q_1 keeps the tool clear of the observed cloud
+                best = pick_by_clearance(cloud_clearance(s.q[:, 0], cloud), probs)
                 final = _execute(asset, pose, theta0, s.q[best])
                 result.episodes.append(
                     Episode(
@@ -222,10 +224,10 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 ms = 1e3 * (time.perf_counter() - t0)
                 # the sample whose predicted outcome is nearest the angle read from the target
                 # cloud, when the service predicts outcomes and reads angles
-                best = 0
+                score = None
                 if s.predicted_final_angle and enc_t.door_angles:
-                    gap = np.abs(np.asarray(s.predicted_final_angle) - enc_t.door_angles[0])
-                    best = int(np.argmin(gap))
+                    score = -np.abs(np.asarray(s.predicted_final_angle) - enc_t.door_angles[0])
+                best = pick_by_clearance(cloud_clearance(s.q[:, 0], cloud), score)
                 final = _execute(asset, pose, theta0, s.q[best])
                 err = abs(final - target)
                 result.episodes.append(

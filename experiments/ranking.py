@@ -98,7 +98,9 @@ def run(
     score = expected_error_score(mu, std, aT.numpy())
     tT = np.array([e.thetaT for e in eps])
     t1 = np.array([e.theta1 for e in eps])
-    clearance = np.stack([cloud_clearance(qs[i, :, 0], clouds1[i]) for i in range(n)])
+    clearance = np.stack(
+        [cloud_clearance(qs[i, :, 0].detach().cpu().numpy(), clouds1[i]) for i in range(n)]
+    )
     clear = clearance >= start_clearance_m()
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, "execute candidates"

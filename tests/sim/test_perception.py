@@ -86,3 +86,21 @@ def test_degradations_drop_door_returns() -> None:
     valid = out[~door] > 0
     assert 0 < np.std(out[~door][valid] - 1.0) < 0.01  # range noise, mm-scale
     assert sample_degrade(rng, DegradeConfig(enabled=False)).noise_base == 0.0
+
+
+def test_cloud_clearance_and_the_start_rule() -> None:
+    from sim.perception.clearance import cloud_clearance, pick_by_clearance, start_clearance_m
+    from sim.robot.gripper import TIP_RADIUS
+
+    rng = np.random.default_rng(0)
+    cloud = rng.normal(size=(300, 3)).astype(np.float32)
+    pts = rng.normal(size=(7, 3))
+    want = np.array([np.linalg.norm(cloud - p, axis=1).min() for p in pts])
+    np.testing.assert_allclose(cloud_clearance(pts, cloud), want, rtol=1e-6)
+    assert start_clearance_m() > TIP_RADIUS  # the tool plus a sensor-noise margin
+    with pytest.raises(ValueError, match="empty"):
+        cloud_clearance(pts, np.zeros((0, 3)))
+    c = start_clearance_m()
+    assert pick_by_clearance(np.array([0.0, c, 2 * c])) == 1
+    assert pick_by_clearance(np.array([0.0, c, 2 * c]), np.array([9.0, 0.0, 1.0])) == 2
+    assert pick_by_clearance(np.array([0.1 * c, 0.5 * c, 0.2 * c]), np.array([3, 2, 1.0])) == 1

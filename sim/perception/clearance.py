@@ -1,0 +1,43 @@
+"""Whether a tool start is clear of the observed cloud: the check a robot can make on the
+partial cloud it has before it moves the tool to a sampled pre-contact waypoint q_1.
+
+numpy only, so the planner side (the demo, planner_client) and the paper-table harnesses
+apply the same rule.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.robot.gripper import TIP_RADIUS
+
+# the pre-contact waypoint must leave room for the tool tip (TIP_RADIUS) plus this much
+# sensor noise
+START_MARGIN_M = 0.008
+
+
+def start_clearance_m() -> float:
+    """Distance (m) q_1 must keep from every observed point."""
+    return TIP_RADIUS + START_MARGIN_M
+
+
+def cloud_clearance(points: np.ndarray, cloud: np.ndarray) -> np.ndarray:
+    """Distance from each of `points` [k, 3] to the nearest point of the observed `cloud`
+    [N, 3] (float64)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    if len(c) == 0:
+        raise ValueError("cloud must not be empty")
+    return np.sqrt(((p[:, None, :] - c[None, :, :]) ** 2).sum(-1).min(1))
+
+
+def pick_by_clearance(clearance: np.ndarray, score: np.ndarray | None = None) -> int:
+    """Candidate to execute given q_1's clearances [k] (m) to the observed cloud: among the
+    clear ones the best `score` (default: the first, i.e. seed order); if none is clear, the
+    one with the most clearance."""
+    ok = np.asarray(clearance) >= start_clearance_m()
+    if not ok.any():
+        return int(np.asarray(clearance).argmax())
+    if score is None:
+        return int(np.flatnonzero(ok)[0])
+    return int(np.where(ok, np.asarray(score, dtype=float), -np.inf).argmax())
