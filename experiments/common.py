@@ -15,7 +15,6 @@ import torch
 from services.models.bundle import ModelBundle
 from services.models.mirror import reflect_x
 from sim.perception.clearance import (  # noqa: F401 - the harnesses import them from here
-    START_MARGIN_M,
     cloud_clearance,
     pick_by_clearance,
     start_clearance_m,
@@ -189,11 +188,12 @@ def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str,
 
 
 def scripted_expert(ep: Episode, target: float, seed: int, horizon: int) -> dict[str, Any] | None:
-    """The data's scripted demonstrator (sim.push.scripted.plan_push, default PushConfig) fed
-    the simulator's *true* door geometry and angle, pushing from ep.theta1 towards `target`;
-    its q_1..q_{T-1} executed like a learned sample (`execute`). None when it refuses: it
-    opens a handle-less door only from a gap the tool fits in with margin (`narrow_open_floor`).
-    A reference the robot does not have: what the demonstrations teach, at best."""
+    """The data's scripted pusher (sim.push.scripted.plan_push, default PushConfig) fed the
+    simulator's *true* door geometry and angle, pushing from ep.theta1 towards `target`; its
+    q_1..q_{T-1} executed like a learned sample (`execute`). None when it refuses: it opens a
+    handle-less door only from a gap the tool fits in with margin (`narrow_open_floor`; the
+    default data demonstrate such openings from 0.12 rad only). A reference the robot does not
+    have."""
     from sim.push.scripted import plan_push
     from sim.world import get_world
 

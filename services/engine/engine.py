@@ -127,6 +127,11 @@ def _rows(fields: dict[str, Any], a: int, b: int) -> dict[str, Any]:
     return out
 
 
+def _has_mirrored(req: Any) -> bool:
+    """Whether a DiffPush request carries a mirrored reading (z1_mirrored / zT_mirrored)."""
+    return any(getattr(req, m, None) is not None for m in _MIRRORED)
+
+
 def _plane(bundle: Any) -> float | None:
     """The mirror plane a bundle declares (ModelBundle.mirror_plane_x), else None."""
     value = getattr(bundle, "mirror_plane_x", None)
@@ -243,7 +248,7 @@ class SamplerEngine:
             guided = isinstance(req, GuidedDiffPushRequest)
             guidance = tuple((g.classifier, float(g.scale)) for g in req.guidance) if guided else ()
             outcome = float(req.outcome_scale) if guided else 0.0
-            mirror = any(getattr(req, m, None) is not None for m in _MIRRORED)
+            mirror = _has_mirrored(req)
             return (op, req.object_type, int(steps), req.sampler, guidance, outcome, mirror)
         if op is Operation.CLASSIFY:
             names = req.classifiers
@@ -312,7 +317,7 @@ class SamplerEngine:
         zm = None
         if plane is not None:
             with torch.no_grad():
-                zm = _numpy(bundle.encode(reflect_x(points, plane)))
+                zm = _numpy(bundle.encode_mirrored(points))  # type: ignore[attr-defined]
         sizes = [int(r.points.shape[0]) for r in reqs]
         return [
             EncodeResponse(
@@ -353,10 +358,7 @@ class SamplerEngine:
         # Each request's samples: the observed reading's first, then (with mirrored readings)
         # its last num_samples // 2 drawn from the mirrored ones and reflected back to world.
         # batch_key keeps requests with and without mirrored readings apart.
-        n_mirror = [
-            r.num_samples // 2 if any(getattr(r, m, None) is not None for m in _MIRRORED) else 0
-            for r in reqs
-        ]
+        n_mirror = [r.num_samples // 2 if _has_mirrored(r) else 0 for r in reqs]
         mirrored = torch.tensor(
             [
                 j >= r.num_samples - k
@@ -364,8 +366,7 @@ class SamplerEngine:
                 for j in range(r.num_samples)
             ]
         )
-        has_mirror = any(getattr(first, m, None) is not None for m in _MIRRORED)
-        plane = _plane(bundle) if has_mirror else None
+        plane = _plane(bundle) if _has_mirrored(first) else None
 
         def rows_of(name: str, swap: bool) -> torch.Tensor | None:
             """The condition `name` of every sample row, from the reading the row was drawn
@@ -382,16 +383,13 @@ class SamplerEngine:
                     rows.append(np.broadcast_to(alt[None], (k, own.shape[-1])))
             return self._tensor(rows)
 
-        def cond(name: str) -> torch.Tensor | None:
-            return rows_of(name, swap=False)
-
         guidance: list[tuple[str, float]] = []
         outcome: list[tuple[str, float]] = []
         if isinstance(first, GuidedDiffPushRequest):
             guidance = [(g.classifier, float(g.scale)) for g in first.guidance]
             if first.outcome_scale > 0:
                 outcome = [(g.classifier, float(first.outcome_scale)) for g in first.guidance]
-        z1, zT = cond("z1"), cond("zT")
+        z1, zT = rows_of("z1", False), rows_of("zT", False)
         if mode == "guided":
             # classifier guidance differentiates through the classifiers: autograd stays on.
             kw = {"outcome_guidance": outcome} if outcome else {}
