@@ -85,15 +85,17 @@ def door_points(ep: Episode, cloud: np.ndarray, theta: float) -> int:
     """How many points of `cloud` [N, 3] lie on the episode's door panel with the door at
     `theta`: within 3 cm of its plane and inside its extent. Simulator truth, a diagnostic
     the robot does not have."""
-    from sim.push.scripted import door_extent
+    from sim.push.scripted import door_extent, door_faces
     from sim.world import get_world
 
     world = get_world()
     la = world.activate(ep.asset, ep.pose, theta)
     length, h_min, h_max = door_extent(la)
+    inner, outer = door_faces(la)  # a thick door's outer face lies 4-6 cm off its plane
     origin, basis = world.door_basis(la)  # the door's current frame
     r, v, h = ((np.asarray(cloud, dtype=np.float64) - origin) @ basis).T
-    on = (r > 0.02) & (r < length) & (h > h_min) & (h < h_max) & (np.abs(v) < 0.03)
+    slab = (v > inner - 0.01) & (v < outer + 0.01)
+    on = (r > 0.02) & (r < length) & (h > h_min) & (h < h_max) & slab
     return int(on.sum())
 
 

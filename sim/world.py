@@ -288,17 +288,21 @@ class World:
             pos, orn = st[4], st[5]
         return pose_to_matrix(np.asarray(pos), np.asarray(orn))
 
-    def full_cloud(
-        self, la: LoadedAsset, n: int, rng: np.random.Generator, door_only: bool = False
-    ) -> np.ndarray:
-        """`n` world-frame points on the complete surface at the current door angle."""
+    def surface_points(self, la: LoadedAsset, door_only: bool = False) -> np.ndarray:
+        """Every world-frame surface sample (float64) at the current door angle."""
         pts = []
         for link, local in la.pool.items():
             if door_only and link not in la.door_links:
                 continue
             t = self.link_frame(la, link)
             pts.append(local @ t[:3, :3].T + t[:3, 3])
-        allp = np.concatenate(pts)
+        return np.concatenate(pts)
+
+    def full_cloud(
+        self, la: LoadedAsset, n: int, rng: np.random.Generator, door_only: bool = False
+    ) -> np.ndarray:
+        """`n` world-frame points on the complete surface at the current door angle."""
+        allp = self.surface_points(la, door_only)
         idx = rng.choice(len(allp), size=n, replace=len(allp) < n)
         return allp[idx].astype(np.float32)
 

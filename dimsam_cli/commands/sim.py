@@ -207,12 +207,19 @@ def collect(
         help="Chance a handle-less opening starts from a gap narrower than 0.12 rad "
         "(PushConfig.narrow_open_p).",
     ),
+    min_standoff: float = typer.Option(
+        0.3,
+        min=0.0,
+        help="Nearest the camera may come to the object, in m (CameraConfig.min_standoff; "
+        "0 = the viewpoints of data collected before it).",
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Collect scripted push trajectories + collision labels (sharded npz, resumable)."""
     from sim.dataset.collect import CollectConfig
     from sim.dataset.collect import collect as run
     from sim.objects.urdf_asset import load_urdf_asset
+    from sim.perception.camera import CameraConfig
     from sim.push.scripted import PushConfig
 
     cfg = CollectConfig(
@@ -227,6 +234,7 @@ def collect(
         n_assets=n_assets,
         workers=workers,
         push=PushConfig(narrow_open_p=narrow_open_p),
+        camera=CameraConfig(min_standoff=min_standoff),
     )
     assets = [load_urdf_asset(str(u), door_joint=door_joint) for u in asset_urdf] or None
     if assets is None and split not in ("train", "heldout"):

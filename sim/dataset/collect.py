@@ -140,7 +140,12 @@ def simulate_trajectory(
         return None, reason
     angles = res.states[:horizon]
     center, front = world.center_and_front(la)
-    vp = sample_viewpoint(rng, center, front, cfg.camera)
+    # one static camera watches the whole push: it keeps its standoff from every state
+    swept = []
+    for a in angles:
+        world.set_angle(la, float(a))
+        swept.append(world.surface_points(la))
+    vp = sample_viewpoint(rng, center, front, cfg.camera, surface=np.concatenate(swept))
     dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
     clouds, fulls = [], []
     for a in angles:
@@ -189,7 +194,7 @@ def simulate_collision(
     center, yaw, size = sample_obstacle_near_door(world, la, rng, floor_z=TABLE_TOP_Z)
     label = box_intersects(world, la, center, yaw, size)
     c, front = world.center_and_front(la)
-    vp = sample_viewpoint(rng, c, front, cfg.camera)
+    vp = sample_viewpoint(rng, c, front, cfg.camera, surface=world.surface_points(la))
     dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
     try:
         obs = observe_loaded(world, la, vp, cfg.n_points, dparams, rng)

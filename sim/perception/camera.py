@@ -25,6 +25,12 @@ class CameraConfig:
     azimuth_deg: tuple[float, float] = (-50.0, 50.0)  # about z, relative to the front normal
     elevation_deg: tuple[float, float] = (10.0, 45.0)
     target_jitter: float = 0.03  # m, look-at point noise
+    # Nearest the eye may come to the object's surface (its door as it stands included). A
+    # depth camera reads nothing nearer than its minimum range (about 0.28 m for a RealSense
+    # D435 at full resolution), and `distance` is from the closed object's centre, so a
+    # door swung towards the camera could otherwise put it centimetres from the panel. A
+    # viewpoint that comes nearer backs off along its ray; 0 turns the rule off.
+    min_standoff: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -66,13 +72,36 @@ class Viewpoint:
         return t
 
 
+def standoff_backoff(
+    eye: np.ndarray, ray: np.ndarray, surface: np.ndarray, standoff: float
+) -> float:
+    """How far the eye must move along the unit `ray` (pointing away from what it looks at)
+    for every `surface` point [M, 3] to be at least `standoff` from it: the largest root of
+    |w - s ray| = standoff over the points whose distance to the ray is under `standoff`."""
+    if standoff <= 0 or len(surface) == 0:
+        return 0.0
+    w = np.asarray(surface, dtype=np.float64) - eye
+    along = w @ ray
+    perp2 = np.einsum("ij,ij->i", w, w) - along**2
+    near = perp2 < standoff**2
+    if not near.any():
+        return 0.0
+    need = along[near] + np.sqrt(standoff**2 - perp2[near])
+    return float(max(need.max(), 0.0))
+
+
 def sample_viewpoint(
     rng: np.random.Generator,
     center: np.ndarray,
     front_dir: np.ndarray,
     config: CameraConfig | None = None,
+    surface: np.ndarray | None = None,
 ) -> Viewpoint:
-    """A random viewpoint in front of an object (`front_dir`: its outward front normal)."""
+    """A random viewpoint in front of an object (`front_dir`: its outward front normal).
+
+    surface: world points [M, 3] on the object as the camera will see it; the eye then keeps
+    `config.min_standoff` from all of them (backing off along its ray, drawing nothing more,
+    so every other viewpoint is the one drawn without it)."""
     cfg = config or CameraConfig()
     fd = np.asarray(front_dir, dtype=np.float64).copy()
     fd[2] = 0.0
@@ -82,9 +111,10 @@ def sample_viewpoint(
     el = math.radians(rng.uniform(*cfg.elevation_deg))
     dist = rng.uniform(*cfg.distance)
     target = np.asarray(center, dtype=np.float64) + rng.uniform(-1, 1, 3) * cfg.target_jitter
-    eye = target + dist * np.array(
-        [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
-    )
+    ray = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    eye = target + dist * ray
+    if surface is not None:
+        eye = eye + standoff_backoff(eye, ray, surface, cfg.min_standoff) * ray
     return Viewpoint(
         eye=tuple(float(v) for v in eye),  # type: ignore[arg-type]
         target=tuple(float(v) for v in target),  # type: ignore[arg-type]

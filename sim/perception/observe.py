@@ -37,12 +37,13 @@ def viewpoint_for(
     seed_or_vp: Viewpoint | int | None,
     camera: CameraConfig | None = None,
 ) -> Viewpoint:
-    """A Viewpoint as given, or one drawn in front of the object from an integer seed."""
+    """A Viewpoint as given, or one drawn in front of the object from an integer seed (kept
+    `min_standoff` from the object with its door as it stands now)."""
     if isinstance(seed_or_vp, Viewpoint):
         return seed_or_vp
     rng = np.random.default_rng(np.random.SeedSequence([0xCA3, int(seed_or_vp or 0)]))
     center, front = world.center_and_front(la)
-    return sample_viewpoint(rng, center, front, camera)
+    return sample_viewpoint(rng, center, front, camera, surface=world.surface_points(la))
 
 
 def observe_loaded(

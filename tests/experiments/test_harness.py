@@ -235,7 +235,7 @@ def test_table1_strict_error_leaves_unreachable_pushes_unexecuted(bundle, monkey
 
 def test_door_points_count_the_cloud_on_the_door_panel() -> None:
     from experiments.common import door_points, load_assets, make_episodes
-    from sim.push.scripted import door_extent
+    from sim.push.scripted import door_extent, door_faces
     from sim.world import get_world
 
     ep = make_episodes(load_assets(None), 1, seed=0)[0]
@@ -246,6 +246,10 @@ def test_door_points_count_the_cloud_on_the_door_panel() -> None:
     r = np.linspace(0.05, length - 0.01, 20)
     on = origin + r[:, None] * basis[:, 0] + (0.5 * (h0 + h1)) * basis[:, 2]
     assert door_points(ep, on, ep.theta1) == 20
+    # on the door's outer face too, however thick the door (the camera mostly sees that face)
+    outer = door_faces(la)[1]
+    assert outer > 0.03
+    assert door_points(ep, on + outer * basis[:, 1], ep.theta1) == 20
     # the same points 10 cm off the panel's plane, or with the door elsewhere, are not on it
     assert door_points(ep, on + 0.1 * basis[:, 1], ep.theta1) == 0
     assert door_points(ep, on, ep.theta1 + 0.5 if ep.theta1 < 1.0 else ep.theta1 - 0.5) < 5

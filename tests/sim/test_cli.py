@@ -33,6 +33,8 @@ def test_collect_command(tmp_path: Path) -> None:
         "64",
         "--n-assets",
         "2",
+        "--min-standoff",
+        "0.25",
         "--no-progress",
     ]
     r = CliRunner().invoke(app, args)
@@ -40,6 +42,7 @@ def test_collect_command(tmp_path: Path) -> None:
     assert "valid trajectories" in r.output
     d = load_split(tmp_path, "train")
     assert d["clouds"].shape[1:] == (8, 64, 3) and d["manifest"]["seeds"]["seed"] == 3
+    assert d["manifest"]["config"]["camera"]["min_standoff"] == 0.25
 
 
 def test_collect_external_urdf(tmp_path: Path, cabinet_urdf: Path) -> None:

@@ -140,3 +140,31 @@ def test_heldout_split_uses_heldout_assets(tmp_path: Path) -> None:
     assert all(a["asset_id"].startswith("mw_heldout_") for a in m["assets"])
     with pytest.raises(ValueError, match="no manifest"):
         load_split(tmp_path, "train")
+
+
+def test_the_static_camera_keeps_its_standoff_through_the_push() -> None:
+    """The camera watches all T states from one viewpoint; it keeps its standoff from each,
+    and with the rule off some drawn viewpoints would not."""
+    from sim.objects.assets import get_assets
+    from sim.perception.camera import CameraConfig
+
+    assets = get_assets("train", 4)
+    world = World()
+    nearest = {"on": [], "off": []}
+    for key, standoff in (("on", 0.3), ("off", 0.0)):
+        cfg = CollectConfig(**TINY, camera=CameraConfig(min_standoff=standoff))
+        for i in range(12):
+            rec, _ = simulate_trajectory(world, assets, slot_seed(0, "train", i, 0), cfg)
+            if rec is None:
+                continue
+            la = world.load(assets[int(rec["asset_index"])])
+            eye = rec["camera_eye"].astype(np.float64)
+            d = []
+            for a in rec["angles"]:
+                world.activate(la.asset, rec["object_pose"].astype(np.float64), float(a))
+                d.append(np.linalg.norm(world.surface_points(la) - eye, axis=1).min())
+            nearest[key].append(min(d))
+    world.client.disconnect()
+    assert len(nearest["on"]) >= 8
+    assert min(nearest["on"]) > 0.3 - 1e-3  # float32 eye
+    assert min(nearest["off"]) < 0.3

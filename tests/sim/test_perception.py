@@ -104,3 +104,48 @@ def test_cloud_clearance_and_the_start_rule() -> None:
     assert pick_by_clearance(np.array([0.0, c, 2 * c])) == 1
     assert pick_by_clearance(np.array([0.0, c, 2 * c]), np.array([9.0, 0.0, 1.0])) == 2
     assert pick_by_clearance(np.array([0.1 * c, 0.5 * c, 0.2 * c]), np.array([3, 2, 1.0])) == 1
+
+
+def test_standoff_backoff_solves_for_the_distance() -> None:
+    from sim.perception.camera import standoff_backoff
+
+    eye, ray = np.zeros(3), np.array([1.0, 0.0, 0.0])
+    on_axis = np.array([[-0.1, 0.0, 0.0]])  # 0.1 m in front of the eye, on its ray
+    s = standoff_backoff(eye, ray, on_axis, 0.3)
+    assert s == pytest.approx(0.2)
+    assert np.linalg.norm(on_axis[0] - (eye + s * ray)) == pytest.approx(0.3)
+    off_axis = np.array([[-0.1, 0.2, 0.0]])  # 0.224 m away, 0.2 m from the ray
+    s = standoff_backoff(eye, ray, off_axis, 0.3)
+    assert np.linalg.norm(off_axis[0] - (eye + s * ray)) == pytest.approx(0.3)
+    assert standoff_backoff(eye, ray, np.array([[-0.1, 0.4, 0.0]]), 0.3) == 0.0  # far enough
+    assert standoff_backoff(eye, ray, on_axis, 0.0) == 0.0  # rule off
+
+
+def test_viewpoints_keep_their_standoff_from_an_open_door() -> None:
+    from sim.perception.camera import CameraConfig
+    from sim.perception.observe import viewpoint_for
+
+    a = get_assets("train", 3)[0]
+    world = get_world()
+    la = world.load(a)
+    pose = sample_object_pose(la, np.random.default_rng(3))
+    la = world.activate(a, pose, 1.3)  # wide open: the door swings towards the camera
+    surface = world.surface_points(la)
+    moved = 0
+    for seed in range(60):
+        free = viewpoint_for(world, la, seed, CameraConfig(min_standoff=0.0))
+        vp = viewpoint_for(world, la, seed)
+        d = np.linalg.norm(surface - np.asarray(vp.eye), axis=1).min()
+        assert d > 0.3 - 1e-6
+        assert vp.target == free.target  # same draw, only moved back along its ray
+        if vp.eye != free.eye:
+            moved += 1
+            ray_free = np.asarray(free.eye) - free.target
+            ray = np.asarray(vp.eye) - vp.target
+            assert np.linalg.norm(ray) > np.linalg.norm(ray_free)
+            np.testing.assert_allclose(
+                ray / np.linalg.norm(ray), ray_free / np.linalg.norm(ray_free)
+            )
+        else:
+            assert np.linalg.norm(surface - np.asarray(free.eye), axis=1).min() >= 0.3
+    assert moved > 0  # the door does come within the standoff of some draws
