@@ -40,9 +40,11 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow $(PYTEST_ARGS)
 
 # Regenerates the dataset and the default checkpoints from scratch (see README for timings).
+# The committed checkpoint was trained on viewpoints drawn before the camera kept its
+# standoff (--min-standoff 0); retrained on standoff data it measured no better (session 13).
 models: $(STAMP)
-	$(BIN)/dimsam collect --out data --split train --trajectories 5000 --seed 0
-	$(BIN)/dimsam collect --out data --split heldout --trajectories 200 --seed 0
+	$(BIN)/dimsam collect --out data --split train --trajectories 5000 --seed 0 --min-standoff 0
+	$(BIN)/dimsam collect --out data --split heldout --trajectories 200 --seed 0 --min-standoff 0
 	rm -rf runs/train_work  # resume state of earlier runs would otherwise be picked up
 	$(BIN)/dimsam train all --data data --out checkpoints/microwave
 	# a copy of the encoder fine-tuned on the door angle (target readings, closed loops)
