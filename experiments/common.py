@@ -83,8 +83,8 @@ DOOR_VISIBLE_POINTS = 10
 
 def door_points(ep: Episode, cloud: np.ndarray, theta: float) -> int:
     """How many points of `cloud` [N, 3] lie on the episode's door panel with the door at
-    `theta`: within 3 cm of its plane and inside its extent. Simulator truth, a diagnostic
-    the robot does not have."""
+    `theta`: between its inner and outer faces (1 cm margin) and inside its extent.
+    Simulator truth, a diagnostic the robot does not have."""
     from sim.push.scripted import door_extent, door_faces
     from sim.world import get_world
 
