@@ -14,11 +14,7 @@ import torch
 
 from services.models.bundle import ModelBundle
 from services.models.mirror import reflect_x
-from sim.perception.clearance import (  # noqa: F401 - the harnesses import them from here
-    cloud_clearance,
-    pick_by_clearance,
-    start_clearance_m,
-)
+from sim.perception.clearance import cloud_clearance, pick_by_clearance
 
 
 @dataclass

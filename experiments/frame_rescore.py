@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from experiments.common import mean_se, pick_by_clearance
+from experiments.common import mean_se
 from experiments.table1_bidirectional import expected_error_score
 from services.models.bundle import ModelBundle
 from services.models.door_frame import Frame, to_door
+from sim.perception.clearance import pick_by_clearance
 
 FRAMES = ("z1", "joint", "true")
 NEEDED = ("qs", "final", "clearance", "thetaT", "aT", "z1", "zT", "hinge_origin", "hinge_basis")

@@ -35,7 +35,6 @@ from tqdm import tqdm
 from experiments.common import (
     SamplingSpec,
     check_views,
-    cloud_clearance,
     execute,
     gens,
     hinge_frame,
@@ -43,9 +42,7 @@ from experiments.common import (
     make_episodes,
     mean_se,
     observe_episodes,
-    pick_by_clearance,
     pick_clear_start,
-    start_clearance_m,
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
 from experiments.table1_bidirectional import (
@@ -57,6 +54,7 @@ from experiments.table1_bidirectional import (
 from experiments.table2_guided import _guided_samples, observe_branches, satisfied
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
+from sim.perception.clearance import cloud_clearance, pick_by_clearance, start_clearance_m
 
 # a candidate that leaves the door within this of where it was did not move it
 MOVED_RAD = 0.02

@@ -299,10 +299,16 @@ class World:
         return np.concatenate(pts)
 
     def full_cloud(
-        self, la: LoadedAsset, n: int, rng: np.random.Generator, door_only: bool = False
+        self,
+        la: LoadedAsset,
+        n: int,
+        rng: np.random.Generator,
+        door_only: bool = False,
+        surface: np.ndarray | None = None,
     ) -> np.ndarray:
-        """`n` world-frame points on the complete surface at the current door angle."""
-        allp = self.surface_points(la, door_only)
+        """`n` world-frame points on the complete surface at the current door angle
+        (`surface`: this angle's `surface_points`, when the caller has them already)."""
+        allp = self.surface_points(la, door_only) if surface is None else surface
         idx = rng.choice(len(allp), size=n, replace=len(allp) < n)
         return allp[idx].astype(np.float32)
 

@@ -148,14 +148,14 @@ def simulate_trajectory(
     vp = sample_viewpoint(rng, center, front, cfg.camera, surface=np.concatenate(swept))
     dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
     clouds, fulls = [], []
-    for a in angles:
+    for a, surface in zip(angles, swept, strict=True):
         world.set_angle(la, float(a))
         try:
             obs = observe_loaded(world, la, vp, cfg.n_points, dparams, rng)
         except ValueError:
             return None, "not_visible"
         clouds.append(obs.points)
-        fulls.append(world.full_cloud(la, cfg.n_full, rng))
+        fulls.append(world.full_cloud(la, cfg.n_full, rng, surface=surface))
     # the closed door's (r, v, h) frame: privileged label for canonical-frame learning
     world.set_angle(la, 0.0)
     hinge_origin, hinge_basis = world.door_basis(la)

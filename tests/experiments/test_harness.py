@@ -15,13 +15,12 @@ from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
 from experiments.common import (  # noqa: E402
     Branch,
     SamplingSpec,
-    cloud_clearance,
     pick_clear_start,
-    start_clearance_m,
 )
 from services.models.bundle import ModelBundle  # noqa: E402
 from services.models.classifiers import DOOR_RULES  # noqa: E402
 from shared_schemas import ModelDims  # noqa: E402
+from sim.perception.clearance import cloud_clearance, start_clearance_m  # noqa: E402
 
 
 @pytest.fixture(scope="module")
