@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -17,6 +18,42 @@ MIRROR_HELP = (
     "from the reflected cloud, and both readings predict each one's outcome (the same single "
     "view; default: on when the checkpoint declares the plane)"
 )
+
+
+# What `dimsam eval bidirectional` / `guided` run when no sampling option is given: the
+# configuration behind the README's headline figures, so the plain command reproduces them.
+# --paper gives the paper's protocol instead: one DDPM-250 sample per episode, open loop.
+HEADLINE = {
+    "bidirectional": {"sampler": "ddim", "candidates": 32, "retries": 3},
+    "guided": {"sampler": "ddim", "candidates": 8, "retries": 2},
+}
+PAPER = {"sampler": "ddpm", "candidates": 1, "retries": 0}
+FAST_STEPS = 50  # DDIM's steps when --steps is not given (DDPM runs the model's own 250)
+PAPER_HELP = (
+    "the paper's protocol: one DDPM sample (250 steps) per episode, open loop only; options "
+    "given explicitly still win (default: the README's headline configuration)"
+)
+
+
+def resolve_protocol(
+    table: str,
+    paper: bool,
+    sampler: str | None,
+    steps: int | None,
+    candidates: int | None,
+    retries: int | None,
+) -> dict[str, Any]:
+    """The sampling options a table runs with: each one given explicitly, else the paper's
+    (`paper`) or the headline configuration's value (HEADLINE[table]). Unset steps are
+    FAST_STEPS for DDIM and the model's own (None: 250) for DDPM."""
+    base = PAPER if paper else HEADLINE[table]
+    s = sampler or base["sampler"]
+    return {
+        "sampler": s,
+        "steps": steps if steps is not None else (FAST_STEPS if s == "ddim" else None),
+        "candidates": base["candidates"] if candidates is None else candidates,
+        "retries": base["retries"] if retries is None else retries,
+    }
 
 
 def _bundle(checkpoint: Path | None, threads: int):
@@ -63,10 +100,14 @@ def bidirectional(
     checkpoint: Path = typer.Option(
         None, "--checkpoint", help="bundle dir (default checkpoints/microwave)"
     ),
-    sampler: str = typer.Option("ddpm", "--sampler"),
-    steps: int = typer.Option(None, "--steps"),
+    sampler: str = typer.Option(None, "--sampler", help="ddpm | ddim (default ddim)"),
+    steps: int = typer.Option(
+        None, "--steps", help="denoising steps (default 50 for ddim, the model's 250 for ddpm)"
+    ),
     candidates: int = typer.Option(
-        1, "--candidates", help="samples per episode; --select picks the one executed"
+        None,
+        "--candidates",
+        help="samples per episode (default 32); --select picks the one executed",
     ),
     select: str = typer.Option(
         "auto",
@@ -75,11 +116,11 @@ def bidirectional(
         "clearance: the first clear one; medoid; auto: outcome when the checkpoint has it",
     ),
     retries: int = typer.Option(
-        0,
+        None,
         "--retries",
         help="also report a closed loop: re-observe, test 'at target' with the learned angle "
         "reading (the angle estimator, else the encoder's head), re-plan up to N times "
-        "(0 = the paper's open loop only)",
+        "(default 3; 0 = the paper's open loop only)",
     ),
     at_target_tol: float = typer.Option(0.06, "--at-target-tol", help="rad, closed loop"),
     outcome_scale: float = typer.Option(
@@ -96,6 +137,7 @@ def bidirectional(
         "(1 = the paper's protocol)",
     ),
     mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
+    paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -111,17 +153,21 @@ def bidirectional(
         raise typer.BadParameter(
             f"unknown selection {select!r}; expected auto or one of {list(t1.SELECTIONS)}"
         )
+    o = resolve_protocol(
+        "bidirectional", paper, sampler=sampler, steps=steps, candidates=candidates,
+        retries=retries,
+    )  # fmt: skip
     res = t1.run(
         b,
         episodes,
         seed,
         asset or None,
-        sampler,
-        steps,
-        candidates,
+        o["sampler"],
+        o["steps"],
+        o["candidates"],
         select,
         plots=plots,
-        retries=retries,
+        retries=o["retries"],
         at_target_tol=at_target_tol,
         outcome_scale=outcome_scale,
         views=views,
@@ -220,13 +266,15 @@ def guided(
     scale: float = typer.Option(30.0, "--scale", help="guidance scale (as in docs/RESULTS.md)"),
     asset: list[str] = typer.Option(None, "--asset"),
     checkpoint: Path = typer.Option(None, "--checkpoint"),
-    sampler: str = typer.Option("ddpm", "--sampler"),
-    steps: int = typer.Option(None, "--steps"),
+    sampler: str = typer.Option(None, "--sampler", help="ddpm | ddim (default ddim)"),
+    steps: int = typer.Option(
+        None, "--steps", help="denoising steps (default 50 for ddim, the model's 250 for ddpm)"
+    ),
     candidates: int = typer.Option(
-        1,
+        None,
         "--candidates",
-        help="samples per episode; among those whose q_1 is clear of the observed cloud, the "
-        "best by --select",
+        help="samples per episode (default 8); among those whose q_1 is clear of the observed "
+        "cloud, the best by --select",
     ),
     select: str = typer.Option(
         "auto",
@@ -241,10 +289,10 @@ def guided(
         "(beside classifier guidance on z_T at --scale; 0 = off)",
     ),
     retries: int = typer.Option(
-        0,
+        None,
         "--retries",
         help="also report a closed loop: re-observe, check the goal with the learned "
-        "classifier, re-plan up to N times (0 = the paper's open-loop protocol only)",
+        "classifier, re-plan up to N times (default 2; 0 = the paper's open-loop protocol only)",
     ),
     views: int = typer.Option(
         1,
@@ -253,6 +301,7 @@ def guided(
         "frame and widens the clearance test (1 = the paper's protocol)",
     ),
     mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
+    paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
@@ -270,6 +319,9 @@ def guided(
             f"unknown selection {select!r}; expected auto or one of {list(t2.SELECTIONS)}"
         )
     _check_goals(goals)
+    o = resolve_protocol(
+        "guided", paper, sampler=sampler, steps=steps, candidates=candidates, retries=retries
+    )
     res = [
         t2.run(
             b,
@@ -278,11 +330,11 @@ def guided(
             seed,
             asset or None,
             scale,
-            sampler,
-            steps,
-            candidates,
+            o["sampler"],
+            o["steps"],
+            o["candidates"],
             plots=plots,
-            retries=retries,
+            retries=o["retries"],
             select=select,
             outcome_scale=outcome_scale,
             views=views,

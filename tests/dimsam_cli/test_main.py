@@ -146,3 +146,26 @@ def test_mirror_defaults_to_what_the_checkpoint_declares() -> None:
 def test_tables_refuse_an_unknown_view_count(table: str) -> None:
     r = runner.invoke(app, ["eval", table, "--views", "3"])
     assert r.exit_code != 0 and "--views" in r.output
+
+
+def test_tables_default_to_the_headline_configuration_and_paper_to_the_papers() -> None:
+    from dimsam_cli.commands.eval import resolve_protocol
+
+    unset = {"sampler": None, "steps": None, "candidates": None, "retries": None}
+    assert resolve_protocol("bidirectional", False, **unset) == {
+        "sampler": "ddim", "steps": 50, "candidates": 32, "retries": 3,
+    }  # fmt: skip
+    assert resolve_protocol("guided", False, **unset) == {
+        "sampler": "ddim", "steps": 50, "candidates": 8, "retries": 2,
+    }  # fmt: skip
+    paper = {"sampler": "ddpm", "steps": None, "candidates": 1, "retries": 0}
+    assert resolve_protocol("guided", True, **unset) == paper
+    # explicit options win over either base; unset steps follow the sampler actually run
+    assert resolve_protocol("bidirectional", True, **{**unset, "candidates": 4}) == {
+        **paper, "candidates": 4,
+    }  # fmt: skip
+    assert resolve_protocol("bidirectional", False, **{**unset, "sampler": "ddpm"})["steps"] is None
+    assert resolve_protocol("guided", True, **{**unset, "sampler": "ddim"})["steps"] == 50
+    assert resolve_protocol("guided", False, **{**unset, "steps": 20, "retries": 0}) == {
+        "sampler": "ddim", "steps": 20, "candidates": 8, "retries": 0,
+    }  # fmt: skip
