@@ -14,7 +14,7 @@ import torch
 
 from services.models.bundle import ModelBundle
 from services.models.mirror import reflect_x
-from sim.perception.clearance import cloud_clearance, pick_by_clearance
+from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, pick_by_clearance
 
 
 @dataclass
@@ -157,12 +157,42 @@ def resolve_selection(bundle: ModelBundle, select: str, choices: dict, fallback:
     return select
 
 
-def pick_clear_start(q: torch.Tensor, cloud: np.ndarray, score: np.ndarray | None = None) -> int:
+def pick_clear_start(
+    q: torch.Tensor,
+    cloud: np.ndarray,
+    score: np.ndarray | None = None,
+    surface: np.ndarray | None = None,
+) -> int:
     """Candidate to execute among q [k, T, 3]: those whose pre-contact waypoint q_1 is clear of
     the observed initial cloud (the paper checks the initial state against the partial cloud);
     among them the best `score` (default: the first, i.e. seed order). If none is clear, the
-    one with the most clearance (sim.perception.clearance, the demo's rule too)."""
-    return pick_by_clearance(cloud_clearance(q[:, 0].detach().cpu().numpy(), cloud), score)
+    one with the most clearance. `surface` [P, 3]: the initial state's decoded complete
+    surface (`decoded_surfaces`); clear starts that also keep off it go first
+    (sim.perception.clearance, the demo's rule too)."""
+    q1 = q[:, 0].detach().cpu().numpy()
+    sc = None if surface is None else cloud_clearance(q1, surface)
+    return pick_by_clearance(cloud_clearance(q1, cloud), score, sc)
+
+
+def start_surfaces(
+    bundle: ModelBundle, branches: list[Branch], spec: SamplingSpec
+) -> np.ndarray | None:
+    """The decoded surfaces of the observed initial latents (branches[0].z1) when
+    spec.surface_check, else None."""
+    return decoded_surfaces(bundle, branches[0].z1) if spec.surface_check else None
+
+
+# the decoder's noise seeds of the start test's surfaces
+SURFACE_SEED = 0x5EED_D0C
+
+
+def decoded_surfaces(bundle: ModelBundle, z: torch.Tensor) -> np.ndarray:
+    """The complete surface [n, SURFACE_POINTS, 3] the decoder reconstructs from each latent
+    of z [n, d_z]: what the start test checks beside the partial cloud. Row i's decoder
+    noise is seeded by i alone: reproducible, and apart from the sampling generators."""
+    g = [torch.Generator().manual_seed(SURFACE_SEED + i) for i in range(len(z))]
+    with torch.no_grad():
+        return bundle.decode(z, SURFACE_POINTS, g).cpu().numpy().astype(np.float64)
 
 
 def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str, Any]:
@@ -231,6 +261,10 @@ class SamplingSpec:
     # the candidates are drawn from the reflected latents, and every candidate's outcome is
     # predicted from both readings
     mirror: bool = False
+    # prefer starts that also keep off the initial state's decoded complete surface
+    # (pick_clear_start's `surface`), not only off the partial cloud. Table I's default; off
+    # for Table II, whose opening starts must sit in a narrow gap near that surface
+    surface_check: bool = False
 
 
 @dataclass(frozen=True)

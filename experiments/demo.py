@@ -28,7 +28,7 @@ import numpy as np
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient
 from sim.dataset.labels import door_classes
 from sim.objects.assets import get_assets
-from sim.perception.clearance import cloud_clearance, pick_by_clearance
+from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, pick_by_clearance
 from sim.push.execute import execute_waypoints, observe
 from sim.scene import sample_object_pose
 from sim.world import get_world
@@ -51,6 +51,10 @@ class DemoConfig:
     # half the samples come from the mirrored reading, and both predict each one's outcome
     # (Tables I and II's protocol)
     mirror: bool = True
+    # the bidirectional start test also reads the complete surface the service decodes from
+    # z_1, not only the partial cloud (sim.perception.clearance; Table I's protocol, while
+    # guided picks read the cloud alone, as Table II's)
+    surface_check: bool = True
 
 
 @dataclass
@@ -65,6 +69,8 @@ class Episode:
     sample_ms: float = 0.0
     chosen_prob: float | None = None
     chosen_branch: str | None = None  # the reading the executed sample was drawn from
+    # m from the executed q_1 to the decoded surface of z_1, when the start test read it
+    start_surface_clearance: float | None = None
 
 
 @dataclass
@@ -121,6 +127,15 @@ def _execute(asset: Any, pose: np.ndarray, theta0: float, q: np.ndarray) -> floa
     return float(execute_waypoints(asset, pose, theta0, q[:-1]).final_angle)
 
 
+def _pick_start(
+    q1: np.ndarray, cloud: np.ndarray, surface: np.ndarray | None, score: np.ndarray | None
+) -> int:
+    """The candidate to execute: the start test on the observed cloud (and the decoded
+    surface, when given) first, then the best score (sim.perception.clearance)."""
+    sc = None if surface is None else cloud_clearance(q1, surface)
+    return pick_by_clearance(cloud_clearance(q1, cloud), score, sc)
+
+
 def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
     cfg.out.mkdir(parents=True, exist_ok=True)
     http_port, zenoh_port = _free_port(), _free_port()
@@ -159,6 +174,11 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 enc = http.encode(cloud, mirror=mirror)
                 z1 = enc.latents[0]
                 z1m = enc.mirrored_latents[0] if enc.mirrored_latents is not None else None
+                surface = None
+                if cfg.surface_check:
+                    surface = http.decode(z1[None], SURFACE_POINTS, seed=cfg.seed * 1000 + ep)
+                    surface = surface.points[0]
+
                 if ep == 0:
                     zz = zc.encode(cloud).latents[0]
                     result.transport_check.update(
@@ -183,7 +203,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 ranked = s.outcome_probabilities or s.final_probabilities or {}
                 probs = np.asarray(ranked.get(GOAL, [0.0] * len(s.q)))
                 # among the candidates whose q_1 keeps the tool clear of the observed cloud
-                best = pick_by_clearance(cloud_clearance(s.q[:, 0], cloud), probs)
+                best = _pick_start(s.q[:, 0], cloud, None, probs)
                 final = _execute(asset, pose, theta0, s.q[best])
                 result.episodes.append(
                     Episode(
@@ -227,7 +247,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 score = None
                 if s.predicted_final_angle and enc_t.door_angles:
                     score = -np.abs(np.asarray(s.predicted_final_angle) - enc_t.door_angles[0])
-                best = pick_by_clearance(cloud_clearance(s.q[:, 0], cloud), score)
+                best = _pick_start(s.q[:, 0], cloud, surface, score)
                 final = _execute(asset, pose, theta0, s.q[best])
                 err = abs(final - target)
                 result.episodes.append(
@@ -241,6 +261,9 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         error=err,
                         sample_ms=ms,
                         chosen_branch=s.branches[best] if s.branches else None,
+                        start_surface_clearance=None
+                        if surface is None
+                        else float(cloud_clearance(s.q[best : best + 1, 0], surface)[0]),
                     )
                 )
         finally:

@@ -83,7 +83,12 @@ def rescore_file(bundle: ModelBundle, d: dict[str, np.ndarray]) -> dict[str, dic
             mu, std = bundle.outcome.forward_frame(z1, to_door(q, frame))  # type: ignore[union-attr]
         mu, std = mu.view(n, k).numpy(), std.view(n, k).numpy()
         score = expected_error_score(mu, std, d["aT"])
-        pick = [pick_by_clearance(d["clearance"][i], score[i]) for i in range(n)]
+        # the audit's start test: the decoded surface too when it read one
+        sc = d.get("surface_clearance")
+        pick = [
+            pick_by_clearance(d["clearance"][i], score[i], None if sc is None else sc[i])
+            for i in range(n)
+        ]
         out[name] = {
             "pick_err": np.abs(d["final"][np.arange(n), pick] - t),
             "outcome_mae": float(np.abs(mu - d["final"]).mean()),

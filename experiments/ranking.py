@@ -43,6 +43,7 @@ from experiments.common import (
     mean_se,
     observe_episodes,
     pick_clear_start,
+    start_surfaces,
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
 from experiments.table1_bidirectional import (
@@ -74,14 +75,16 @@ def run(
     plot: Path | None = None,
     views: int = 1,
     mirror: bool = False,
+    surface_check: bool = True,
 ) -> dict[str, Any]:
     """Table I's candidates, all executed (same episodes, generators and selection rule;
-    `views` = 2 and `mirror`: Table I's options, see table1_bidirectional.run)."""
+    `views` = 2, `mirror` and `surface_check`: Table I's options, see
+    table1_bidirectional.run)."""
     _check_rankable(bundle, candidates)
     check_views(views)
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror)
+    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror, surface_check)
     eps = make_episodes(load_assets(assets), episodes, seed)
     n = len(eps)
     obs = observe_episodes(bundle, eps)
@@ -100,13 +103,21 @@ def run(
         [cloud_clearance(qs[i, :, 0].detach().cpu().numpy(), clouds1[i]) for i in range(n)]
     )
     clear = clearance >= start_clearance_m()
+    surf = start_surfaces(bundle, branches, spec)
+    surface_clearance = None if surf is None else _surface_clearance(qs, surf)
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, "execute candidates"
     )
 
     def picks(s: np.ndarray | None) -> list[int]:
         # pick_clear_start's rule on the clearances above (computed once, not per rule)
-        return [pick_by_clearance(clearance[i], None if s is None else s[i]) for i in range(n)]
+        sc = surface_clearance
+        return [
+            pick_by_clearance(
+                clearance[i], None if s is None else s[i], None if sc is None else sc[i]
+            )
+            for i in range(n)
+        ]
 
     def chosen(s: np.ndarray | None) -> np.ndarray:
         return np.abs(final[np.arange(n), picks(s)] - tT)
@@ -144,6 +155,7 @@ def run(
         "seed": seed,
         "views": views,
         "mirror": mirror,
+        "surface_check": surface_check,
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": k,
@@ -172,6 +184,8 @@ def run(
             std=std,
             clear=clear,
             clearance=clearance,  # m, q_1 to the observed cloud (pick_clear_start's test)
+            # m, q_1 to the decoded complete surface of z_1 (its `surface`; absent: not used)
+            **({} if surface_clearance is None else {"surface_clearance": surface_clearance}),
             thetaT=tT,
             aT=aT.numpy(),
             z1=z1.cpu().numpy(),
@@ -205,9 +219,10 @@ def run_guided(
     save: Path | None = None,
     views: int = 1,
     mirror: bool = False,
+    surface_check: bool = False,
 ) -> dict[str, Any]:
     """Table II's candidates for `goal`, all executed (same episodes, generators, guidance;
-    `views` = 2 and `mirror`: Table II's options, see table2_guided.run)."""
+    `views` = 2, `mirror` and `surface_check`: Table II's options, see table2_guided.run)."""
     _check_rankable(bundle, candidates)
     check_views(views)
     try:
@@ -216,7 +231,7 @@ def run_guided(
         raise ValueError(f"unknown goal {goal!r}; expected one of {list(DOOR_RULES)}") from None
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror)
+    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror, surface_check)
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     n = len(eps)
     obs = observe_episodes(bundle, eps, target=False)
@@ -243,6 +258,7 @@ def run_guided(
         "goal": goal,
         "views": views,
         "mirror": mirror,
+        "surface_check": surface_check,
         "episodes": n,
         "seed": seed,
         "scale": scale,
@@ -283,8 +299,15 @@ def run_guided(
 
 
 # 2: the Table I audit's npz carries zT (its mu / std are predicted in the frame of both
-# observations) and the true hinge frames; files without a format_version key are version 1
-NPZ_FORMAT_VERSION = 2
+# observations) and the true hinge frames; files without a format_version key are version 1.
+# 3: and surface_clearance when the start test read the decoded surface
+NPZ_FORMAT_VERSION = 3
+
+
+def _surface_clearance(qs: torch.Tensor, surf: np.ndarray) -> np.ndarray:
+    """q_1's distance [n, k] (m) to each row's decoded surface surf [n, P, 3]."""
+    q1 = qs[:, :, 0].detach().cpu().numpy()
+    return np.stack([cloud_clearance(q1[i], surf[i]) for i in range(len(q1))])
 
 
 def _executed_arrays(

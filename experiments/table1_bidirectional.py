@@ -37,6 +37,7 @@ from experiments.common import (
     resolve_selection,
     scripted_expert,
     second_view,
+    start_surfaces,
 )
 from services.models.bundle import ModelBundle
 
@@ -74,6 +75,7 @@ def run(
     outcome_scale: float = 0.0,
     views: int = 1,
     mirror: bool = False,
+    surface_check: bool = True,
 ) -> dict[str, Any]:
     """`views` = 2: every observation (initial, target and each closed-loop check) is two
     clouds from two viewpoints. The first conditions the sampler; the angle is read from
@@ -82,12 +84,18 @@ def run(
     the clearance test's cloud. 1 is the paper's protocol.
 
     `mirror`: every observation is also read through the scene's mirror plane (the same
-    clouds, no extra view; SamplingSpec.mirror)."""
+    clouds, no extra view; SamplingSpec.mirror).
+
+    `surface_check`: among the candidates whose q_1 is clear of the observed cloud, prefer
+    those whose q_1 also keeps off the complete surface the decoder reconstructs from z_1
+    (SamplingSpec.surface_check)."""
     t0 = time.time()
     T = bundle.dims.horizon
     check_views(views)
     select = resolve_selection(bundle, select, SELECTIONS, "clearance")
-    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch, mirror)
+    spec = SamplingSpec(
+        sampler, steps, candidates, select, outcome_scale, batch, mirror, surface_check
+    )
     eps = make_episodes(load_assets(assets), episodes, seed)
     obs = observe_episodes(bundle, eps)
     z1, zT = obs["z1"], obs["zT"]
@@ -168,6 +176,7 @@ def run(
         "outcome_guidance_scale": outcome_scale,
         "views": views,
         "mirror": mirror,
+        "surface_check": surface_check,
         "angle_reader": _reader_name(bundle),
         # how far the angle read from the target cloud is from the true target: no push
         # aimed at the reading can do better on average
@@ -204,11 +213,18 @@ def _candidates(
         pick = [0] * n
     elif spec.select == "medoid":
         pick = [medoid(qs[i]) for i in range(n)]
-    elif spec.select == "outcome":
-        score = _outcome_score(bundle, branches, aT, qs)
-        pick = [pick_clear_start(qs[i], clouds[i], score[i]) for i in range(n)]
     else:
-        pick = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
+        score = _outcome_score(bundle, branches, aT, qs) if spec.select == "outcome" else None
+        surf = start_surfaces(bundle, branches, spec)
+        pick = [
+            pick_clear_start(
+                qs[i],
+                clouds[i],
+                None if score is None else score[i],
+                None if surf is None else surf[i],
+            )
+            for i in range(n)
+        ]
     rows = torch.arange(n)
     idx = torch.tensor(pick)
     return zs[rows, idx], qs[rows, idx], [branches[src[j]].plane_x for j in pick]

@@ -37,6 +37,7 @@ from experiments.common import (
     resolve_selection,
     scripted_expert,
     second_view,
+    start_surfaces,
 )
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
@@ -73,6 +74,7 @@ def run(
     outcome_scale: float = 0.0,
     views: int = 1,
     mirror: bool = False,
+    surface_check: bool = False,
 ) -> dict[str, Any]:
     """`views` = 2: every observation (the first and each closed-loop check) is two clouds
     from two viewpoints. The first conditions the sampler and answers the goal check; the
@@ -80,13 +82,21 @@ def run(
     the clearance test's cloud. 1 is the paper's protocol.
 
     `mirror`: every observation is also read through the scene's mirror plane (the same
-    clouds, no extra view; SamplingSpec.mirror)."""
+    clouds, no extra view; SamplingSpec.mirror).
+
+    `surface_check`: among the candidates whose q_1 is clear of the observed cloud, prefer
+    those whose q_1 also keeps off the complete surface the decoder reconstructs from z_1
+    (SamplingSpec.surface_check). Off by default here: an opening start has to sit in the gap
+    between door and body, near that surface, and with the check the opening goals measured
+    90 / 90 % against 95 / 95 % (seed 0; docs/RESULTS.md, session 14)."""
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
     check_views(views)
     select = resolve_selection(bundle, select, SELECTIONS, "classifier")
-    spec = SamplingSpec(sampler, steps, candidates, select, outcome_scale, batch, mirror)
+    spec = SamplingSpec(
+        sampler, steps, candidates, select, outcome_scale, batch, mirror, surface_check
+    )
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
     branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
@@ -132,6 +142,7 @@ def run(
         "outcome_guidance_scale": outcome_scale,
         "views": views,
         "mirror": mirror,
+        "surface_check": surface_check,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -314,7 +325,13 @@ def _guided_samples(
     p = p.cpu()
     if k == 1:
         return zs, qs, p, torch.zeros(n, dtype=torch.long), src
-    pick = torch.tensor([pick_clear_start(qs[i], clouds[i], p[i].numpy()) for i in range(n)])
+    surf = start_surfaces(bundle, branches, spec)
+    pick = torch.tensor(
+        [
+            pick_clear_start(qs[i], clouds[i], p[i].numpy(), None if surf is None else surf[i])
+            for i in range(n)
+        ]
+    )
     return zs, qs, p, pick, src
 
 

@@ -25,6 +25,11 @@ def demo(
         True,
         help="also read every cloud through the service's mirror plane (when it declares one)",
     ),
+    surface_check: bool = typer.Option(
+        True,
+        help="the bidirectional start test also reads the complete surface the service "
+        "decodes from z_1 (as Table I)",
+    ),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Serve the samplers in their own process, then close and move unseen microwave doors
@@ -44,6 +49,7 @@ def demo(
         out=out,
         checkpoints=checkpoints,
         mirror=mirror,
+        surface_check=surface_check,
     )
     console = Console(stderr=True)
     with Progress(console=console, transient=True) as bar:

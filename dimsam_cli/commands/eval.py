@@ -29,6 +29,11 @@ HEADLINE = {
 }
 PAPER = {"sampler": "ddpm", "candidates": 1, "retries": 0}
 FAST_STEPS = 50  # DDIM's steps when --steps is not given (DDPM runs the model's own 250)
+SURFACE_HELP = (
+    "among candidates whose q_1 is clear of the observed cloud, prefer those whose q_1 also "
+    "keeps 3 cm off the complete surface the decoder reconstructs from z_1 (the partial cloud "
+    "misses the door's hidden side)"
+)
 PAPER_HELP = (
     "the paper's protocol: one DDPM sample (250 steps) per episode, open loop only; options "
     "given explicitly still win (default: the README's headline configuration)"
@@ -137,6 +142,9 @@ def bidirectional(
         "(1 = the paper's protocol)",
     ),
     mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
+    surface_check: bool = typer.Option(
+        True, "--surface-check/--no-surface-check", help=SURFACE_HELP
+    ),
     paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
@@ -172,6 +180,7 @@ def bidirectional(
         outcome_scale=outcome_scale,
         views=views,
         mirror=_mirror(b, mirror),
+        surface_check=surface_check,
     )
     _dump(res, out, as_json, t1.format_table(res))
 
@@ -200,6 +209,9 @@ def ranking(
         1, "--views", help="2: the tables' second-view protocol (beyond the paper's)"
     ),
     mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
+    surface_check: bool = typer.Option(
+        None, "--surface-check/--no-surface-check", help=SURFACE_HELP
+    ),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
     as_json: bool = typer.Option(False, "--json"),
@@ -219,6 +231,7 @@ def ranking(
                     save=None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}"),
                     views=views,
                     mirror=mirror,
+                    surface_check=bool(surface_check),  # unset: off, as Table II
                 )
                 for g in goal
             ]  # fmt: skip
@@ -227,6 +240,7 @@ def ranking(
             res = rk.run(
                 b, episodes, seed, asset or None, sampler, steps, candidates,
                 kinematic=kinematic, save=save, plot=plot, views=views, mirror=mirror,
+                surface_check=surface_check is not False,  # unset: on, as Table I
             )  # fmt: skip
             text = rk.format_table(res)
     except ValueError as e:
@@ -301,6 +315,9 @@ def guided(
         "frame and widens the clearance test (1 = the paper's protocol)",
     ),
     mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
+    surface_check: bool = typer.Option(
+        False, "--surface-check/--no-surface-check", help=SURFACE_HELP
+    ),
     paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
@@ -339,6 +356,7 @@ def guided(
             outcome_scale=outcome_scale,
             views=views,
             mirror=_mirror(b, mirror),
+            surface_check=surface_check,
         )
         for g in goals
     ]

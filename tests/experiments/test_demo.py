@@ -25,6 +25,10 @@ def test_demo_runs_end_to_end(tmp_path: Path) -> None:
     # from the mirrored reading (num_samples 2: one each)
     assert result.transport_check["mirror_plane_x"] == 0.0
     assert all(e.chosen_branch in ("observed", "mirrored") for e in result.episodes)
+    # the bidirectional start test read the surface the service decoded; the guided one not
+    guided, bidir = result.episodes
+    assert guided.start_surface_clearance is None
+    assert bidir.start_surface_clearance is not None and bidir.start_surface_clearance >= 0.0
     gif = Path(result.renders[0])
     assert gif.exists() and gif.stat().st_size > 10_000
     summary = json.loads((tmp_path / "summary.json").read_text())

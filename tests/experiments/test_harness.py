@@ -11,10 +11,16 @@ pytest.importorskip("pybullet")
 
 import numpy as np  # noqa: E402
 
-from experiments import bench, table1_bidirectional, table2_guided  # noqa: E402
+from experiments import (  # noqa: E402
+    bench,
+    common,
+    table1_bidirectional,
+    table2_guided,
+)
 from experiments.common import (  # noqa: E402
     Branch,
     SamplingSpec,
+    decoded_surfaces,
     pick_clear_start,
 )
 from services.models.bundle import ModelBundle  # noqa: E402
@@ -40,6 +46,7 @@ def test_table1_runs(bundle: ModelBundle, tmp_path) -> None:
     assert "Table I" in table1_bidirectional.format_table(res)
     # the default DiffPush predicts a door frame; the harness scores it against the simulator
     assert res["door_frame_error"]["origin_m"] >= 0
+    assert res["surface_check"] is True  # Table I's picks also keep off the decoded surface
 
 
 @pytest.mark.slow
@@ -56,6 +63,7 @@ def test_table2_runs(bundle: ModelBundle) -> None:
     assert "scripted expert" in table2_guided.format_table([res])
     # closing goals are reachable from every start
     assert res["n_infeasible_starts"] == 0 and res["success_rate_feasible"] == res["success_rate"]
+    assert res["surface_check"] is False  # Table II's opening starts sit near that surface
 
 
 @pytest.mark.slow
@@ -370,6 +378,58 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
             bundle, [Branch(z1, zT)], aT, _far_cloud(n), g(), replace(spec, select=select)
         )
         assert torch.equal(q, qs_all[:, j]) and planes == [None, None], select
+
+
+def test_decoded_surfaces_are_the_decoders_reproducible_reconstruction(bundle) -> None:
+    z = torch.randn(3, bundle.dims.d_z, generator=torch.Generator().manual_seed(0))
+    a, b = decoded_surfaces(bundle, z), decoded_surfaces(bundle, z)
+    assert a.shape == (3, common.SURFACE_POINTS, 3) and a.dtype == np.float64
+    np.testing.assert_array_equal(a, b)
+    g = [torch.Generator().manual_seed(common.SURFACE_SEED + i) for i in range(3)]
+    np.testing.assert_allclose(a, bundle.decode(z, common.SURFACE_POINTS, g).numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("table", ["bidirectional", "guided"])
+def test_the_pick_keeps_off_the_decoded_surface(bundle, monkeypatch, table: str) -> None:
+    """Both tables' picks avoid a start inside the decoded surface of z_1 (surface_check),
+    and ignore that surface without it."""
+    n, k = 2, 3
+    z1, zT = torch.randn(n, bundle.dims.d_z), torch.randn(n, bundle.dims.d_z)
+    seen: dict[str, torch.Tensor] = {}
+    real = bundle.sample_trajectories
+
+    def keep(*a, **kw):  # the candidates sampled, to put the surface on one of them
+        zs, qs = real(*a, **kw)
+        seen["q1"] = qs[:, 0].view(n, k, 3)
+        return zs, qs
+
+    monkeypatch.setattr(bundle, "sample_trajectories", keep)
+    # the best-scored candidate is 1, then 2, then 0
+    score = torch.tensor([0.2, 0.9, 0.5]).repeat(n)
+    mu = torch.distributions.Normal(0.0, 1.0).icdf(score) * 0.1 + DOOR_RULES["fully_open"][1]
+    aT = torch.full((n,), 1.0)
+    if table == "bidirectional":
+        mu = aT[0] - (1.0 - score)  # expected error 1 - score
+    monkeypatch.setattr(bundle, "predict_outcome", lambda z, q, *v: (mu, torch.full_like(mu, 0.1)))
+    # the decoded surface: points right on candidate 1's q_1
+    monkeypatch.setattr(
+        common,
+        "decoded_surfaces",
+        lambda b, z: seen["q1"][:, 1:2].repeat(1, 8, 1).double().numpy(),
+    )
+    for check, want in ((True, [2, 2]), (False, [1, 1])):
+        spec = SamplingSpec("ddim", 2, candidates=k, select="outcome", surface_check=check)
+        g = [torch.Generator().manual_seed(i) for i in range(n * k)]
+        if table == "bidirectional":
+            _, q, _ = table1_bidirectional._candidates(
+                bundle, [Branch(z1, zT)], aT, _far_cloud(n), g, spec
+            )
+            pick = [int((seen["q1"][i] == q[i, 0]).all(-1).nonzero()[0]) for i in range(n)]
+        else:
+            pick = table2_guided._guided_samples(
+                bundle, "fully_open", [Branch(z1)], _far_cloud(n), 0, 0, 1.0, spec
+            )[3].tolist()
+        assert pick == want, (check, pick)
 
 
 def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypatch) -> None:

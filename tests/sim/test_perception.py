@@ -106,6 +106,28 @@ def test_cloud_clearance_and_the_start_rule() -> None:
     assert pick_by_clearance(np.array([0.1 * c, 0.5 * c, 0.2 * c]), np.array([3, 2, 1.0])) == 1
 
 
+def test_the_start_rule_prefers_starts_off_the_decoded_surface() -> None:
+    from sim.perception.clearance import (
+        SURFACE_START_CLEARANCE_M,
+        pick_by_clearance,
+        start_clearance_m,
+    )
+
+    c, s = start_clearance_m(), SURFACE_START_CLEARANCE_M
+    clear = np.array([0.0, 2 * c, 2 * c, 2 * c])
+    score = np.array([9.0, 3.0, 2.0, 1.0])
+    assert pick_by_clearance(clear, score) == 1
+    # the best clear start sits inside the decoded surface: the next best that keeps off it
+    assert pick_by_clearance(clear, score, np.array([1.0, 0.5 * s, 2 * s, 2 * s])) == 2
+    assert pick_by_clearance(clear, None, np.array([1.0, 0.5 * s, 0.9 * s, 2 * s])) == 3
+    # it only narrows the choice: with no clear start off the surface, the cloud's rule alone
+    assert pick_by_clearance(clear, score, np.array([9.0, 0.1 * s, 0.2 * s, 0.3 * s])) == 1
+    # and a start the observed cloud rules out stays out, however far from the surface
+    assert (
+        pick_by_clearance(np.array([0.0, 2 * c]), np.array([9.0, 1.0]), np.array([9.0, 0.0])) == 1
+    )
+
+
 def test_standoff_backoff_solves_for_the_distance() -> None:
     from sim.perception.camera import standoff_backoff
 
