@@ -294,13 +294,18 @@ def run_guided(
             p_goal=p,
             picked=pick.numpy(),
             branch=np.array(src),
+            # the start test's inputs, so a study can redo the pick: q_1 to the clearance
+            # test's cloud (m), and the initial latents
+            clearance=np.stack([cloud_clearance(qs[i, :, 0].numpy(), clouds[i]) for i in range(n)]),
+            z1=obs["z1"].cpu().numpy(),
         )
     return res
 
 
 # 2: the Table I audit's npz carries zT (its mu / std are predicted in the frame of both
 # observations) and the true hinge frames; files without a format_version key are version 1.
-# 3: and surface_clearance when the start test read the decoded surface
+# 3: and surface_clearance when the start test read the decoded surface; the Table II audit's
+# carries its clearances and z1
 NPZ_FORMAT_VERSION = 3
 
 

@@ -38,6 +38,9 @@ def test_ranking_reproduces_table1_and_bounds_it(bundle: ModelBundle, tmp_path) 
     assert d["final"].shape == d["mu"].shape == d["kinematic"].shape == (3, 3)
     assert d["qs"].shape == (3, 3, bundle.dims.horizon, 3)
     assert int(d["format_version"]) == ranking.NPZ_FORMAT_VERSION
+    # Table I's start test read the decoded surface: its clearances are saved beside the cloud's
+    assert d["surface_clearance"].shape == d["clearance"].shape == (3, 3)
+    assert res["surface_check"] is True
     # the saved predictions are the outcome model's in the frame of both saved latents
     z1, zT, k = torch.from_numpy(d["z1"]), torch.from_numpy(d["zT"]), d["qs"].shape[1]
     with torch.no_grad():
@@ -152,5 +155,11 @@ def test_guided_ranking_reproduces_table2_and_bounds_it(bundle: ModelBundle, tmp
     assert s["picked_by_outcome_reachable"] <= s["best_in_hindsight_reachable"]
     assert s["best_in_hindsight_reachable"] <= s["best_in_hindsight"]
     assert d["reachable"].shape == (3, 3)
+    # the start test's inputs are saved: the pick redone from them is the audit's
+    from sim.perception.clearance import pick_by_clearance
+
+    assert d["z1"].shape == (3, bundle.dims.d_z) and "surface_clearance" not in d.files
+    redo = [pick_by_clearance(d["clearance"][i], d["p_goal"][i]) for i in range(3)]
+    assert redo == d["picked"].tolist()
     with pytest.raises(ValueError, match="ajar"):
         ranking.run_guided(bundle, "ajar", episodes=1)
