@@ -307,7 +307,10 @@ class World:
         surface: np.ndarray | None = None,
     ) -> np.ndarray:
         """`n` world-frame points on the complete surface at the current door angle
-        (`surface`: this angle's `surface_points`, when the caller has them already)."""
+        (`surface`: this angle's whole-object `surface_points`, when the caller has them
+        already; not with `door_only`, whose points are the door's alone)."""
+        if door_only and surface is not None:
+            raise ValueError("full_cloud: pass surface or door_only, not both")
         allp = self.surface_points(la, door_only) if surface is None else surface
         idx = rng.choice(len(allp), size=n, replace=len(allp) < n)
         return allp[idx].astype(np.float32)

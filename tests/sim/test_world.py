@@ -28,3 +28,16 @@ def test_bodies_stay_bounded_and_evicted_assets_reload() -> None:
     assert abs(w.get_angle(again) - angle0) < 1e-6
     # the door model is cached, not recomputed, and the reloaded body has the same links
     assert w.client.getNumJoints(first.body) > first.door_index
+
+
+def test_full_cloud_reuses_a_given_surface_and_refuses_it_with_door_only() -> None:
+    w = World(max_resident=2)
+    la = w.activate(get_assets("train", 1)[0], np.array([0.7, 0.0, 0.0, 0, 0, 0, 1.0]), 0.6)
+    surface = w.surface_points(la)
+    a = w.full_cloud(la, 256, np.random.default_rng(0))
+    b = w.full_cloud(la, 256, np.random.default_rng(0), surface=surface)
+    np.testing.assert_array_equal(a, b)  # the same draw from the same points
+    door = w.full_cloud(la, 256, np.random.default_rng(0), door_only=True)
+    assert len(door) == 256
+    with pytest.raises(ValueError, match="door_only"):
+        w.full_cloud(la, 256, np.random.default_rng(0), door_only=True, surface=surface)
