@@ -61,6 +61,24 @@ def resolve_protocol(
     }
 
 
+# Table II's headline also guides the waypoints of *opening* goals by the push-outcome model
+# (--outcome-scale): on tuning seeds 2 / 3 it raised fully_open / half_open from 98 / 98 and
+# 98 / 97 % to 100 / 99 and 100 / 100 %, and cost the closing goals about a point
+# (docs/RESULTS.md, session 14)
+OPENING_OUTCOME_SCALE = 10.0
+
+
+def guided_outcome_scale(goal: str, paper: bool, given: float | None, has_outcome: bool) -> float:
+    """--outcome-scale for `goal`: as given, else OPENING_OUTCOME_SCALE for an opening goal
+    in the headline configuration when the checkpoint has a push-outcome model, else 0."""
+    from services.models.classifiers import DOOR_RULES
+
+    if given is not None:
+        return given
+    opening = DOOR_RULES[goal][0] == ">"
+    return OPENING_OUTCOME_SCALE if opening and has_outcome and not paper else 0.0
+
+
 def _bundle(checkpoint: Path | None, threads: int):
     import torch
 
@@ -297,10 +315,11 @@ def guided(
         "clean classifier on the sampled z_T; auto: outcome when the checkpoint has it",
     ),
     outcome_scale: float = typer.Option(
-        0.0,
+        None,
         "--outcome-scale",
         help="also guide the waypoints by the push-outcome model's log-probability of the goal "
-        "(beside classifier guidance on z_T at --scale; 0 = off)",
+        "(beside classifier guidance on z_T at --scale; 0 = off; default: 10 for the opening "
+        "goals, 0 for the closing ones and with --paper)",
     ),
     retries: int = typer.Option(
         None,
@@ -353,7 +372,7 @@ def guided(
             plots=plots,
             retries=o["retries"],
             select=select,
-            outcome_scale=outcome_scale,
+            outcome_scale=guided_outcome_scale(g, paper, outcome_scale, b.outcome is not None),
             views=views,
             mirror=_mirror(b, mirror),
             surface_check=surface_check,

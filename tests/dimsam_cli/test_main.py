@@ -169,3 +169,17 @@ def test_tables_default_to_the_headline_configuration_and_paper_to_the_papers() 
     assert resolve_protocol("guided", False, **{**unset, "steps": 20, "retries": 0}) == {
         "sampler": "ddim", "steps": 20, "candidates": 8, "retries": 0,
     }  # fmt: skip
+
+
+def test_guided_headline_guides_only_opening_goals_by_the_outcome_model() -> None:
+    from dimsam_cli.commands.eval import OPENING_OUTCOME_SCALE, guided_outcome_scale
+
+    assert guided_outcome_scale("fully_open", False, None, True) == OPENING_OUTCOME_SCALE
+    assert guided_outcome_scale("half_open", False, None, True) == OPENING_OUTCOME_SCALE
+    assert guided_outcome_scale("fully_closed", False, None, True) == 0.0
+    assert guided_outcome_scale("half_closed", False, None, True) == 0.0
+    # the paper's protocol, a checkpoint without the outcome model, and explicit values
+    assert guided_outcome_scale("fully_open", True, None, True) == 0.0
+    assert guided_outcome_scale("fully_open", False, None, False) == 0.0
+    assert guided_outcome_scale("fully_closed", False, 3.0, True) == 3.0
+    assert guided_outcome_scale("fully_open", False, 0.0, True) == 0.0
