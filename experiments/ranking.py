@@ -220,9 +220,11 @@ def run_guided(
     views: int = 1,
     mirror: bool = False,
     surface_check: bool = False,
+    outcome_scale: float = 0.0,
 ) -> dict[str, Any]:
     """Table II's candidates for `goal`, all executed (same episodes, generators, guidance;
-    `views` = 2, `mirror` and `surface_check`: Table II's options, see table2_guided.run)."""
+    `views` = 2, `mirror`, `surface_check` and `outcome_scale`: Table II's options, see
+    table2_guided.run)."""
     _check_rankable(bundle, candidates)
     check_views(views)
     try:
@@ -231,7 +233,9 @@ def run_guided(
         raise ValueError(f"unknown goal {goal!r}; expected one of {list(DOOR_RULES)}") from None
     t0 = time.time()
     T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror, surface_check)
+    spec = SamplingSpec(
+        sampler, steps, candidates, "outcome", outcome_scale, batch, mirror, surface_check
+    )
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     n = len(eps)
     obs = observe_episodes(bundle, eps, target=False)
@@ -262,6 +266,7 @@ def run_guided(
         "episodes": n,
         "seed": seed,
         "scale": scale,
+        "outcome_guidance_scale": outcome_scale,
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
         "candidates": k,

@@ -216,6 +216,11 @@ def ranking(
         None, "--goal", help="audit Table II's guided candidates for this goal (repeatable)"
     ),
     scale: float = typer.Option(30.0, "--scale", help="Table II guidance scale (with --goal)"),
+    outcome_scale: float = typer.Option(
+        None,
+        "--outcome-scale",
+        help="Table II outcome guidance (with --goal; default: as `dimsam eval guided`)",
+    ),
     kinematic: bool = typer.Option(
         True, "--kinematic/--no-kinematic", help="also rank by a kinematic door fed true geometry"
     ),
@@ -250,6 +255,9 @@ def ranking(
                     views=views,
                     mirror=mirror,
                     surface_check=bool(surface_check),  # unset: off, as Table II
+                    outcome_scale=guided_outcome_scale(
+                        g, False, outcome_scale, b.outcome is not None
+                    ),
                 )
                 for g in goal
             ]  # fmt: skip

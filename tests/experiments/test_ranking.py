@@ -163,3 +163,10 @@ def test_guided_ranking_reproduces_table2_and_bounds_it(bundle: ModelBundle, tmp
     assert redo == d["picked"].tolist()
     with pytest.raises(ValueError, match="ajar"):
         ranking.run_guided(bundle, "ajar", episodes=1)
+    # with outcome guidance (the headline's for opening goals) it is still Table II's pick
+    kw["outcome_scale"] = 2.0
+    res = ranking.run_guided(bundle, "fully_open", **kw)
+    t2 = table2_guided.run(bundle, "fully_open", **kw, select="outcome")
+    assert res["outcome_guidance_scale"] == t2["outcome_guidance_scale"] == 2.0
+    assert res["success"]["picked_by_outcome"] == pytest.approx(t2["success_rate"])
+    assert res["enclosed_starts"]["picked"] == pytest.approx(t2["enclosed_start_rate"])
