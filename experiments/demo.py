@@ -129,11 +129,13 @@ def _execute(asset: Any, pose: np.ndarray, theta0: float, q: np.ndarray) -> floa
 
 def _pick_start(
     q1: np.ndarray, cloud: np.ndarray, surface: np.ndarray | None, score: np.ndarray | None
-) -> int:
+) -> tuple[int, float | None]:
     """The candidate to execute: the start test on the observed cloud (and the decoded
-    surface, when given) first, then the best score (sim.perception.clearance)."""
+    surface, when given) first, then the best score (sim.perception.clearance). Also its
+    q_1's distance to that surface (None without one)."""
     sc = None if surface is None else cloud_clearance(q1, surface)
-    return pick_by_clearance(cloud_clearance(q1, cloud), score, sc)
+    best = pick_by_clearance(cloud_clearance(q1, cloud), score, sc)
+    return best, None if sc is None else float(sc[best])
 
 
 def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
@@ -203,7 +205,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 ranked = s.outcome_probabilities or s.final_probabilities or {}
                 probs = np.asarray(ranked.get(GOAL, [0.0] * len(s.q)))
                 # among the candidates whose q_1 keeps the tool clear of the observed cloud
-                best = _pick_start(s.q[:, 0], cloud, None, probs)
+                best, _ = _pick_start(s.q[:, 0], cloud, None, probs)
                 final = _execute(asset, pose, theta0, s.q[best])
                 result.episodes.append(
                     Episode(
@@ -247,7 +249,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 score = None
                 if s.predicted_final_angle and enc_t.door_angles:
                     score = -np.abs(np.asarray(s.predicted_final_angle) - enc_t.door_angles[0])
-                best = _pick_start(s.q[:, 0], cloud, surface, score)
+                best, best_surface_clearance = _pick_start(s.q[:, 0], cloud, surface, score)
                 final = _execute(asset, pose, theta0, s.q[best])
                 err = abs(final - target)
                 result.episodes.append(
@@ -261,9 +263,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         error=err,
                         sample_ms=ms,
                         chosen_branch=s.branches[best] if s.branches else None,
-                        start_surface_clearance=None
-                        if surface is None
-                        else float(cloud_clearance(s.q[best : best + 1, 0], surface)[0]),
+                        start_surface_clearance=best_surface_clearance,
                     )
                 )
         finally:

@@ -99,12 +99,10 @@ def run(
     score = expected_error_score(mu, std, aT.numpy())
     tT = np.array([e.thetaT for e in eps])
     t1 = np.array([e.theta1 for e in eps])
-    clearance = np.stack(
-        [cloud_clearance(qs[i, :, 0].detach().cpu().numpy(), clouds1[i]) for i in range(n)]
-    )
+    clearance = _q1_clearance(qs, clouds1)
     clear = clearance >= start_clearance_m()
     surf = start_surfaces(bundle, branches, spec)
-    surface_clearance = None if surf is None else _surface_clearance(qs, surf)
+    surface_clearance = None if surf is None else _q1_clearance(qs, surf)
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, "execute candidates"
     )
@@ -301,7 +299,7 @@ def run_guided(
             branch=np.array(src),
             # the start test's inputs, so a study can redo the pick: q_1 to the clearance
             # test's cloud (m), and the initial latents
-            clearance=np.stack([cloud_clearance(qs[i, :, 0].numpy(), clouds[i]) for i in range(n)]),
+            clearance=_q1_clearance(qs, clouds),
             z1=obs["z1"].cpu().numpy(),
         )
     return res
@@ -314,10 +312,11 @@ def run_guided(
 NPZ_FORMAT_VERSION = 3
 
 
-def _surface_clearance(qs: torch.Tensor, surf: np.ndarray) -> np.ndarray:
-    """q_1's distance [n, k] (m) to each row's decoded surface surf [n, P, 3]."""
+def _q1_clearance(qs: torch.Tensor, points: np.ndarray) -> np.ndarray:
+    """Each candidate's q_1 distance [n, k] (m) to its row's points [n, P, 3]: the observed
+    cloud, or the decoded surface."""
     q1 = qs[:, :, 0].detach().cpu().numpy()
-    return np.stack([cloud_clearance(q1[i], surf[i]) for i in range(len(q1))])
+    return np.stack([cloud_clearance(q1[i], points[i]) for i in range(len(q1))])
 
 
 def _executed_arrays(
