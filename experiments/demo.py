@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient
+from shared_schemas import TrajectorySamples
 from sim.dataset.labels import door_classes
 from sim.objects.assets import get_assets
 from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, pick_by_clearance
@@ -138,6 +139,19 @@ def _pick_start(
     return best, None if sc is None else float(sc[best])
 
 
+def _guided_choice(s: TrajectorySamples, goal: str, cloud: np.ndarray) -> tuple[int, float]:
+    """The guided sample to execute, and its probability of `goal`: among those whose q_1
+    keeps the tool clear of the observed cloud, the one the push-outcome model gives the best
+    log-probability (a confident sample's probability rounds to 1.0, its log does not);
+    without an outcome model, the best classifier probability of its sampled final state."""
+    shown = s.outcome_probabilities or s.final_probabilities or {}
+    probs = np.asarray(shown.get(goal, [0.0] * len(s.q)), dtype=np.float64)
+    ranked = s.outcome_log_probabilities or {}
+    score = np.asarray(ranked[goal], dtype=np.float64) if goal in ranked else probs
+    best, _ = _pick_start(s.q[:, 0], cloud, None, score)
+    return best, float(probs[best])
+
+
 def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
     cfg.out.mkdir(parents=True, exist_ok=True)
     http_port, zenoh_port = _free_port(), _free_port()
@@ -200,12 +214,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                     z1_mirrored=z1m,
                 )
                 ms = 1e3 * (time.perf_counter() - t0)
-                # rank by what executing each sample is predicted to do when the service has a
-                # push-outcome model, else by the classifier on the sampled final state
-                ranked = s.outcome_probabilities or s.final_probabilities or {}
-                probs = np.asarray(ranked.get(GOAL, [0.0] * len(s.q)))
-                # among the candidates whose q_1 keeps the tool clear of the observed cloud
-                best, _ = _pick_start(s.q[:, 0], cloud, None, probs)
+                best, prob = _guided_choice(s, GOAL, cloud)
                 final = _execute(asset, pose, theta0, s.q[best])
                 result.episodes.append(
                     Episode(
@@ -216,7 +225,7 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         final,
                         bool(door_classes(final)[GOAL]),
                         sample_ms=ms,
-                        chosen_prob=float(probs[best]),
+                        chosen_prob=prob,
                         chosen_branch=s.branches[best] if s.branches else None,
                     )
                 )

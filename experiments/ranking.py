@@ -239,8 +239,8 @@ def run_guided(
     obs = observe_episodes(bundle, eps, target=False)
     # as Table II does it
     branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
-    _, qs, p, pick, src = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
-    p = p.numpy()
+    draw = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
+    qs, pick, src, p = draw.qs, draw.pick, draw.src, draw.p.numpy()
     final, kin, enclosed, reachable = _execute_all(
         eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates"
     )
@@ -295,6 +295,8 @@ def run_guided(
             save,
             **_executed_arrays(qs, final, enclosed, reachable, kin, eps),
             p_goal=p,
+            # what the pick maximised: log p_goal, which keeps confident candidates apart
+            score=draw.score.numpy(),
             picked=pick.numpy(),
             branch=np.array(src),
             # the start test's inputs, so a study can redo the pick: q_1 to the clearance
@@ -309,7 +311,8 @@ def run_guided(
 # observations) and the true hinge frames; files without a format_version key are version 1.
 # 3: and surface_clearance when the start test read the decoded surface; the Table II audit's
 # carries its clearances and z1
-NPZ_FORMAT_VERSION = 3
+# 4: the Table II audit's carries the pick's score (log p_goal)
+NPZ_FORMAT_VERSION = 4
 
 
 def _q1_clearance(qs: torch.Tensor, points: np.ndarray) -> np.ndarray:

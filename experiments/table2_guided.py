@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -41,10 +41,10 @@ from experiments.common import (
 )
 from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
-from services.models.outcome import goal_probability
+from services.models.outcome import goal_log_probability, goal_probability
 
 SELECTIONS = {
-    "outcome": "q_1 clear of the observed cloud, then max probability of the goal under the "
+    "outcome": "q_1 clear of the observed cloud, then max log-probability of the goal under the "
     "push-outcome model's predicted final angle",
     "classifier": "q_1 clear of the observed cloud, then max clean-classifier probability of "
     "the sampled z_T",
@@ -100,7 +100,7 @@ def run(
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
     branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
-    zs, qs, p, pick, src = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
+    zs, qs, p, _, pick, src = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
     rows = []
     for i, e in enumerate(eps):
         j = int(pick[i])
@@ -262,6 +262,17 @@ def observe_branches(
     return branches, clouds
 
 
+class GuidedDraw(NamedTuple):
+    """One round of Table II's candidates for n episodes, k each."""
+
+    zs: torch.Tensor  # [n, k, T, d_z], in each candidate's branch's latent space
+    qs: torch.Tensor  # [n, k, T, 3], world frame
+    p: torch.Tensor  # [n, k] the goal's probability (outcome model or clean classifier)
+    score: torch.Tensor  # [n, k] what the pick maximises (outcome: log p)
+    pick: torch.Tensor  # [n] the candidate executed
+    src: list[int]  # [k] the branch each candidate was drawn from
+
+
 def _guided_samples(
     bundle: ModelBundle,
     goal: str,
@@ -271,14 +282,13 @@ def _guided_samples(
     round_: int,
     scale: float,
     spec: SamplingSpec,
-):
+) -> GuidedDraw:
     """k = spec.candidates guided samples per episode (classifier guidance on z_T at
     `scale`, plus outcome guidance on q when spec.outcome_scale > 0), split between the
     branches (draw_by_branch); among those whose q_1 is clear of the observed cloud, picks
     the one the selection rule (SELECTIONS) scores best. A branch's `extra` [n, d_z] (a
     second view) also locates the door frame, and its `views1` join the outcome prediction.
-    Returns (zs [n, k, T, d_z] in each branch's latent space, world qs [n, k, T, 3], p [n, k]
-    (the score), pick [n], the branch of each candidate [k])."""
+    See GuidedDraw for what it returns."""
     n, k = len(branches[0].z1), spec.candidates
     og = spec.outcome_scale
     g = gens(seed, n * k, 3_000_000 + 100_000 * round_)
@@ -318,21 +328,26 @@ def _guided_samples(
             preds.append((mu.view(n, k), std.view(n, k)))
         mu, std = pool_outcomes(bundle, preds)
         p = goal_probability(mu, std, goal)
+        # ranked by log P: P itself rounds to 1.0 for most confident candidates, and ties
+        # would fall to seed order; log P still orders them by their margin over the
+        # threshold in predicted standard deviations
+        score = goal_log_probability(mu, std, goal)
     else:
         # the clean classifier on the sampled final state (learned criterion; the door
         # predicates do not change under the reflection)
         p = bundle.classify(zs[:, :, -1].reshape(n * k, -1), [goal])[goal].view(n, k)
-    p = p.cpu()
+        score = p
+    p, score = p.cpu(), score.cpu()
     if k == 1:
-        return zs, qs, p, torch.zeros(n, dtype=torch.long), src
+        return GuidedDraw(zs, qs, p, score, torch.zeros(n, dtype=torch.long), src)
     surf = start_surfaces(bundle, branches, spec)
     pick = torch.tensor(
         [
-            pick_clear_start(qs[i], clouds[i], p[i].numpy(), None if surf is None else surf[i])
+            pick_clear_start(qs[i], clouds[i], score[i].numpy(), None if surf is None else surf[i])
             for i in range(n)
         ]
     )
-    return zs, qs, p, pick, src
+    return GuidedDraw(zs, qs, p, score, pick, src)
 
 
 def _closed_loop(
@@ -376,7 +391,8 @@ def _closed_loop(
             bundle, [eps[i] for i in replan], clouds[rows_r], z[rows_r], spec, n_views,
             [theta[i] for i in replan], [views[i] for i in replan],
         )  # fmt: skip
-        _, qs, _, pick, _ = _guided_samples(bundle, goal, branches, cl, seed, rnd, scale, spec)
+        draw = _guided_samples(bundle, goal, branches, cl, seed, rnd, scale, spec)
+        qs, pick = draw.qs, draw.pick
         for m, i in enumerate(replan):
             r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
             theta[i] = r["final_angle"]

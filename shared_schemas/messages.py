@@ -263,6 +263,12 @@ class TrajectorySamples(_Base):
         "of holding after executing the sample (rank candidates by this, not by the sampled "
         "z_T, which a sample can claim without its q achieving it)",
     )
+    outcome_log_probabilities: dict[str, list[float]] | None = Field(
+        None,
+        description="the natural log of outcome_probabilities, computed in the log domain: "
+        "rank by this. A confident sample's probability rounds to 1.0, so ties among them "
+        "would fall to sample order; its log still orders them by their predicted margin",
+    )
     branches: list[Literal["observed", "mirrored"]] | None = Field(
         None,
         description="with mirrored readings: the reading each sample was drawn from (the "

@@ -460,7 +460,7 @@ class SamplerEngine:
         if outcome is None:
             return {}
         from services.models.classifiers import DOOR_RULES
-        from services.models.outcome import goal_probability
+        from services.models.outcome import goal_log_probability, goal_probability
 
         predict = bundle.predict_outcome  # type: ignore[attr-defined]
         with torch.no_grad():
@@ -476,6 +476,9 @@ class SamplerEngine:
         known = [g for g in goals if g in DOOR_RULES]
         if known:
             out["outcome_probabilities"] = {g: _numpy(goal_probability(mu, std, g)) for g in known}
+            out["outcome_log_probabilities"] = {
+                g: _numpy(goal_log_probability(mu, std, g)) for g in known
+            }
         return out
 
     def _classify(self, bundle: Bundle, reqs: Sequence[ClassifyRequest]) -> list[BaseModel]:

@@ -133,10 +133,8 @@ def test_table2_second_view(bundle: ModelBundle) -> None:
     z1, zb = torch.randn(2, bundle.dims.d_z), torch.randn(2, bundle.dims.d_z)
     spec = SamplingSpec("ddim", 2, candidates=2, select="classifier")
     rest = (_far_cloud(2), 0, 0, 1.0, spec)
-    _, q1, _, _, _ = table2_guided._guided_samples(bundle, "fully_open", [Branch(z1)], *rest)
-    _, q2, _, _, _ = table2_guided._guided_samples(
-        bundle, "fully_open", [Branch(z1, extra=zb)], *rest
-    )
+    q1 = table2_guided._guided_samples(bundle, "fully_open", [Branch(z1)], *rest).qs
+    q2 = table2_guided._guided_samples(bundle, "fully_open", [Branch(z1, extra=zb)], *rest).qs
     assert q1.shape == q2.shape and not torch.allclose(q1, q2)
     with pytest.raises(ValueError, match="views"):
         table2_guided.run(bundle, "fully_open", episodes=1, views=3)
@@ -428,7 +426,7 @@ def test_the_pick_keeps_off_the_decoded_surface(bundle, monkeypatch, table: str)
         else:
             pick = table2_guided._guided_samples(
                 bundle, "fully_open", [Branch(z1)], _far_cloud(n), 0, 0, 1.0, spec
-            )[3].tolist()
+            ).pick.tolist()
         assert pick == want, (check, pick)
 
 
@@ -443,10 +441,17 @@ def test_table2_outcome_selection_picks_the_most_likely_success(bundle, monkeypa
         bundle, "predict_outcome", lambda z, q, *views: (mu, torch.full_like(mu, std))
     )
     spec = SamplingSpec("ddim", 2, candidates=k, select="outcome")
-    _, _, p, pick, _ = table2_guided._guided_samples(
+    draw = table2_guided._guided_samples(
         bundle, "fully_open", [Branch(z1)], _far_cloud(n), 0, 0, 1.0, spec
     )
-    assert pick.tolist() == [1, 2] and torch.allclose(p, probs.view(n, k), atol=1e-5)
+    assert draw.pick.tolist() == [1, 2] and torch.allclose(draw.p, probs.view(n, k), atol=1e-5)
+    # confident candidates whose P rounds to 1.0 are still ranked by their margin
+    margins = torch.tensor([6.0, 9.0, 7.0, 8.0, 6.5, 8.5])
+    mu = DOOR_RULES["fully_open"][1] + margins * std
+    draw = table2_guided._guided_samples(
+        bundle, "fully_open", [Branch(z1)], _far_cloud(n), 0, 0, 1.0, spec
+    )
+    assert (draw.p == 1.0).all() and draw.pick.tolist() == [1, 2]
     with pytest.raises(ValueError, match="select"):
         table2_guided.run(bundle, "fully_open", episodes=1, select="vote")
 

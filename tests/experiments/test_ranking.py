@@ -159,7 +159,8 @@ def test_guided_ranking_reproduces_table2_and_bounds_it(bundle: ModelBundle, tmp
     from sim.perception.clearance import pick_by_clearance
 
     assert d["z1"].shape == (3, bundle.dims.d_z) and "surface_clearance" not in d.files
-    redo = [pick_by_clearance(d["clearance"][i], d["p_goal"][i]) for i in range(3)]
+    assert np.allclose(np.exp(d["score"]), d["p_goal"], atol=1e-6)
+    redo = [pick_by_clearance(d["clearance"][i], d["score"][i]) for i in range(3)]
     assert redo == d["picked"].tolist()
     with pytest.raises(ValueError, match="ajar"):
         ranking.run_guided(bundle, "ajar", episodes=1)

@@ -90,6 +90,9 @@ def test_every_operation_shapes(engine: SamplerEngine, z: np.ndarray) -> None:
     assert all(s > 0 for s in guided.predicted_final_std or [])
     p_open = (guided.outcome_probabilities or {})["fully_open"]
     assert len(p_open) == 2 and all(0 <= p <= 1 for p in p_open)
+    # ... and its log, computed in the log domain (what to rank by: no rounding to 1.0)
+    logp = (guided.outcome_log_probabilities or {})["fully_open"]
+    assert np.allclose(np.exp(logp), p_open, atol=1e-6) and all(x <= 0 for x in logp)
     cls = engine.run(Operation.CLASSIFY, ClassifyRequest(latents=np.stack([z, z])))
     assert set(cls.probabilities) == {"fully_closed", "fully_open", "half_closed", "half_open"}
     assert all(len(v) == 2 for v in cls.labels.values())
