@@ -1,4 +1,5 @@
-"""`dimsam bench ...`: benchmarks. `dimsam bench sampler` measures the sampler service."""
+"""`dimsam bench ...`: benchmarks. `dimsam bench sampler` measures the sampler service,
+`dimsam bench motion` the planner's IK and motion planning."""
 
 from __future__ import annotations
 
@@ -55,3 +56,19 @@ def sampler(
     typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))
     if not report["verdict"]["zero_errors"]:
         raise typer.Exit(1)
+
+
+@app.command("motion")
+def motion(
+    queries: int = typer.Option(20, help="planning queries per kind"),
+    ik: int = typer.Option(200, help="IK targets per kind"),
+    seed: int = typer.Option(0),
+    time_limit: float = typer.Option(2.0, help="planning time limit per query (s)"),
+) -> None:
+    """IK and OMPL motion planning for the Panda on its rail around a box (planner side)."""
+    from planner_client.motion.bench import main
+
+    main(
+        ["--queries", str(queries), "--ik", str(ik), "--seed", str(seed)]
+        + ["--time-limit", str(time_limit)]
+    )

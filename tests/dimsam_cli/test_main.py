@@ -183,3 +183,11 @@ def test_guided_headline_guides_only_opening_goals_by_the_outcome_model() -> Non
     assert guided_outcome_scale("fully_open", False, None, False) == 0.0
     assert guided_outcome_scale("fully_closed", False, 3.0, True) == 3.0
     assert guided_outcome_scale("fully_open", False, 0.0, True) == 0.0
+
+
+def test_bench_motion_prints_its_figures() -> None:
+    r = runner.invoke(app, ["bench", "motion", "--queries", "1", "--ik", "2", "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    for line in ("validity checks:", "IK, position only:", "plan, IK pairs across the box"):
+        assert line in r.output
+    assert "solved paths failing re-check: 0" in r.output
