@@ -260,8 +260,9 @@ class TrajectorySamples(_Base):
     outcome_probabilities: dict[str, list[float]] | None = Field(
         None,
         description="guided only, with an outcome model: each guiding predicate's probability "
-        "of holding after executing the sample (rank candidates by this, not by the sampled "
-        "z_T, which a sample can claim without its q achieving it)",
+        "of holding after executing the sample (rank candidates by the outcome model, not by "
+        "the sampled z_T, which a sample can claim without its q achieving it; for ranking "
+        "use outcome_log_probabilities)",
     )
     outcome_log_probabilities: dict[str, list[float]] | None = Field(
         None,
