@@ -1,5 +1,6 @@
 """`dimsam bench ...`: benchmarks. `dimsam bench sampler` measures the sampler service,
-`dimsam bench motion` the planner's IK and motion planning."""
+`dimsam bench motion` the planner's IK and motion planning, `dimsam bench arm-push` the Panda
+executing pushes."""
 
 from __future__ import annotations
 
@@ -72,3 +73,16 @@ def motion(
         ["--queries", str(queries), "--ik", str(ik), "--seed", str(seed)]
         + ["--time-limit", str(time_limit)]
     )
+
+
+@app.command("arm-push")
+def arm_push(
+    episodes: int = typer.Option(50, help="held-out episodes"),
+    seed: int = typer.Option(0, help="episode seed (the orientation rule was chosen on 1)"),
+    orientation: str = typer.Option("auto", help="auto, push, side+, side-, down"),
+) -> None:
+    """Scripted pushes executed by the floating tool and by the Panda (IK chain, RRTConnect
+    approach, physics), side by side."""
+    from experiments.arm_push import main
+
+    main(["--episodes", str(episodes), "--seed", str(seed), "--orientation", orientation])

@@ -191,3 +191,13 @@ def test_bench_motion_prints_its_figures() -> None:
     for line in ("validity checks:", "IK, position only:", "plan, IK pairs across the box"):
         assert line in r.output
     assert "solved paths failing re-check: 0" in r.output
+
+
+def test_bench_arm_push_prints_its_table() -> None:
+    from sim.push.arm import _ARMS
+    from sim.world import get_world
+
+    r = runner.invoke(app, ["bench", "arm-push", "--episodes", "2", "--seed", "5"])
+    assert r.exit_code == 0, r.output
+    assert "2 episodes, seed 5" in r.output and "floating tool" in r.output
+    assert get_world() not in _ARMS  # the harness unloads its Panda

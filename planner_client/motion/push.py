@@ -1,0 +1,388 @@
+"""Turn tool waypoints [K, 3] into a joint path [n, 8] for the Panda on its rail.
+
+The push is executed with a fixed gripper orientation: every waypoint is an IK target of
+`panda_grasptarget` (between the closed fingertips), each solved seeded from the previous
+answer so the arm does not reconfigure mid-push. The push segment is then interpolated
+finely in joint space and its end-point deviation from the straight Cartesian segments is
+measured (segments are bisected with an extra IK point while it is too large). Finally an
+approach from the robot's current configuration to the first waypoint's configuration is
+planned with `plan_motion` around the given obstacles.
+
+Orientations (grasp z axis = the way the fingers point):
+- "push": horizontal, along the waypoints' main horizontal motion (head-on pushing), finger
+  spread vertical so rotating the door about its vertical hinge does not sweep the wide hand;
+- "down": fingers pointing down;
+- "side+" / "side-": horizontal, perpendicular to the motion (reaching along a gap);
+- a "~" suffix turns the hand half a turn about the finger axis (the closed hand is nearly
+  symmetric under it): the same push with joint 7 half a turn away, which avoids a joint-7
+  limit that would otherwise force a reconfiguration mid-push;
+- "auto": try "push", "push~", "side+", "side+~", "side-", "side-~", "down", "down~" in
+  order; the first that passes IK, the deviation check and approach planning wins.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner_client.motion.collision import DOF, CollisionChecker, preserved_configuration
+from planner_client.motion.ik import solve_ik
+from planner_client.motion.planner import MotionConfig, plan_motion
+from sim.push.arm import ArmExecConfig, path_times
+from sim.push.execute import ExecConfig
+from sim.robot.panda import EE_LINK, Panda
+
+BASE_ORIENTATIONS = ("push", "side+", "side-", "down")
+ORIENTATIONS = tuple(n + f for n in BASE_ORIENTATIONS for f in ("", "~"))
+
+
+@dataclass(frozen=True)
+class PushMotionConfig:
+    orientation: str = "auto"  # one of ORIENTATIONS or "auto"
+    ik_restarts: int = 20
+    pos_tol: float = 0.004  # m, IK position tolerance per waypoint
+    orn_tol: float = 0.05  # rad
+    push_resolution: float = 0.01  # largest joint step (rad / m) of the push segment
+    max_deviation: float = 0.005  # m, allowed end-point deviation of the interpolated push
+    max_bisections: int = 3  # extra IK points per segment while the deviation is too large
+    max_joint_jump: float = 1.0  # rad: consecutive waypoint solutions further apart = flip
+    approach_margin: float = 0.003  # m, clearance of the approach (and its goal) to obstacles
+    approach_time_s: float = 2.0
+    seed: int = 0
+    # Push timing, the floating tool's (sim.push.execute.ExecConfig): a stiff arm does not
+    # give way like the force-limited tool, so the tip must stop at rest at each waypoint or
+    # the door coasts past it
+    push_speed: float = ExecConfig().speed  # m/s average between waypoints
+    min_segment_s: float = ExecConfig().min_segment_s
+    dwell_s: float = ExecConfig().dwell_s
+    approach_speeds: ArmExecConfig = field(default_factory=ArmExecConfig)
+
+    def __post_init__(self) -> None:
+        if self.orientation not in (*ORIENTATIONS, "auto"):
+            raise ValueError(
+                f"orientation must be one of {(*ORIENTATIONS, 'auto')}, got {self.orientation!r}"
+            )
+        for name in ("pos_tol", "orn_tol", "push_resolution", "max_deviation", "max_joint_jump"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if self.ik_restarts < 1 or self.max_bisections < 0:
+            raise ValueError("ik_restarts must be >= 1 and max_bisections >= 0")
+
+
+@dataclass
+class ArmPushPlan:
+    """A joint path [n, 8]: rows [0, push_start] approach, [push_start, n) the push."""
+
+    ok: bool
+    path: np.ndarray  # [n, 8]; [0, 8] when not ok
+    times: np.ndarray  # [n] s, when each row is reached (for sim.push.arm.execute_arm_path)
+    push_start: int  # row of the first waypoint's configuration
+    waypoint_rows: list[int]  # row of each waypoint's configuration in `path`
+    failure: str | None  # None, "ik", "deviation" or "approach"
+    reason: str
+    failed_waypoint: int | None  # index into the waypoints for IK failures
+    orientation: str  # the one used (or the last tried)
+    quaternion: np.ndarray  # xyzw of the grasp frame
+    max_deviation: float  # m, end-point deviation of the push from the Cartesian segments
+    ik_time_s: float
+    approach_time_s: float
+    total_time_s: float
+    tried: dict[str, str] = field(default_factory=dict)  # orientation -> outcome
+
+
+def _check_waypoints(waypoints: Any) -> np.ndarray:
+    try:
+        w = np.asarray(waypoints, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"waypoints must be a [K, 3] array of numbers: {e}") from None
+    if w.ndim != 2 or w.shape[1] != 3 or len(w) < 2:
+        raise ValueError(f"waypoints must have shape [K, 3] with K >= 2, got shape {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise ValueError("waypoints contain NaN or inf")
+    return w
+
+
+def _matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix -> quaternion xyzw (Shepperd's method, numerically safe)."""
+    tr = np.trace(r)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) / s]
+        q[i] = s / 4
+        q[j] = (r[j, i] + r[i, j]) / s
+        q[k] = (r[k, i] + r[i, k]) / s
+    out: np.ndarray = np.asarray(q) / np.linalg.norm(q)
+    return out
+
+
+def push_direction(waypoints: np.ndarray) -> np.ndarray:
+    """Unit horizontal direction of the main motion: the contact waypoints (without the
+    pre-contact first and the retreat last) when there are enough, else first to last."""
+    w = np.asarray(waypoints, dtype=np.float64)
+    for a, b in ((1, len(w) - 2), (0, len(w) - 1), (0, 1)):
+        if 0 <= a < b < len(w):
+            d = w[b] - w[a]
+            d[2] = 0.0
+            if np.linalg.norm(d) > 1e-3:
+                unit: np.ndarray = d / np.linalg.norm(d)
+                return unit
+    return np.array([0.0, 1.0, 0.0])
+
+
+def grasp_quaternion(name: str, direction: np.ndarray) -> np.ndarray:
+    """Quaternion xyzw of the grasp frame for orientation `name` and horizontal motion
+    `direction` (grasp z = where the fingers point, y = finger spread axis)."""
+    if name not in ORIENTATIONS:
+        raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {name!r}")
+    flip = name.endswith("~")
+    name = name.rstrip("~")
+    u = np.asarray(direction, dtype=np.float64)
+    up = np.array([0.0, 0.0, 1.0])
+    side = np.cross(up, u)
+    if name == "push":
+        z, y = u, up
+    elif name == "side+":
+        z, y = side, up
+    elif name == "side-":
+        z, y = -side, up
+    else:  # "down": the narrow finger side (grasp x) faces the motion
+        z, y = -up, side
+    if flip:
+        y = -y
+    x = np.cross(y, z)
+    return _matrix_to_quat(np.stack([x, y, z], axis=1))
+
+
+def _ee(panda: Panda, checker: CollisionChecker, q: np.ndarray) -> np.ndarray:
+    checker.set(q)
+    st = panda.client.getLinkState(panda.body, panda.link[EE_LINK], computeForwardKinematics=True)
+    return np.asarray(st[4])
+
+
+def _seg_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    t = float(np.clip((p - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def _inverse_smoothstep(s: np.ndarray) -> np.ndarray:
+    """tau with 3 tau^2 - 2 tau^3 = s on [0, 1]."""
+    tau: np.ndarray = 0.5 - np.sin(np.arcsin(1.0 - 2.0 * np.clip(s, 0.0, 1.0)) / 3.0)
+    return tau
+
+
+def _time_push(
+    push: np.ndarray, wp_rows: list[int], wps: np.ndarray, cfg: PushMotionConfig
+) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """Push rows with a dwell row after each waypoint, their waypoint rows and times [n]:
+    each segment between waypoints eases in and out (smoothstep in time) over
+    max(min_segment_s, 1.5 * length / push_speed), like the floating tool."""
+    rows, times, out_rows = [push[0]], [0.0], [0]
+    t = 0.0
+    for i in range(1, len(wp_rows)):
+        seg = push[wp_rows[i - 1] : wp_rows[i] + 1]
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(seg, axis=0), axis=1))])
+        frac = arc[1:] / arc[-1] if arc[-1] > 0 else np.linspace(0, 1, len(seg))[1:]
+        dist = float(np.linalg.norm(wps[i] - wps[i - 1]))
+        dur = max(cfg.min_segment_s, 1.5 * dist / cfg.push_speed)
+        # strictly increasing times even for rows that barely move
+        tau = np.maximum.accumulate(_inverse_smoothstep(frac))
+        tau = tau + 1e-6 * np.arange(1, len(tau) + 1) / len(tau)
+        rows.extend(seg[1:])
+        times.extend(t + dur * tau)
+        t = times[-1]
+        out_rows.append(len(rows) - 1)
+        rows.append(seg[-1])  # dwell: hold the waypoint so the arm and door settle
+        t += cfg.dwell_s
+        times.append(t)
+    return np.asarray(rows), out_rows, np.asarray(times)
+
+
+class _Fail(Exception):
+    def __init__(self, kind: str, reason: str, index: int | None = None) -> None:
+        super().__init__(reason)
+        self.kind, self.reason, self.index = kind, reason, index
+
+
+def _push_chain(
+    panda: Panda,
+    checker: CollisionChecker,
+    wps: np.ndarray,
+    quat: np.ndarray,
+    start: np.ndarray,
+    cfg: PushMotionConfig,
+    rng: np.random.Generator,
+    first_obstacles: tuple[int, ...],
+) -> tuple[np.ndarray, list[int], float]:
+    """Dense push path, the row of each waypoint in it, and the max deviation."""
+
+    def ik(pos: np.ndarray, seed_q: np.ndarray, obstacles: tuple[int, ...], margin: float):  # type: ignore[no-untyped-def]
+        checker.set(seed_q)  # solve_ik's first attempt starts from the current configuration
+        return solve_ik(
+            panda,
+            pos,
+            quat,
+            rng=rng,
+            restarts=cfg.ik_restarts,
+            pos_tol=cfg.pos_tol,
+            orn_tol=cfg.orn_tol,
+            obstacles=obstacles,
+            margin=margin,
+        )
+
+    qs = []
+    prev = start
+    for i, wp in enumerate(wps):
+        # the first waypoint is where the approach ends: it must clear the obstacles; the
+        # push waypoints are in contact by design, so only self-collision is checked there
+        obs, margin = (first_obstacles, cfg.approach_margin) if i == 0 else ((), 0.0)
+        q = ik(wp, prev, obs, margin)
+        if q is None:
+            raise _Fail("ik", f"IK failed at waypoint {i} ({np.round(wp, 3).tolist()})", i)
+        jump = float(np.max(np.abs(q[1:] - prev[1:])))  # arm joints; the rail may slide
+        if i > 0 and jump > cfg.max_joint_jump:
+            raise _Fail(
+                "ik",
+                f"IK at waypoint {i} jumps {jump:.2f} rad from "
+                f"waypoint {i - 1} (arm reconfiguration)",
+                i,
+            )
+        qs.append(q)
+        prev = q
+
+    rows: list[np.ndarray] = [qs[0]]
+    wp_rows = [0]
+    max_dev = 0.0
+
+    def segment(qa: np.ndarray, qb: np.ndarray, pa: np.ndarray, pb: np.ndarray, depth: int) -> None:
+        nonlocal max_dev
+        n = max(1, int(np.ceil(float(np.max(np.abs(qb - qa))) / cfg.push_resolution)))
+        dense = [qa + (qb - qa) * (k / n) for k in range(1, n + 1)]
+        dev = max(_seg_distance(_ee(panda, checker, q), pa, pb) for q in dense)
+        if dev > cfg.max_deviation and depth < cfg.max_bisections:
+            mid = 0.5 * (pa + pb)
+            qm = ik(mid, qa, (), 0.0)
+            if qm is not None and float(np.max(np.abs(qm[1:] - qa[1:]))) <= cfg.max_joint_jump:
+                segment(qa, qm, pa, mid, depth + 1)
+                segment(qm, qb, mid, pb, depth + 1)
+                return
+        max_dev = max(max_dev, dev)
+        rows.extend(dense)
+
+    for i in range(1, len(qs)):
+        segment(qs[i - 1], qs[i], wps[i - 1], wps[i], 0)
+        wp_rows.append(len(rows) - 1)
+    path = np.asarray(rows)
+    for k, q in enumerate(path):
+        why = checker.collision(q)
+        if why is not None:
+            wi = int(np.searchsorted(wp_rows, k))
+            raise _Fail("ik", f"push row {k} (towards waypoint {wi}) is invalid: {why}", wi)
+    if max_dev > cfg.max_deviation:
+        raise _Fail("deviation", f"push deviates {max_dev * 1000:.1f} mm from the waypoints")
+    return path, wp_rows, max_dev
+
+
+def plan_arm_push(
+    panda: Panda,
+    waypoints: Sequence[Sequence[float]] | np.ndarray,
+    obstacles: Iterable[int] = (),
+    config: PushMotionConfig | None = None,
+    start: Sequence[float] | np.ndarray | None = None,
+) -> ArmPushPlan:
+    """Joint path executing tool `waypoints` [K, 3] (world frame, the grasp target's
+    positions) with the Panda, approaching from `start` (default: its current configuration)
+    around `obstacles` (PyBullet body ids in the robot's client, e.g. the object at its
+    current state). The robot's joints are restored before returning."""
+    cfg = config or PushMotionConfig()
+    wps = _check_waypoints(waypoints)
+    obs = tuple(obstacles)
+    checker = CollisionChecker(panda, (), 0.0)  # self-collision and limits only
+    q0 = panda.config() if start is None else np.asarray(start, dtype=np.float64)
+    if q0.shape != (DOF,) or not np.all(np.isfinite(q0)):
+        raise ValueError(f"start must be {DOF} finite numbers, got {q0!r}")
+    names = ORIENTATIONS if cfg.orientation == "auto" else (cfg.orientation,)
+    u = push_direction(wps)
+    t_start = time.perf_counter()
+    ik_time = approach_time = 0.0
+    tried: dict[str, str] = {}
+    fails: dict[str, _Fail] = {}
+    for name in names:
+        quat = grasp_quaternion(name, u)
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, ORIENTATIONS.index(name)]))
+        t0 = time.perf_counter()
+        try:
+            with preserved_configuration(panda):
+                push, wp_rows, dev = _push_chain(panda, checker, wps, quat, q0, cfg, rng, obs)
+        except _Fail as err:
+            ik_time += time.perf_counter() - t0
+            tried[name] = f"{err.kind}: {err.reason}"
+            fails[name] = err
+            continue
+        ik_time += time.perf_counter() - t0
+        plan = plan_motion(
+            panda,
+            q0,
+            push[0],
+            obs,
+            MotionConfig(
+                time_limit_s=cfg.approach_time_s, seed=cfg.seed, margin=cfg.approach_margin
+            ),
+        )
+        approach_time += plan.planning_time_s
+        if not plan.solved:
+            fails[name] = _Fail("approach", f"approach: {plan.reason}")
+            tried[name] = fails[name].reason
+            continue
+        tried[name] = "ok"
+        approach = plan.path
+        off = len(approach) - 1
+        push, wp_rows, t_push = _time_push(push, wp_rows, wps, cfg)
+        t_app = path_times(approach, cfg.approach_speeds)
+        return ArmPushPlan(
+            ok=True,
+            path=np.concatenate([approach, push[1:]]),
+            times=np.concatenate([t_app, t_app[-1] + t_push[1:]]),
+            push_start=off,
+            waypoint_rows=[off + r for r in wp_rows],
+            failure=None,
+            reason="ok",
+            failed_waypoint=None,
+            orientation=name,
+            quaternion=quat,
+            max_deviation=dev,
+            ik_time_s=ik_time,
+            approach_time_s=approach_time,
+            total_time_s=time.perf_counter() - t_start,
+            tried=tried,
+        )
+    # report the failure that got furthest: the first approach failure, else the first one
+    name = next((n for n, e in fails.items() if e.kind == "approach"), next(iter(fails)))
+    f = fails[name]
+    return ArmPushPlan(
+        ok=False,
+        path=np.zeros((0, DOF)),
+        times=np.zeros(0),
+        push_start=-1,
+        waypoint_rows=[],
+        failure=f.kind,
+        reason=f.reason,
+        failed_waypoint=f.index,
+        orientation=name,
+        quaternion=grasp_quaternion(name, u),
+        max_deviation=float("nan"),
+        ik_time_s=ik_time,
+        approach_time_s=approach_time,
+        total_time_s=time.perf_counter() - t_start,
+        tried=tried,
+    )
