@@ -195,11 +195,19 @@ def decoded_surfaces(bundle: ModelBundle, z: torch.Tensor) -> np.ndarray:
         return bundle.decode(z, SURFACE_POINTS, g).cpu().numpy().astype(np.float64)
 
 
-def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str, Any]:
-    """Execute q_1..q_{T-1} from theta1 (or `theta`); returns final angle and diagnostics."""
+def execute(
+    ep: Episode, q: np.ndarray, theta: float | None = None, executor: str = "tool"
+) -> dict[str, Any]:
+    """Execute q_1..q_{T-1} from theta1 (or `theta`); returns final angle and diagnostics.
+    `executor` "arm": the Panda executes them (experiments.arm_execution), else the floating
+    tool teleported to q_1."""
     from sim.push.execute import execute_waypoints
 
     start = ep.theta1 if theta is None else theta
+    if executor == "arm":
+        from experiments.arm_execution import execute_with_arm
+
+        return execute_with_arm(ep.asset, ep.pose, start, q, seed=ep.index)
     r = execute_waypoints(ep.asset, ep.pose, start, np.asarray(q, dtype=np.float64))
     return {
         "final_angle": float(r.final_angle),
@@ -215,7 +223,9 @@ def execute(ep: Episode, q: np.ndarray, theta: float | None = None) -> dict[str,
     }
 
 
-def scripted_expert(ep: Episode, target: float, seed: int, horizon: int) -> dict[str, Any] | None:
+def scripted_expert(
+    ep: Episode, target: float, seed: int, horizon: int, executor: str = "tool"
+) -> dict[str, Any] | None:
     """The data's scripted pusher (sim.push.scripted.plan_push, default PushConfig) fed the
     simulator's *true* door geometry and angle, pushing from ep.theta1 towards `target`; its
     q_1..q_{T-1} executed like a learned sample (`execute`). None when it refuses: it opens a
@@ -232,7 +242,7 @@ def scripted_expert(ep: Episode, target: float, seed: int, horizon: int) -> dict
         plan = plan_push(world, la, ep.theta1, target, rng)
     except ValueError:
         return None
-    return execute(ep, plan.waypoints[: horizon - 1])
+    return execute(ep, plan.waypoints[: horizon - 1], executor=executor)
 
 
 def gens(seed: int, n: int, offset: int = 0) -> list[torch.Generator]:

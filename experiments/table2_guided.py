@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from experiments.arm_execution import check_executor, release_arm
 from experiments.common import (
     Branch,
     SamplingSpec,
@@ -75,6 +76,7 @@ def run(
     views: int = 1,
     mirror: bool = False,
     surface_check: bool = False,
+    executor: str = "tool",
 ) -> dict[str, Any]:
     """`views` = 2: every observation (the first and each closed-loop check) is two clouds
     from two viewpoints. The first conditions the sampler and answers the goal check; the
@@ -88,7 +90,42 @@ def run(
     those whose q_1 also keeps off the complete surface the decoder reconstructs from z_1
     (SamplingSpec.surface_check). Off by default here: an opening start has to sit in the gap
     between door and body, near that surface, and with the check the opening goals measured
-    90 / 90 % against 95 / 95 % (seed 0; docs/RESULTS.md, session 14)."""
+    90 / 90 % against 95 / 95 % (seed 0; docs/RESULTS.md, session 14).
+
+    `executor` "arm": the Panda executes every push, the learned ones, the closed loop's and
+    the scripted pusher's (experiments.arm_execution; the paper's Table III execution), instead
+    of the floating tool teleported to q_1."""
+    check_executor(executor)
+    try:
+        return _run(bundle, goal, episodes, seed, assets, scale, sampler, steps, candidates,
+                    plots, n_plots, batch, retries, select, outcome_scale, views, mirror,
+                    surface_check, executor)  # fmt: skip
+    finally:
+        if executor == "arm":
+            release_arm()
+
+
+def _run(
+    bundle: ModelBundle,
+    goal: str,
+    episodes: int,
+    seed: int,
+    assets: list[str] | None,
+    scale: float,
+    sampler: str,
+    steps: int | None,
+    candidates: int,
+    plots: Path | None,
+    n_plots: int,
+    batch: int,
+    retries: int,
+    select: str,
+    outcome_scale: float,
+    views: int,
+    mirror: bool,
+    surface_check: bool,
+    executor: str,
+) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
@@ -104,7 +141,7 @@ def run(
     rows = []
     for i, e in enumerate(eps):
         j = int(pick[i])
-        r = execute(e, qs[i, j, : T - 1].numpy())
+        r = execute(e, qs[i, j, : T - 1].numpy(), executor=executor)
         r.update(
             theta1=e.theta1,
             success=satisfied(goal, r["final_angle"]),
@@ -125,7 +162,7 @@ def run(
                 r["states"],
                 branches[src[j]].plane_x,
             )
-    closed = _closed_loop(bundle, goal, eps, rows, retries, seed, scale, spec, views)
+    closed = _closed_loop(bundle, goal, eps, rows, retries, seed, scale, spec, views, executor)
     succ = np.array([r["success"] for r in rows])
     triv = np.array([r["trivial"] for r in rows])
     feasible = _feasible(goal, rows)
@@ -143,12 +180,15 @@ def run(
         "views": views,
         "mirror": mirror,
         "surface_check": surface_check,
+        "executor": executor,
+        # pushes the arm could not plan (left unexecuted), by stage
+        "arm_plan_failures": _arm_failures(rows) if executor == "arm" else None,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
         "success_rate_feasible": float(succ[feasible].mean()) if feasible.any() else None,
         "n_infeasible_starts": int((~feasible).sum()),
-        "scripted_expert": _scripted_expert(goal, eps, seed, T),
+        "scripted_expert": _scripted_expert(goal, eps, seed, T, executor),
         "mean_p_goal_sampled": float(np.mean([r["p_goal"] for r in rows])),
         # executed starts behind a door whose gap is narrower than the tool (teleported
         # there), and how many of them count as successes
@@ -194,7 +234,9 @@ def _feasible(goal: str, rows: list[dict[str, Any]]) -> np.ndarray:
     )
 
 
-def _scripted_expert(goal: str, eps: list, seed: int, T: int) -> dict[str, Any]:
+def _scripted_expert(
+    goal: str, eps: list, seed: int, T: int, executor: str = "tool"
+) -> dict[str, Any]:
     """experiments.common.scripted_expert (the data's demonstrator with the simulator's true
     state) on the same episodes, pushing to the joint's stop on the goal's side (closed, or
     its upper limit capped at the data's 1.57 rad), where overshoot is free. A start that
@@ -209,7 +251,7 @@ def _scripted_expert(goal: str, eps: list, seed: int, T: int) -> dict[str, Any]:
             ok_reachable.append(True)
             continue
         target = min(PushConfig().max_angle, e.asset.theta_max) if opening else 0.0
-        r = scripted_expert(e, target, seed, T)
+        r = scripted_expert(e, target, seed, T, executor)
         refused += r is None
         ok.append(r is not None and satisfied(goal, r["final_angle"]))
         ok_reachable.append(ok[-1] and r is not None and r["start_reachable"])
@@ -218,6 +260,11 @@ def _scripted_expert(goal: str, eps: list, seed: int, T: int) -> dict[str, Any]:
         "success_rate_reachable_starts": float(np.mean(ok_reachable)),
         "refused": refused,
     }
+
+
+def _arm_failures(rows: list[dict[str, Any]]) -> dict[str, int]:
+    kinds = [r["arm_failure"] for r in rows if r.get("arm_failure")]
+    return {k: kinds.count(k) for k in sorted(set(kinds))}
 
 
 def _door_gap(ep) -> dict[str, Any]:
@@ -360,6 +407,7 @@ def _closed_loop(
     scale: float,
     spec: SamplingSpec,
     n_views: int = 1,
+    executor: str = "tool",
 ) -> dict[str, Any] | None:
     """Re-observe, check the goal with the learned classifier, re-plan from the observed state
     (with n_views = 2 each check also takes the second view, see `run`)."""
@@ -394,7 +442,7 @@ def _closed_loop(
         draw = _guided_samples(bundle, goal, branches, cl, seed, rnd, scale, spec)
         qs, pick = draw.qs, draw.pick
         for m, i in enumerate(replan):
-            r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta=theta[i])
+            r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta[i], executor)
             theta[i] = r["final_angle"]
             unreachable[i] = unreachable[i] or not r["start_reachable"]
             attempts[i] += 1
@@ -446,6 +494,12 @@ def format_table(res_list: list[dict[str, Any]]) -> str:
                 f"scripted expert (true state, the data demonstrator) {r['goal']:14s} "
                 f"{100 * ex['success_rate']:6.1f}%  refused {ex['refused']}  reachable starts "
                 f"only {100 * ex['success_rate_reachable_starts']:5.1f}%"
+            )
+    for r in res_list:
+        if r.get("executor") == "arm":
+            lines.append(
+                f"executed by the Panda: {r['goal']:14s} pushes it could not plan (left "
+                f"unexecuted): {r['arm_plan_failures'] or 'none'}"
             )
     lines.append("paper: fully_closed 94%, fully_open 92%, half_closed 100%, half_open 90%")
     return "\n".join(lines)

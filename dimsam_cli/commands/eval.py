@@ -346,6 +346,13 @@ def guided(
         False, "--surface-check/--no-surface-check", help=SURFACE_HELP
     ),
     paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
+    executor: str = typer.Option(
+        "tool",
+        "--executor",
+        help="tool: the floating tool teleported to q_1 (the tables' default); arm: the Panda "
+        "on its rail executes every push (checked IK over the waypoints, an RRTConnect "
+        "approach, physics), as the paper's Table III does",
+    ),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
@@ -356,6 +363,8 @@ def guided(
 
     if views not in (1, 2):
         raise typer.BadParameter(f"--views must be 1 or 2, got {views}")
+    if executor not in ("tool", "arm"):
+        raise typer.BadParameter(f"--executor must be tool or arm, got {executor!r}")
     b = _bundle(checkpoint, threads)
     goals = goal or GOALS
     if select != "auto" and select not in t2.SELECTIONS:
@@ -384,6 +393,7 @@ def guided(
             views=views,
             mirror=_mirror(b, mirror),
             surface_check=surface_check,
+            executor=executor,
         )
         for g in goals
     ]

@@ -475,3 +475,29 @@ def test_table1_reads_targets_with_the_angle_estimator(bundle: ModelBundle, monk
     assert res["angle_reader"] == "angle estimator"
     assert calls[0] == 2 and len(calls) >= 2  # the targets, then each closed-loop check
     assert "angle estimator" in table1_bidirectional.format_table(res)
+
+
+def test_table2_executed_by_the_panda(bundle: ModelBundle) -> None:
+    """--executor arm: the Panda plans and executes every push (the sampled ones and the
+    scripted pusher's); a push it cannot plan leaves the door where it was; the Panda is
+    unloaded afterwards so later floating-tool pushes keep their speed."""
+    from sim.push.arm import _ARMS
+    from sim.world import get_world
+
+    kw = dict(episodes=3, seed=1, steps=2, sampler="ddim", candidates=2, retries=1)
+    tool = table2_guided.run(bundle, "fully_closed", **kw)
+    arm = table2_guided.run(bundle, "fully_closed", **kw, executor="arm")
+    assert tool["executor"] == "tool" and tool["arm_plan_failures"] is None
+    assert arm["executor"] == "arm" and isinstance(arm["arm_plan_failures"], dict)
+    assert [r["theta1"] for r in arm["per_episode"]] == [r["theta1"] for r in tool["per_episode"]]
+    for r in arm["per_episode"]:
+        assert "arm_failure" in r and "arm_orientation" in r
+        if r["arm_failure"] is not None:
+            assert r["final_angle"] == r["theta1"] and not r["start_reachable"]
+    # the scripted pusher's waypoints are feasible: the Panda closes the two open doors
+    assert [r["theta1"] > 1.0 for r in arm["per_episode"]] == [False, True, True]
+    assert arm["scripted_expert"]["success_rate"] == 1.0
+    assert get_world() not in _ARMS
+    assert "executed by the Panda" in table2_guided.format_table([arm])
+    with pytest.raises(ValueError, match="executor"):
+        table2_guided.run(bundle, "fully_closed", episodes=1, executor="hand")

@@ -1,0 +1,66 @@
+"""Executing a sampled push with the Panda instead of the floating tool (the paper's Table III
+execution): `plan_arm_push` (checked IK over q_1..q_{T-1}, an RRTConnect approach from the
+robot's home configuration around the object) then `execute_arm_path` under physics.
+
+The approach is planned against the object's true body: a motion planner with a good model
+of the object in its initial state (the paper checks that state against the partial cloud).
+What is learned is the push. A push the arm cannot plan is not executed: the door stays where
+it was, and the start counts as unreachable.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from planner_client.motion.push import PushMotionConfig, plan_arm_push
+from sim.push.arm import ARM_BASE_Y, execute_arm_path, place_arm, unload_arm
+from sim.robot.panda import HOME, RAIL_LIMITS
+from sim.world import get_world
+
+EXECUTORS = ("tool", "arm")
+
+
+def check_executor(executor: str) -> None:
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+
+
+def execute_with_arm(
+    asset: Any, pose: np.ndarray, theta: float, q: np.ndarray, seed: int = 0
+) -> dict[str, Any]:
+    """The keys of experiments.common.execute, plus the arm's: `arm_failure` (None, "ik",
+    "deviation" or "approach"), `arm_orientation`, `arm_unexpected_links` (links other than
+    the fingers and hand that touched the object)."""
+    world = get_world()
+    la = world.activate(asset, pose, theta)
+    panda = place_arm(world, ARM_BASE_Y)
+    # the robot waits at home on its rail, in front of the object
+    panda.set_config(float(np.clip(pose[0], *RAIL_LIMITS)), HOME, 0.0)
+    plan = plan_arm_push(
+        panda, np.asarray(q, dtype=np.float64), [la.body], PushMotionConfig(seed=seed)
+    )
+    out: dict[str, Any] = {
+        "blocked": False,
+        "max_penetration": 0.0,
+        "start_enclosed": False,
+        "start_penetration": 0.0,
+        "arm_failure": plan.failure,
+        "arm_orientation": plan.orientation,
+        "arm_unexpected_links": [],
+    }
+    if not plan.ok:
+        world.activate(asset, pose, theta)  # nothing moved; park the arm out of the way
+        return {**out, "final_angle": float(theta), "states": [float(theta)], "contact": False,
+                "start_reachable": False}  # fmt: skip
+    res = execute_arm_path(world, la, theta, plan.path, base_y=ARM_BASE_Y, times=plan.times)
+    out["arm_unexpected_links"] = list(res.unexpected_links)
+    return {**out, "final_angle": float(res.final_angle), "contact": bool(res.contact),
+            "states": [float(theta), float(res.final_angle)], "start_reachable": True}  # fmt: skip
+
+
+def release_arm() -> None:
+    """Unload the Panda from the shared world: parked, it still slows every later
+    floating-tool push in this process about threefold."""
+    unload_arm(get_world())
