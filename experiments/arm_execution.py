@@ -60,6 +60,12 @@ def execute_with_arm(
             "states": [float(theta), float(res.final_angle)], "start_reachable": True}  # fmt: skip
 
 
+def arm_failures(rows: list[dict[str, Any]]) -> dict[str, int]:
+    """How many of the executed rows' pushes the arm could not plan, by stage."""
+    kinds = [r["arm_failure"] for r in rows if r.get("arm_failure")]
+    return {k: kinds.count(k) for k in sorted(set(kinds))}
+
+
 def release_arm() -> None:
     """Unload the Panda from the shared world: parked, it still slows every later
     floating-tool push in this process about threefold."""

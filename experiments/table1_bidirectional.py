@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
+from experiments.arm_execution import arm_failures, check_executor, release_arm
 from experiments.common import (
     DOOR_VISIBLE_POINTS,
     Branch,
@@ -76,6 +77,7 @@ def run(
     views: int = 1,
     mirror: bool = False,
     surface_check: bool = True,
+    executor: str = "tool",
 ) -> dict[str, Any]:
     """`views` = 2: every observation (initial, target and each closed-loop check) is two
     clouds from two viewpoints. The first conditions the sampler; the angle is read from
@@ -88,7 +90,42 @@ def run(
 
     `surface_check`: among the candidates whose q_1 is clear of the observed cloud, prefer
     those whose q_1 also keeps off the complete surface the decoder reconstructs from z_1
-    (SamplingSpec.surface_check)."""
+    (SamplingSpec.surface_check).
+
+    `executor` "arm": the Panda executes every push, every method's, the closed loop's and
+    the scripted pusher's (experiments.arm_execution; the paper's Table III execution),
+    instead of the floating tool teleported to q_1."""
+    check_executor(executor)
+    try:
+        return _run(bundle, episodes, seed, assets, sampler, steps, candidates, select,
+                    methods, plots, n_plots, batch, retries, at_target_tol, outcome_scale,
+                    views, mirror, surface_check, executor)  # fmt: skip
+    finally:
+        if executor == "arm":
+            release_arm()
+
+
+def _run(
+    bundle: ModelBundle,
+    episodes: int,
+    seed: int,
+    assets: list[str] | None,
+    sampler: str,
+    steps: int | None,
+    candidates: int,
+    select: str,
+    methods: tuple[str, ...],
+    plots: Path | None,
+    n_plots: int,
+    batch: int,
+    retries: int,
+    at_target_tol: float,
+    outcome_scale: float,
+    views: int,
+    mirror: bool,
+    surface_check: bool,
+    executor: str,
+) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
     check_views(views)
@@ -122,7 +159,7 @@ def run(
         sample_s = time.time() - ts
         rows = []
         for i, e in enumerate(eps):
-            r = execute(e, q[i, : T - 1].numpy())
+            r = execute(e, q[i, : T - 1].numpy(), executor=executor)
             r["error"] = abs(r["final_angle"] - e.thetaT)
             r.update(theta1=e.theta1, thetaT=e.thetaT, asset=e.asset.asset_id)
             rows.append(r)
@@ -139,6 +176,8 @@ def run(
             # enclosed, or the tool's centre inside the object (see Table II); the strict
             # error scores such a push as not executed: the door stays where it was
             "unreachable_start_rate": float(np.mean([not r["start_reachable"] for r in rows])),
+            # pushes the arm could not plan (left unexecuted), by stage
+            "arm_plan_failures": arm_failures(rows) if executor == "arm" else None,
             "mean_error_reachable_starts": float(
                 np.mean(
                     [
@@ -151,8 +190,9 @@ def run(
         per[method] = rows
         if method == "diffusion" and retries > 0:
             results[method]["closed_loop"] = _closed_loop(
-                bundle, eps, branches, aT, rows, retries, seed, at_target_tol, spec, views
-            )
+                bundle, eps, branches, aT, rows, retries, seed, at_target_tol, spec, views,
+                executor,
+            )  # fmt: skip
         if plots is not None and zs is not None:
             for i in range(min(n_plots, len(eps))):
                 plot_trajectory(
@@ -177,6 +217,7 @@ def run(
         "views": views,
         "mirror": mirror,
         "surface_check": surface_check,
+        "executor": executor,
         "angle_reader": _reader_name(bundle),
         # how far the angle read from the target cloud is from the true target: no push
         # aimed at the reading can do better on average
@@ -184,7 +225,7 @@ def run(
         "assets": sorted({e.asset.asset_id for e in eps}),
         "model_version": bundle.version,
         "results": results,
-        "scripted_expert": _scripted_expert(eps, seed, T),
+        "scripted_expert": _scripted_expert(eps, seed, T, executor),
         "mean_abs_angle_change": float(np.mean([abs(e.thetaT - e.theta1) for e in eps])),
         "door_frame_error": frame_report(bundle, eps, z1, zT),
         "door_visibility": _door_visibility(bundle, eps, obs, aT, per),
@@ -366,6 +407,7 @@ def _closed_loop(
     tol: float,
     spec: SamplingSpec,
     n_views: int = 1,
+    executor: str = "tool",
 ) -> dict[str, Any]:
     """What a robot would do after the open-loop push: observe the door again from a fresh
     viewpoint, test "at target" with the learned angle reading (|a(cloud') - aT| < tol, aT read
@@ -413,7 +455,7 @@ def _closed_loop(
             now.append(_replan_branch(branches[1], zm, zbm, replan, idx))
         _, q, _ = _candidates(bundle, now, aT[idx], clouds[replan], g, spec)
         for m, i in enumerate(idx):
-            r = execute(eps[i], q[m, : T - 1].numpy(), theta=theta[i])
+            r = execute(eps[i], q[m, : T - 1].numpy(), theta[i], executor)
             theta[i] = r["final_angle"]
             unreachable[i] = unreachable[i] or not r["start_reachable"]
             if not unreachable[i]:
@@ -451,13 +493,13 @@ def _replan_branch(
     return Branch(z[replan], start.zT[idx], extra, zb[replan][:, None], start.plane_x)
 
 
-def _scripted_expert(eps: list, seed: int, T: int) -> dict[str, Any]:
+def _scripted_expert(eps: list, seed: int, T: int, executor: str = "tool") -> dict[str, Any]:
     """The reference of experiments.common.scripted_expert (the data's demonstrator with the
     simulator's true state) on the same episodes; a refused push leaves the door where it
     was."""
     errs, refused, unreachable = [], 0, 0
     for e in eps:
-        r = scripted_expert(e, e.thetaT, seed, T)
+        r = scripted_expert(e, e.thetaT, seed, T, executor)
         if r is None:
             refused += 1
             errs.append(abs(e.theta1 - e.thetaT))
@@ -562,5 +604,8 @@ def format_table(res: dict[str, Any]) -> str:
             f"target angle read by the {res['angle_reader']}: mean error "
             f"{res['target_reading_error']:.3f} rad (what a push aimed at the reading cannot beat)"
         )
+    if res.get("executor") == "arm":
+        fails = {m: r["arm_plan_failures"] or "none" for m, r in res["results"].items()}
+        lines.append(f"executed by the Panda; pushes it could not plan (left unexecuted): {fails}")
     lines.append("paper: diffusion 0.094 (0.009), regression 0.127 (0.021), EBM 0.191 (0.021)")
     return "\n".join(lines)

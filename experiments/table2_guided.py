@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from experiments.arm_execution import check_executor, release_arm
+from experiments.arm_execution import arm_failures, check_executor, release_arm
 from experiments.common import (
     Branch,
     SamplingSpec,
@@ -182,7 +182,7 @@ def _run(
         "surface_check": surface_check,
         "executor": executor,
         # pushes the arm could not plan (left unexecuted), by stage
-        "arm_plan_failures": _arm_failures(rows) if executor == "arm" else None,
+        "arm_plan_failures": arm_failures(rows) if executor == "arm" else None,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -260,11 +260,6 @@ def _scripted_expert(
         "success_rate_reachable_starts": float(np.mean(ok_reachable)),
         "refused": refused,
     }
-
-
-def _arm_failures(rows: list[dict[str, Any]]) -> dict[str, int]:
-    kinds = [r["arm_failure"] for r in rows if r.get("arm_failure")]
-    return {k: kinds.count(k) for k in sorted(set(kinds))}
 
 
 def _door_gap(ep) -> dict[str, Any]:

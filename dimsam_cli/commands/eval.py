@@ -40,6 +40,18 @@ PAPER_HELP = (
 )
 
 
+EXECUTOR_HELP = (
+    "tool: the floating tool teleported to q_1 (the tables' default); arm: the Panda on its "
+    "rail executes every push (checked IK over the waypoints, an RRTConnect approach, "
+    "physics), as the paper's Table III does"
+)
+
+
+def _check_executor(executor: str) -> None:
+    if executor not in ("tool", "arm"):
+        raise typer.BadParameter(f"--executor must be tool or arm, got {executor!r}")
+
+
 def resolve_protocol(
     table: str,
     paper: bool,
@@ -164,6 +176,7 @@ def bidirectional(
         True, "--surface-check/--no-surface-check", help=SURFACE_HELP
     ),
     paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
+    executor: str = typer.Option("tool", "--executor", help=EXECUTOR_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
     out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
     threads: int = typer.Option(2, "--threads"),
@@ -174,6 +187,7 @@ def bidirectional(
 
     if views not in (1, 2):
         raise typer.BadParameter(f"--views must be 1 or 2, got {views}")
+    _check_executor(executor)
     b = _bundle(checkpoint, threads)
     if select != "auto" and select not in t1.SELECTIONS:
         raise typer.BadParameter(
@@ -199,6 +213,7 @@ def bidirectional(
         views=views,
         mirror=_mirror(b, mirror),
         surface_check=surface_check,
+        executor=executor,
     )
     _dump(res, out, as_json, t1.format_table(res))
 
@@ -346,13 +361,7 @@ def guided(
         False, "--surface-check/--no-surface-check", help=SURFACE_HELP
     ),
     paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
-    executor: str = typer.Option(
-        "tool",
-        "--executor",
-        help="tool: the floating tool teleported to q_1 (the tables' default); arm: the Panda "
-        "on its rail executes every push (checked IK over the waypoints, an RRTConnect "
-        "approach, physics), as the paper's Table III does",
-    ),
+    executor: str = typer.Option("tool", "--executor", help=EXECUTOR_HELP),
     plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
     out: Path = typer.Option(None, "--out"),
     threads: int = typer.Option(2, "--threads"),
@@ -363,8 +372,7 @@ def guided(
 
     if views not in (1, 2):
         raise typer.BadParameter(f"--views must be 1 or 2, got {views}")
-    if executor not in ("tool", "arm"):
-        raise typer.BadParameter(f"--executor must be tool or arm, got {executor!r}")
+    _check_executor(executor)
     b = _bundle(checkpoint, threads)
     goals = goal or GOALS
     if select != "auto" and select not in t2.SELECTIONS:

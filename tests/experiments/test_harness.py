@@ -501,3 +501,22 @@ def test_table2_executed_by_the_panda(bundle: ModelBundle) -> None:
     assert "executed by the Panda" in table2_guided.format_table([arm])
     with pytest.raises(ValueError, match="executor"):
         table2_guided.run(bundle, "fully_closed", episodes=1, executor="hand")
+
+
+def test_table1_executed_by_the_panda(bundle: ModelBundle) -> None:
+    """Table I's --executor arm: the scripted pusher's pushes, executed by the Panda, reach
+    their targets; pushes the arm cannot plan leave the door where it was."""
+    from sim.push.arm import _ARMS
+    from sim.world import get_world
+
+    kw = dict(episodes=3, seed=0, steps=2, sampler="ddim", methods=("diffusion",), retries=1)
+    res = table1_bidirectional.run(bundle, **kw, executor="arm")
+    assert res["executor"] == "arm"
+    assert isinstance(res["results"]["diffusion"]["arm_plan_failures"], dict)
+    for r in res["per_episode"]["diffusion"]:
+        if r["arm_failure"] is not None:
+            assert r["final_angle"] == r["theta1"] and not r["start_reachable"]
+    # three pushes of 0.4-0.7 rad, each executed by the arm to within 0.05 rad
+    assert res["scripted_expert"]["mean_error"] < 0.05 and res["scripted_expert"]["refused"] == 0
+    assert get_world() not in _ARMS
+    assert "executed by the Panda" in table1_bidirectional.format_table(res)
