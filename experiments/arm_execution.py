@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from planner_client.motion.push import PushMotionConfig, plan_arm_push
-from sim.push.arm import ARM_BASE_Y, execute_arm_path, place_arm, unload_arm
+from sim.push.arm import ARM_BASE_Y, execute_arm_path, park_arm, place_arm, unload_arm
 from sim.robot.panda import HOME, RAIL_LIMITS
 from sim.world import get_world
 
@@ -51,7 +51,8 @@ def execute_with_arm(
         "arm_unexpected_links": [],
     }
     if not plan.ok:
-        world.activate(asset, pose, theta)  # nothing moved; park the arm out of the way
+        # nothing moved; park the arm, or the next observation would see it
+        park_arm(world)
         return {**out, "final_angle": float(theta), "states": [float(theta)], "contact": False,
                 "start_reachable": False}  # fmt: skip
     res = execute_arm_path(world, la, theta, plan.path, base_y=ARM_BASE_Y, times=plan.times)

@@ -1,0 +1,48 @@
+"""experiments.arm_execution: a sampled push executed by the Panda, or left unexecuted with
+the arm parked when it cannot be planned."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments.arm_execution import (
+    arm_failures,
+    check_executor,
+    execute_with_arm,
+    release_arm,
+)
+from sim.objects.assets import get_assets
+from sim.push.arm import _ARMS
+from sim.push.scripted import plan_push
+from sim.scene import sample_object_pose
+from sim.world import get_world
+
+
+def _parked(world) -> bool:  # type: ignore[no-untyped-def]
+    base = world.client.getBasePositionAndOrientation(_ARMS[world].body)[0]
+    return bool(np.linalg.norm(base) > 100)
+
+
+def test_push_executed_or_left_with_the_arm_parked() -> None:
+    world = get_world()
+    asset = get_assets("heldout")[0]
+    la = world.load(asset)
+    rng = np.random.default_rng(3)
+    pose = sample_object_pose(la, rng)
+    world.activate(asset, pose, 1.0)
+    wps = plan_push(world, la, 1.0, 0.3, rng, radius_frac=0.7, height_frac=0.5).waypoints[:7]
+    try:
+        done = execute_with_arm(asset, pose, 1.0, wps)
+        assert done["arm_failure"] is None and done["start_reachable"] and done["contact"]
+        assert done["final_angle"] < 0.7 and _parked(world)
+        # 2 m above the object: no IK; the door stays, the arm goes back out of view
+        fail = execute_with_arm(asset, pose, 1.0, wps + np.array([0.0, 0.0, 2.0]))
+        assert fail["arm_failure"] == "ik" and not fail["start_reachable"]
+        assert fail["final_angle"] == 1.0 and not fail["contact"] and _parked(world)
+        assert arm_failures([done, fail]) == {"ik": 1}
+    finally:
+        release_arm()
+    assert world not in _ARMS
+    with pytest.raises(ValueError, match="executor"):
+        check_executor("gripper")
