@@ -10,7 +10,10 @@ it was, and the start counts as unreachable.
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+import inspect
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -20,6 +23,7 @@ from sim.robot.panda import HOME, RAIL_LIMITS
 from sim.world import get_world
 
 EXECUTORS = ("tool", "arm")
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 def check_executor(executor: str) -> None:
@@ -71,3 +75,23 @@ def release_arm() -> None:
     """Unload the Panda from the shared world: parked, it still slows every later
     floating-tool push in this process about threefold."""
     unload_arm(get_world())
+
+
+def uses_executor(fn: F) -> F:
+    """For a harness taking an `executor` argument: refuse an unknown one before any work,
+    and release the Panda when the run ends (however it ends)."""
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        bound = sig.bind(*args, **kwargs)
+        bound.apply_defaults()
+        executor = bound.arguments["executor"]
+        check_executor(executor)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            if executor == "arm":
+                release_arm()
+
+    return run  # type: ignore[return-value]

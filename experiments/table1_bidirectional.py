@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
-from experiments.arm_execution import arm_failures, check_executor, release_arm
+from experiments.arm_execution import arm_failures, uses_executor
 from experiments.common import (
     DOOR_VISIBLE_POINTS,
     Branch,
@@ -58,6 +58,7 @@ def medoid(q: torch.Tensor) -> int:
     return int(torch.cdist(flat, flat).sum(1).argmin())
 
 
+@uses_executor
 def run(
     bundle: ModelBundle,
     episodes: int = 100,
@@ -95,37 +96,6 @@ def run(
     `executor` "arm": the Panda executes every push, every method's, the closed loop's and
     the scripted pusher's (experiments.arm_execution; the paper's Table III execution),
     instead of the floating tool teleported to q_1."""
-    check_executor(executor)
-    try:
-        return _run(bundle, episodes, seed, assets, sampler, steps, candidates, select,
-                    methods, plots, n_plots, batch, retries, at_target_tol, outcome_scale,
-                    views, mirror, surface_check, executor)  # fmt: skip
-    finally:
-        if executor == "arm":
-            release_arm()
-
-
-def _run(
-    bundle: ModelBundle,
-    episodes: int,
-    seed: int,
-    assets: list[str] | None,
-    sampler: str,
-    steps: int | None,
-    candidates: int,
-    select: str,
-    methods: tuple[str, ...],
-    plots: Path | None,
-    n_plots: int,
-    batch: int,
-    retries: int,
-    at_target_tol: float,
-    outcome_scale: float,
-    views: int,
-    mirror: bool,
-    surface_check: bool,
-    executor: str,
-) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
     check_views(views)

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from experiments.arm_execution import arm_failures, check_executor, release_arm
+from experiments.arm_execution import arm_failures, uses_executor
 from experiments.common import (
     Branch,
     SamplingSpec,
@@ -57,6 +57,7 @@ def satisfied(goal: str, theta: float) -> bool:
     return theta < thr if op == "<" else theta > thr
 
 
+@uses_executor
 def run(
     bundle: ModelBundle,
     goal: str,
@@ -95,37 +96,6 @@ def run(
     `executor` "arm": the Panda executes every push, the learned ones, the closed loop's and
     the scripted pusher's (experiments.arm_execution; the paper's Table III execution), instead
     of the floating tool teleported to q_1."""
-    check_executor(executor)
-    try:
-        return _run(bundle, goal, episodes, seed, assets, scale, sampler, steps, candidates,
-                    plots, n_plots, batch, retries, select, outcome_scale, views, mirror,
-                    surface_check, executor)  # fmt: skip
-    finally:
-        if executor == "arm":
-            release_arm()
-
-
-def _run(
-    bundle: ModelBundle,
-    goal: str,
-    episodes: int,
-    seed: int,
-    assets: list[str] | None,
-    scale: float,
-    sampler: str,
-    steps: int | None,
-    candidates: int,
-    plots: Path | None,
-    n_plots: int,
-    batch: int,
-    retries: int,
-    select: str,
-    outcome_scale: float,
-    views: int,
-    mirror: bool,
-    surface_check: bool,
-    executor: str,
-) -> dict[str, Any]:
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)
