@@ -84,8 +84,8 @@ def _enclosed_retries(monkeypatch, module) -> None:
     what the simulator says)."""
     real = module.execute
 
-    def fake(ep, q, theta=None):
-        r = real(ep, q, theta=theta)
+    def fake(ep, q, theta=None, executor="tool"):
+        r = real(ep, q, theta, executor)
         if theta is not None:
             r["start_reachable"] = False
         return r
@@ -222,8 +222,8 @@ def test_table1_closed_loop_counts_unreachable_retries(bundle: ModelBundle, monk
 def test_table1_strict_error_leaves_unreachable_pushes_unexecuted(bundle, monkeypatch) -> None:
     real = table1_bidirectional.execute
 
-    def never(ep, q, theta=None):
-        return {**real(ep, q, theta=theta), "start_reachable": False}
+    def never(ep, q, theta=None, executor="tool"):
+        return {**real(ep, q, theta, executor), "start_reachable": False}
 
     monkeypatch.setattr(table1_bidirectional, "execute", never)
     res = table1_bidirectional.run(
