@@ -12,13 +12,22 @@ from __future__ import annotations
 
 import functools
 import inspect
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 
-from planner_client.motion.push import PushMotionConfig, plan_arm_push
-from sim.push.arm import ARM_BASE_Y, execute_arm_path, park_arm, place_arm, unload_arm
+from planner_client.motion.push import ArmPushPlan, PushMotionConfig, plan_arm_push
+from sim.push.arm import (
+    ARM_BASE_Y,
+    ArmExecutionResult,
+    execute_arm_path,
+    park_arm,
+    place_arm,
+    unload_arm,
+)
 from sim.robot.panda import HOME, RAIL_LIMITS
 from sim.world import get_world
 
@@ -31,36 +40,54 @@ def check_executor(executor: str) -> None:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
 
 
+@dataclass
+class ArmRun:
+    """A push planned for the Panda and, when it could be planned, executed."""
+
+    plan: ArmPushPlan
+    result: ArmExecutionResult | None  # None: not plannable, nothing executed
+    exec_s: float  # wall time of the execution (nan when not executed)
+
+
+def plan_and_execute(
+    asset: Any, pose: np.ndarray, theta: float, q: np.ndarray, cfg: PushMotionConfig
+) -> ArmRun:
+    """The robot waits at home on its rail at the object's x; plan the push q [K, 3] with
+    `cfg` around the object's true body, execute it if planned, park the arm either way."""
+    world = get_world()
+    la = world.activate(asset, pose, theta)
+    panda = place_arm(world, ARM_BASE_Y)
+    panda.set_config(float(np.clip(pose[0], *RAIL_LIMITS)), HOME, 0.0)
+    plan = plan_arm_push(panda, np.asarray(q, dtype=np.float64), [la.body], cfg)
+    if not plan.ok:
+        # nothing moved; park the arm, or the next observation would see it
+        park_arm(world)
+        return ArmRun(plan, None, float("nan"))
+    t0 = time.perf_counter()
+    res = execute_arm_path(world, la, theta, plan.path, base_y=ARM_BASE_Y, times=plan.times)
+    return ArmRun(plan, res, time.perf_counter() - t0)
+
+
 def execute_with_arm(
     asset: Any, pose: np.ndarray, theta: float, q: np.ndarray, seed: int = 0
 ) -> dict[str, Any]:
     """The keys of experiments.common.execute, plus the arm's: `arm_failure` (None, "ik",
     "deviation" or "approach"), `arm_orientation`, `arm_unexpected_links` (links other than
     the fingers and hand that touched the object)."""
-    world = get_world()
-    la = world.activate(asset, pose, theta)
-    panda = place_arm(world, ARM_BASE_Y)
-    # the robot waits at home on its rail, in front of the object
-    panda.set_config(float(np.clip(pose[0], *RAIL_LIMITS)), HOME, 0.0)
-    plan = plan_arm_push(
-        panda, np.asarray(q, dtype=np.float64), [la.body], PushMotionConfig(seed=seed)
-    )
+    run = plan_and_execute(asset, pose, theta, q, PushMotionConfig(seed=seed))
+    res = run.result
     out: dict[str, Any] = {
         "blocked": False,
         "max_penetration": 0.0,
         "start_enclosed": False,
         "start_penetration": 0.0,
-        "arm_failure": plan.failure,
-        "arm_orientation": plan.orientation,
-        "arm_unexpected_links": [],
+        "arm_failure": run.plan.failure,
+        "arm_orientation": run.plan.orientation,
+        "arm_unexpected_links": [] if res is None else list(res.unexpected_links),
     }
-    if not plan.ok:
-        # nothing moved; park the arm, or the next observation would see it
-        park_arm(world)
+    if res is None:
         return {**out, "final_angle": float(theta), "states": [float(theta)], "contact": False,
                 "start_reachable": False}  # fmt: skip
-    res = execute_arm_path(world, la, theta, plan.path, base_y=ARM_BASE_Y, times=plan.times)
-    out["arm_unexpected_links"] = list(res.unexpected_links)
     return {**out, "final_angle": float(res.final_angle), "contact": bool(res.contact),
             "states": [float(theta), float(res.final_angle)], "start_reachable": True}  # fmt: skip
 

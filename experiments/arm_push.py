@@ -27,13 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from planner_client.motion.push import PushMotionConfig, plan_arm_push
+from experiments.arm_execution import plan_and_execute
+from planner_client.motion.push import PushMotionConfig
 from sim.objects.assets import get_assets
 from sim.objects.urdf_asset import ArticulatedAsset
-from sim.push.arm import ARM_BASE_Y, execute_arm_path, place_arm, unload_arm
+from sim.push.arm import unload_arm
 from sim.push.execute import execute_waypoints
 from sim.push.scripted import PushConfig, door_extent, handle_extent, plan_push, sample_angles
-from sim.robot.panda import HOME, RAIL_LIMITS
 from sim.scene import sample_object_pose
 from sim.world import get_world
 
@@ -81,18 +81,11 @@ def run_episode(
     float_exec = time.perf_counter() - t0
     float_ok = abs(res_f.final_angle - plan.target_angle) < tol
 
-    la = world.activate(asset, pose, start)
-    panda = place_arm(world, ARM_BASE_Y)
-    # the robot waits at home on the rail, in front of the object
-    rail = float(np.clip(pose[0], *RAIL_LIMITS))
-    panda.set_config(rail, HOME, 0.0)
-    ap = plan_arm_push(panda, wps, [la.body], cfg)
-    outcome, exec_s, approach_contact = str(ap.failure), float("nan"), False
+    run = plan_and_execute(asset, pose, start, wps, cfg)
+    ap, res_a, exec_s = run.plan, run.result, run.exec_s
+    outcome, approach_contact = str(ap.failure), False
     unexpected: tuple[str, ...] = ()
-    if ap.ok:
-        t0 = time.perf_counter()
-        res_a = execute_arm_path(world, la, start, ap.path, base_y=ARM_BASE_Y, times=ap.times)
-        exec_s = time.perf_counter() - t0
+    if res_a is not None:
         ok = abs(res_a.final_angle - plan.target_angle) < tol
         outcome = "success" if ok else "missed"
         unexpected = tuple(res_a.unexpected_links)
