@@ -2,10 +2,13 @@
 execution): `plan_arm_push` (checked IK over q_1..q_{T-1}, an RRTConnect approach from the
 robot's home configuration around the object) then `execute_arm_path` under physics.
 
-The approach is planned against the object's true body: a motion planner with a good model
-of the object in its initial state (the paper checks that state against the partial cloud).
-What is learned is the push. A push the arm cannot plan is not executed: the door stays where
-it was, and the start counts as unreachable.
+The tables plan around the *observed* partial cloud of the initial state, as the paper does
+(planner_client.motion.cloud_obstacle); what the cloud does not show is free space to the
+planner, and executing under physics is what tells. They hand over their candidates in
+order of preference, and the arm executes the first of up to ARM_FALLBACKS it can plan: a
+sampler's best push is no use to an arm whose hand does not fit where it starts. When none
+can be planned nothing is executed: the door stays where it was, and the start counts as
+unreachable. The scripted pusher's reference pushes are planned around the true body.
 """
 
 from __future__ import annotations
@@ -14,11 +17,13 @@ import functools
 import inspect
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 
+from planner_client.motion.cloud_obstacle import perceived_obstacle
 from planner_client.motion.push import ArmPushPlan, PushMotionConfig, plan_arm_push
 from sim.push.arm import (
     ARM_BASE_Y,
@@ -32,6 +37,9 @@ from sim.robot.panda import HOME, RAIL_LIMITS
 from sim.world import get_world
 
 EXECUTORS = ("tool", "arm")
+# candidates the arm tries, the pick first, before it gives up on an episode: each one it
+# cannot plan costs ~0.3-1 s of IK over every grasp orientation
+ARM_FALLBACKS = 8
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -44,37 +52,68 @@ def check_executor(executor: str) -> None:
 class ArmRun:
     """A push planned for the Panda and, when it could be planned, executed."""
 
-    plan: ArmPushPlan
+    plan: ArmPushPlan  # the executed candidate's plan, else the first candidate's
     result: ArmExecutionResult | None  # None: not plannable, nothing executed
     exec_s: float  # wall time of the execution (nan when not executed)
+    choice: int | None = 0  # which candidate was executed (None: none could be planned)
+    tried: int = 1  # candidates planned for
 
 
 def plan_and_execute(
-    asset: Any, pose: np.ndarray, theta: float, q: np.ndarray, cfg: PushMotionConfig
+    asset: Any,
+    pose: np.ndarray,
+    theta: float,
+    q: np.ndarray,
+    cfg: PushMotionConfig,
+    cloud: np.ndarray | None = None,
 ) -> ArmRun:
     """The robot waits at home on its rail at the object's x; plan the push q [K, 3] with
-    `cfg` around the object's true body, execute it if planned, park the arm either way."""
+    `cfg`, execute it if planned, park the arm either way. `q` may also be candidates
+    [k, K, 3] in order of preference: the first the arm can plan is executed. Planned around
+    the observed `cloud` [N, 3] when given, else around the object's true body."""
+    cands = np.asarray(q, dtype=np.float64)
+    cands = cands[None] if cands.ndim == 2 else cands
+    if cands.ndim != 3 or len(cands) == 0:
+        raise ValueError(f"q must be [K, 3] or [k, K, 3] with k >= 1, got shape {cands.shape}")
     world = get_world()
     la = world.activate(asset, pose, theta)
     panda = place_arm(world, ARM_BASE_Y)
     panda.set_config(float(np.clip(pose[0], *RAIL_LIMITS)), HOME, 0.0)
-    plan = plan_arm_push(panda, np.asarray(q, dtype=np.float64), [la.body], cfg)
+    plans: list[ArmPushPlan] = []
+    with ExitStack() as stack:
+        obstacles = (
+            [la.body]
+            if cloud is None
+            else [stack.enter_context(perceived_obstacle(world.client, cloud))]
+        )
+        for c in cands:
+            plans.append(plan_arm_push(panda, c, obstacles, cfg))
+            if plans[-1].ok:
+                break
+    plan = plans[-1]
     if not plan.ok:
         # nothing moved; park the arm, or the next observation would see it
         park_arm(world)
-        return ArmRun(plan, None, float("nan"))
+        return ArmRun(plans[0], None, float("nan"), None, len(plans))
     t0 = time.perf_counter()
     res = execute_arm_path(world, la, theta, plan.path, base_y=ARM_BASE_Y, times=plan.times)
-    return ArmRun(plan, res, time.perf_counter() - t0)
+    return ArmRun(plan, res, time.perf_counter() - t0, len(plans) - 1, len(plans))
 
 
 def execute_with_arm(
-    asset: Any, pose: np.ndarray, theta: float, q: np.ndarray, seed: int = 0
+    asset: Any,
+    pose: np.ndarray,
+    theta: float,
+    q: np.ndarray,
+    seed: int = 0,
+    cloud: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The keys of experiments.common.execute, plus the arm's: `arm_failure` (None, "ik",
-    "deviation" or "approach"), `arm_orientation`, `arm_unexpected_links` (links other than
-    the fingers and hand that touched the object)."""
-    run = plan_and_execute(asset, pose, theta, q, PushMotionConfig(seed=seed))
+    "deviation" or "approach"; the first candidate's when none could be planned),
+    `arm_orientation`, `arm_unexpected_links` (links other than the fingers and hand that
+    touched the object), `arm_choice` (the executed candidate, None) and `arm_tried`. `q`
+    and `cloud`: see plan_and_execute."""
+    run = plan_and_execute(asset, pose, theta, q, PushMotionConfig(seed=seed), cloud)
     res = run.result
     out: dict[str, Any] = {
         "blocked": False,
@@ -84,6 +123,8 @@ def execute_with_arm(
         "arm_failure": run.plan.failure,
         "arm_orientation": run.plan.orientation,
         "arm_unexpected_links": [] if res is None else list(res.unexpected_links),
+        "arm_choice": run.choice,
+        "arm_tried": run.tried,
     }
     if res is None:
         return {**out, "final_angle": float(theta), "states": [float(theta)], "contact": False,
@@ -96,6 +137,12 @@ def arm_failures(rows: list[dict[str, Any]]) -> dict[str, int]:
     """How many of the executed rows' pushes the arm could not plan, by stage."""
     kinds = [r["arm_failure"] for r in rows if r.get("arm_failure")]
     return {k: kinds.count(k) for k in sorted(set(kinds))}
+
+
+def arm_fallbacks(rows: list[dict[str, Any]]) -> int:
+    """How many of the executed rows' pushes were a fallback: a later candidate, executed
+    because the arm could not plan the ones before it."""
+    return sum(1 for r in rows if r.get("arm_choice") not in (None, 0))
 
 
 def release_arm() -> None:

@@ -14,7 +14,7 @@ import torch
 
 from services.models.bundle import ModelBundle
 from services.models.mirror import reflect_x
-from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, pick_by_clearance
+from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, rank_by_clearance
 
 
 @dataclass
@@ -157,21 +157,31 @@ def resolve_selection(bundle: ModelBundle, select: str, choices: dict, fallback:
     return select
 
 
+def rank_clear_starts(
+    q: torch.Tensor,
+    cloud: np.ndarray,
+    score: np.ndarray | None = None,
+    surface: np.ndarray | None = None,
+) -> np.ndarray:
+    """Candidates q [k, T, 3] in order of preference [k]: those whose pre-contact waypoint
+    q_1 is clear of the observed initial cloud first (the paper checks the initial state
+    against the partial cloud), by `score` (default: seed order); then the others, most
+    clearance first. `surface` [P, 3]: the initial state's decoded complete surface
+    (`decoded_surfaces`); clear starts that also keep off it go first
+    (sim.perception.clearance.rank_by_clearance, the demo's rule too)."""
+    q1 = q[:, 0].detach().cpu().numpy()
+    sc = None if surface is None else cloud_clearance(q1, surface)
+    return rank_by_clearance(cloud_clearance(q1, cloud), score, sc)
+
+
 def pick_clear_start(
     q: torch.Tensor,
     cloud: np.ndarray,
     score: np.ndarray | None = None,
     surface: np.ndarray | None = None,
 ) -> int:
-    """Candidate to execute among q [k, T, 3]: those whose pre-contact waypoint q_1 is clear of
-    the observed initial cloud (the paper checks the initial state against the partial cloud);
-    among them the best `score` (default: the first, i.e. seed order). If none is clear, the
-    one with the most clearance. `surface` [P, 3]: the initial state's decoded complete
-    surface (`decoded_surfaces`); clear starts that also keep off it go first
-    (sim.perception.clearance, the demo's rule too)."""
-    q1 = q[:, 0].detach().cpu().numpy()
-    sc = None if surface is None else cloud_clearance(q1, surface)
-    return pick_by_clearance(cloud_clearance(q1, cloud), score, sc)
+    """The candidate to execute: the first of rank_clear_starts."""
+    return int(rank_clear_starts(q, cloud, score, surface)[0])
 
 
 def start_surfaces(
@@ -196,18 +206,24 @@ def decoded_surfaces(bundle: ModelBundle, z: torch.Tensor) -> np.ndarray:
 
 
 def execute(
-    ep: Episode, q: np.ndarray, theta: float | None = None, executor: str = "tool"
+    ep: Episode,
+    q: np.ndarray,
+    theta: float | None = None,
+    executor: str = "tool",
+    cloud: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Execute q_1..q_{T-1} from theta1 (or `theta`); returns final angle and diagnostics.
-    `executor` "arm": the Panda executes them (experiments.arm_execution), else the floating
-    tool teleported to q_1."""
+    `executor` "arm": the Panda executes them (experiments.arm_execution), planned around
+    the observed `cloud` when given, and `q` may be candidates [k, T-1, 3] in order of
+    preference (it executes the first it can plan); else the floating tool teleported to
+    q_1."""
     from sim.push.execute import execute_waypoints
 
     start = ep.theta1 if theta is None else theta
     if executor == "arm":
         from experiments.arm_execution import execute_with_arm
 
-        return execute_with_arm(ep.asset, ep.pose, start, q, seed=ep.index)
+        return execute_with_arm(ep.asset, ep.pose, start, q, seed=ep.index, cloud=cloud)
     r = execute_waypoints(ep.asset, ep.pose, start, np.asarray(q, dtype=np.float64))
     return {
         "final_angle": float(r.final_angle),
@@ -221,6 +237,28 @@ def execute(
         # tool's centre inside the object (sim.push.execute.ExecutionResult.start_reachable)
         "start_reachable": bool(r.start_reachable),
     }
+
+
+def execute_preferred(
+    ep: Episode,
+    qs: np.ndarray,
+    order: np.ndarray,
+    theta: float | None = None,
+    executor: str = "tool",
+    cloud: np.ndarray | None = None,
+) -> tuple[dict[str, Any], int]:
+    """Execute an episode's preferred candidate of qs [k, >=T-1, 3] (waypoints q_1..; `order`
+    from rank_clear_starts, best first): the floating tool executes order[0]; the arm the
+    first of order[:ARM_FALLBACKS] it can plan around the observed `cloud`. Returns the
+    execution's row and the executed candidate (order[0] when the arm could plan none)."""
+    first = int(order[0])
+    if executor != "arm":
+        return execute(ep, qs[first], theta, executor), first
+    from experiments.arm_execution import ARM_FALLBACKS
+
+    tried = np.asarray(order[:ARM_FALLBACKS], dtype=int)
+    r = execute(ep, qs[tried], theta, executor, cloud=cloud)
+    return r, first if r["arm_choice"] is None else int(tried[r["arm_choice"]])
 
 
 def scripted_expert(

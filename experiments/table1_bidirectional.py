@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import torch
 
-from experiments.arm_execution import arm_failures, uses_executor
+from experiments.arm_execution import ARM_FALLBACKS, arm_failures, arm_fallbacks, uses_executor
 from experiments.common import (
     DOOR_VISIBLE_POINTS,
     Branch,
@@ -23,7 +23,7 @@ from experiments.common import (
     check_views,
     door_points,
     draw_by_branch,
-    execute,
+    execute_preferred,
     frame_report,
     gens,
     load_assets,
@@ -32,9 +32,9 @@ from experiments.common import (
     mirror_branch,
     observe_cloud,
     observe_episodes,
-    pick_clear_start,
     plot_trajectory,
     pool_outcomes,
+    rank_clear_starts,
     resolve_selection,
     scripted_expert,
     second_view,
@@ -120,16 +120,20 @@ def run(
         zs = None
         if method == "diffusion":
             g = gens(seed, len(eps) * candidates)
-            zs, q, planes = _candidates(bundle, branches, aT, clouds1, g, spec)
+            zs, q, planes, ranked = _candidates(bundle, branches, aT, clouds1, g, spec)
         elif method == "regression":
             with torch.no_grad():
                 q = bundle.models["regression"](z1, zT)
         else:
             q = bundle.models["ebm"].sample(z1, zT, gens(seed, len(eps), 7_000_000))
         sample_s = time.time() - ts
+        if method != "diffusion":
+            ranked = q[:, None]  # one sample: nothing to fall back on
         rows = []
         for i, e in enumerate(eps):
-            r = execute(e, q[i, : T - 1].numpy(), executor=executor)
+            # the arm falls back on the next diffusion candidates when it cannot plan the pick
+            cands = ranked[i, :, : T - 1].numpy()
+            r, _ = execute_preferred(e, cands, np.arange(len(cands)), None, executor, clouds1[i])
             r["error"] = abs(r["final_angle"] - e.thetaT)
             r.update(theta1=e.theta1, thetaT=e.thetaT, asset=e.asset.asset_id)
             rows.append(r)
@@ -148,6 +152,8 @@ def run(
             "unreachable_start_rate": float(np.mean([not r["start_reachable"] for r in rows])),
             # pushes the arm could not plan (left unexecuted), by stage
             "arm_plan_failures": arm_failures(rows) if executor == "arm" else None,
+            # pushes the arm executed instead of the pick, which it could not plan
+            "arm_fallbacks": arm_fallbacks(rows) if executor == "arm" else None,
             "mean_error_reachable_starts": float(
                 np.mean(
                     [
@@ -204,6 +210,15 @@ def run(
     }
 
 
+class Chosen(NamedTuple):
+    """Table I's diffusion candidates for n episodes, after the selection."""
+
+    zs: torch.Tensor  # [n, T, d_z] the chosen candidate's latents
+    q: torch.Tensor  # [n, T, 3] its world waypoints
+    planes: list[float | None]  # the mirror plane its latents are reflected through
+    ranked: torch.Tensor  # [n, m, T, 3] the first m candidates by preference (q first)
+
+
 def _candidates(
     bundle: ModelBundle,
     branches: list[Branch],
@@ -211,34 +226,38 @@ def _candidates(
     clouds: np.ndarray,
     g: list[torch.Generator],
     spec: SamplingSpec,
-) -> tuple[torch.Tensor, torch.Tensor, list[float | None]]:
+) -> Chosen:
     """spec.candidates bidirectional samples per episode (generators: that many per row),
     drawn from the branches in turn (draw_candidates), guided by the push-outcome model
     towards the target angles aT (read from the target clouds) when spec.outcome_scale > 0;
-    returns the chosen one's (zs [n, T, d_z], world q [n, T, 3], and the mirror plane its
-    latents are reflected through, None for the observed branch)."""
+    returns the chosen one and the first ARM_FALLBACKS by preference (Chosen; the mirror
+    plane is None for the observed branch)."""
     n, k = len(branches[0].z1), spec.candidates
     target = None if spec.outcome_scale <= 0 else (aT, spec.outcome_scale)
     zs, qs, src = draw_candidates(bundle, branches, g, spec, target)
     if k == 1:
-        pick = [0] * n
+        order = np.zeros((n, 1), dtype=int)
     elif spec.select == "medoid":
-        pick = [medoid(qs[i]) for i in range(n)]
+        order = np.array([[medoid(qs[i])] for i in range(n)])
     else:
         score = _outcome_score(bundle, branches, aT, qs) if spec.select == "outcome" else None
         surf = start_surfaces(bundle, branches, spec)
-        pick = [
-            pick_clear_start(
-                qs[i],
-                clouds[i],
-                None if score is None else score[i],
-                None if surf is None else surf[i],
-            )
-            for i in range(n)
-        ]
+        order = np.stack(
+            [
+                rank_clear_starts(
+                    qs[i],
+                    clouds[i],
+                    None if score is None else score[i],
+                    None if surf is None else surf[i],
+                )
+                for i in range(n)
+            ]
+        )
     rows = torch.arange(n)
+    pick = order[:, 0].tolist()
     idx = torch.tensor(pick)
-    return zs[rows, idx], qs[rows, idx], [branches[src[j]].plane_x for j in pick]
+    ranked = qs[rows[:, None], torch.from_numpy(order[:, :ARM_FALLBACKS])]
+    return Chosen(zs[rows, idx], qs[rows, idx], [branches[src[j]].plane_x for j in pick], ranked)
 
 
 def draw_candidates(
@@ -423,9 +442,12 @@ def _closed_loop(
             zm = bundle.encode_mirrored(torch.from_numpy(first))
             zbm = None if cb is None else bundle.encode_mirrored(torch.from_numpy(cb))
             now.append(_replan_branch(branches[1], zm, zbm, replan, idx))
-        _, q, _ = _candidates(bundle, now, aT[idx], clouds[replan], g, spec)
+        ranked = _candidates(bundle, now, aT[idx], clouds[replan], g, spec).ranked
         for m, i in enumerate(idx):
-            r = execute(eps[i], q[m, : T - 1].numpy(), theta[i], executor)
+            cands = ranked[m, :, : T - 1].numpy()
+            r, _ = execute_preferred(
+                eps[i], cands, np.arange(len(cands)), theta[i], executor, clouds[replan[m]]
+            )
             theta[i] = r["final_angle"]
             unreachable[i] = unreachable[i] or not r["start_reachable"]
             if not unreachable[i]:

@@ -18,23 +18,23 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from experiments.arm_execution import arm_failures, uses_executor
+from experiments.arm_execution import arm_failures, arm_fallbacks, uses_executor
 from experiments.common import (
     Branch,
     SamplingSpec,
     batched,
     check_views,
     draw_by_branch,
-    execute,
+    execute_preferred,
     gens,
     load_assets,
     make_episodes,
     mirror_branch,
     observe_cloud,
     observe_episodes,
-    pick_clear_start,
     plot_trajectory,
     pool_outcomes,
+    rank_clear_starts,
     resolve_selection,
     scripted_expert,
     second_view,
@@ -107,11 +107,14 @@ def run(
     eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
     obs = observe_episodes(bundle, eps, target=False)
     branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
-    zs, qs, p, _, pick, src = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
+    draw = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
+    zs, qs, p, src = draw.zs, draw.qs, draw.p, draw.src
     rows = []
     for i, e in enumerate(eps):
-        j = int(pick[i])
-        r = execute(e, qs[i, j, : T - 1].numpy(), executor=executor)
+        # the arm falls back on the next candidates when it cannot plan the pick
+        r, j = execute_preferred(
+            e, qs[i, :, : T - 1].numpy(), draw.order[i].numpy(), None, executor, clouds[i]
+        )
         r.update(
             theta1=e.theta1,
             success=satisfied(goal, r["final_angle"]),
@@ -153,6 +156,8 @@ def run(
         "executor": executor,
         # pushes the arm could not plan (left unexecuted), by stage
         "arm_plan_failures": arm_failures(rows) if executor == "arm" else None,
+        # pushes the arm executed instead of the pick, which it could not plan
+        "arm_fallbacks": arm_fallbacks(rows) if executor == "arm" else None,
         "success_rate": float(succ.mean()),
         "success_rate_nontrivial": float(succ[~triv].mean()) if (~triv).any() else None,
         "n_nontrivial": int((~triv).sum()),
@@ -281,8 +286,9 @@ class GuidedDraw(NamedTuple):
     qs: torch.Tensor  # [n, k, T, 3], world frame
     p: torch.Tensor  # [n, k] the goal's probability (outcome model or clean classifier)
     score: torch.Tensor  # [n, k] what the pick maximises (outcome: log p)
-    pick: torch.Tensor  # [n] the candidate executed
+    pick: torch.Tensor  # [n] the candidate executed (by the floating tool; order[:, 0])
     src: list[int]  # [k] the branch each candidate was drawn from
+    order: torch.Tensor  # [n, k] every candidate by preference, what an arm falls back on
 
 
 def _guided_samples(
@@ -351,15 +357,20 @@ def _guided_samples(
         score = p
     p, score = p.cpu(), score.cpu()
     if k == 1:
-        return GuidedDraw(zs, qs, p, score, torch.zeros(n, dtype=torch.long), src)
+        first = torch.zeros(n, 1, dtype=torch.long)
+        return GuidedDraw(zs, qs, p, score, first[:, 0], src, first)
     surf = start_surfaces(bundle, branches, spec)
-    pick = torch.tensor(
-        [
-            pick_clear_start(qs[i], clouds[i], score[i].numpy(), None if surf is None else surf[i])
-            for i in range(n)
-        ]
+    order = torch.from_numpy(
+        np.stack(
+            [
+                rank_clear_starts(
+                    qs[i], clouds[i], score[i].numpy(), None if surf is None else surf[i]
+                )
+                for i in range(n)
+            ]
+        )
     )
-    return GuidedDraw(zs, qs, p, score, pick, src)
+    return GuidedDraw(zs, qs, p, score, order[:, 0], src, order)
 
 
 def _closed_loop(
@@ -405,9 +416,11 @@ def _closed_loop(
             [theta[i] for i in replan], [views[i] for i in replan],
         )  # fmt: skip
         draw = _guided_samples(bundle, goal, branches, cl, seed, rnd, scale, spec)
-        qs, pick = draw.qs, draw.pick
         for m, i in enumerate(replan):
-            r = execute(eps[i], qs[m, int(pick[m]), : T - 1].numpy(), theta[i], executor)
+            r, _ = execute_preferred(
+                eps[i], draw.qs[m, :, : T - 1].numpy(), draw.order[m].numpy(), theta[i],
+                executor, cl[m],
+            )  # fmt: skip
             theta[i] = r["final_angle"]
             unreachable[i] = unreachable[i] or not r["start_reachable"]
             attempts[i] += 1

@@ -45,6 +45,31 @@ def cloud_clearance(points: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     return np.sqrt(((p[:, None, :] - c[None, :, :]) ** 2).sum(-1).min(1))
 
 
+def rank_by_clearance(
+    clearance: np.ndarray,
+    score: np.ndarray | None = None,
+    surface_clearance: np.ndarray | None = None,
+) -> np.ndarray:
+    """Every candidate in order of preference, given q_1's clearances [k] (m) to the observed
+    cloud: the clear ones by `score` (best first; default: seed order), then the others by
+    clearance (most first). With `surface_clearance` [k] (m, to the decoded complete surface)
+    the clear ones that also keep SURFACE_START_CLEARANCE_M from it go first; it only narrows
+    the choice, so a start the observed cloud allows is never ruled out alone. The first is
+    `pick_by_clearance`'s; the rest are what a planner falls back on when it cannot execute
+    the first (an arm that cannot reach it)."""
+    clr = np.asarray(clearance, dtype=float)
+    ok = clr >= start_clearance_m()
+    tiers = [ok]
+    if surface_clearance is not None:
+        both = ok & (np.asarray(surface_clearance) >= SURFACE_START_CLEARANCE_M)
+        tiers = [both, ok & ~both]
+    sc = np.zeros(len(clr)) if score is None else np.asarray(score, dtype=float)
+    order = [np.flatnonzero(t)[np.argsort(-sc[t], kind="stable")] for t in tiers]
+    rest = np.flatnonzero(~ok)
+    order.append(rest[np.argsort(-clr[rest], kind="stable")])
+    return np.concatenate(order).astype(int)
+
+
 def pick_by_clearance(
     clearance: np.ndarray,
     score: np.ndarray | None = None,
@@ -52,16 +77,5 @@ def pick_by_clearance(
 ) -> int:
     """Candidate to execute given q_1's clearances [k] (m) to the observed cloud: among the
     clear ones the best `score` (default: the first, i.e. seed order); if none is clear, the
-    one with the most clearance. With `surface_clearance` [k] (m, to the decoded complete
-    surface) the clear ones that also keep SURFACE_START_CLEARANCE_M from it go first; it
-    only narrows the choice, so a start the observed cloud allows is never ruled out alone."""
-    ok = np.asarray(clearance) >= start_clearance_m()
-    if surface_clearance is not None:
-        both = ok & (np.asarray(surface_clearance) >= SURFACE_START_CLEARANCE_M)
-        if both.any():
-            ok = both
-    if not ok.any():
-        return int(np.asarray(clearance).argmax())
-    if score is None:
-        return int(np.flatnonzero(ok)[0])
-    return int(np.where(ok, np.asarray(score, dtype=float), -np.inf).argmax())
+    one with the most clearance (rank_by_clearance, whose first it is)."""
+    return int(rank_by_clearance(clearance, score, surface_clearance)[0])

@@ -8,10 +8,12 @@ import pytest
 
 from experiments.arm_execution import (
     arm_failures,
+    arm_fallbacks,
     check_executor,
     execute_with_arm,
     release_arm,
 )
+from sim.perception.observe import observe
 from sim.objects.assets import get_assets
 from sim.push.arm import _ARMS
 from sim.push.scripted import plan_push
@@ -41,8 +43,38 @@ def test_push_executed_or_left_with_the_arm_parked() -> None:
         assert fail["arm_failure"] == "ik" and not fail["start_reachable"]
         assert fail["final_angle"] == 1.0 and not fail["contact"] and _parked(world)
         assert arm_failures([done, fail]) == {"ik": 1}
+        assert done["arm_choice"] == 0 and fail["arm_choice"] is None
     finally:
         release_arm()
     assert world not in _ARMS
     with pytest.raises(ValueError, match="executor"):
         check_executor("gripper")
+
+
+def test_the_arm_falls_back_on_the_next_candidate_planned_around_the_observed_cloud() -> None:
+    """Candidates in order of preference: the arm skips the one it cannot plan and executes
+    the next; planned around the partial cloud it observed, the closing push still closes
+    the door under physics; bad candidate arrays are refused by name."""
+    world = get_world()
+    asset = get_assets("heldout")[0]
+    la = world.load(asset)
+    rng = np.random.default_rng(3)
+    pose = sample_object_pose(la, rng)
+    world.activate(asset, pose, 1.0)
+    wps = plan_push(world, la, 1.0, 0.3, rng, radius_frac=0.7, height_frac=0.5).waypoints[:7]
+    cloud = observe(asset, pose, 1.0, viewpoint=0, n_points=1024, seed=0)
+    try:
+        cands = np.stack([wps + np.array([0.0, 0.0, 2.0]), wps])
+        r = execute_with_arm(asset, pose, 1.0, cands, cloud=cloud)
+        assert r["arm_choice"] == 1 and r["arm_tried"] == 2 and r["arm_failure"] is None
+        assert r["start_reachable"] and r["contact"] and r["final_angle"] < 0.7
+        assert _parked(world)
+        assert arm_fallbacks([r, {"arm_choice": 0}, {"arm_choice": None}]) == 1
+        # the cloud's obstacle body is gone again: the world holds what it held before
+        n = world.client.getNumBodies()
+        execute_with_arm(asset, pose, 1.0, cands[:1], cloud=cloud)
+        assert world.client.getNumBodies() == n
+        with pytest.raises(ValueError, match="q must be"):
+            execute_with_arm(asset, pose, 1.0, np.zeros((0, 7, 3)))
+    finally:
+        release_arm()

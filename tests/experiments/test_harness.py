@@ -82,15 +82,15 @@ def test_table1_closed_loop(bundle: ModelBundle) -> None:
 def _enclosed_retries(monkeypatch, module) -> None:
     """Make every retry's execution report an unreachable start (the first attempt's is
     what the simulator says)."""
-    real = module.execute
+    real = common.execute
 
-    def fake(ep, q, theta=None, executor="tool"):
-        r = real(ep, q, theta, executor)
+    def fake(ep, q, theta=None, executor="tool", cloud=None):
+        r = real(ep, q, theta, executor, cloud)
         if theta is not None:
             r["start_reachable"] = False
         return r
 
-    monkeypatch.setattr(module, "execute", fake)
+    monkeypatch.setattr(common, "execute", fake)
 
 
 def test_table1_second_view(bundle: ModelBundle) -> None:
@@ -220,12 +220,12 @@ def test_table1_closed_loop_counts_unreachable_retries(bundle: ModelBundle, monk
 
 
 def test_table1_strict_error_leaves_unreachable_pushes_unexecuted(bundle, monkeypatch) -> None:
-    real = table1_bidirectional.execute
+    real = common.execute
 
-    def never(ep, q, theta=None, executor="tool"):
-        return {**real(ep, q, theta, executor), "start_reachable": False}
+    def never(ep, q, theta=None, executor="tool", cloud=None):
+        return {**real(ep, q, theta, executor, cloud), "start_reachable": False}
 
-    monkeypatch.setattr(table1_bidirectional, "execute", never)
+    monkeypatch.setattr(common, "execute", never)
     res = table1_bidirectional.run(
         bundle, episodes=2, seed=1, steps=2, sampler="ddim", methods=("diffusion",), retries=1,
         at_target_tol=0.0,
@@ -372,7 +372,7 @@ def test_table1_outcome_selection_picks_the_predicted_nearest(bundle, monkeypatc
     )
     qs_all = qs_all.view(n, k, *qs_all.shape[1:])
     for select, j in (("outcome", 1), ("clearance", 0)):
-        _, q, planes = table1_bidirectional._candidates(
+        _, q, planes, _ = table1_bidirectional._candidates(
             bundle, [Branch(z1, zT)], aT, _far_cloud(n), g(), replace(spec, select=select)
         )
         assert torch.equal(q, qs_all[:, j]) and planes == [None, None], select
@@ -419,9 +419,9 @@ def test_the_pick_keeps_off_the_decoded_surface(bundle, monkeypatch, table: str)
         spec = SamplingSpec("ddim", 2, candidates=k, select="outcome", surface_check=check)
         g = [torch.Generator().manual_seed(i) for i in range(n * k)]
         if table == "bidirectional":
-            _, q, _ = table1_bidirectional._candidates(
+            q = table1_bidirectional._candidates(
                 bundle, [Branch(z1, zT)], aT, _far_cloud(n), g, spec
-            )
+            ).q
             pick = [int((seen["q1"][i] == q[i, 0]).all(-1).nonzero()[0]) for i in range(n)]
         else:
             pick = table2_guided._guided_samples(

@@ -171,3 +171,34 @@ def test_viewpoints_keep_their_standoff_from_an_open_door() -> None:
         else:
             assert np.linalg.norm(surface - np.asarray(free.eye), axis=1).min() >= 0.3
     assert moved > 0  # the door does come within the standoff of some draws
+
+
+def test_the_ranking_a_planner_falls_back_on() -> None:
+    """rank_by_clearance: every candidate once, its first the pick; the clear ones by score,
+    those off the decoded surface before those near it, then the rest by clearance."""
+    from sim.perception.clearance import (
+        SURFACE_START_CLEARANCE_M,
+        pick_by_clearance,
+        rank_by_clearance,
+        start_clearance_m,
+    )
+
+    c, s = start_clearance_m(), SURFACE_START_CLEARANCE_M
+    clear = np.array([0.0, 2 * c, 2 * c, 0.5 * c, 2 * c])
+    score = np.array([9.0, 1.0, 3.0, 8.0, 2.0])
+    assert rank_by_clearance(clear, score).tolist() == [2, 4, 1, 3, 0]
+    assert rank_by_clearance(clear).tolist() == [1, 2, 4, 3, 0]  # seed order when unscored
+    surf = np.array([9.0, 2 * s, 0.5 * s, 9.0, 2 * s])
+    assert rank_by_clearance(clear, score, surf).tolist() == [4, 1, 2, 3, 0]
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        cl, sc, sf = rng.uniform(0, 2 * c, 6), rng.normal(size=6), rng.uniform(0, 2 * s, 6)
+        r = rank_by_clearance(cl, sc, sf)
+        assert sorted(r.tolist()) == list(range(6))
+        # the pick, written out: the best score among the clear starts off the surface (else
+        # among the clear ones), else the most clearance
+        ok = cl >= c
+        if (ok & (sf >= s)).any():
+            ok = ok & (sf >= s)
+        want = int(np.where(ok, sc, -np.inf).argmax()) if ok.any() else int(cl.argmax())
+        assert r[0] == want == pick_by_clearance(cl, sc, sf)
