@@ -95,7 +95,8 @@ def run(
 
     `executor` "arm": the Panda executes every push, the learned ones, the closed loop's and
     the scripted pusher's (experiments.arm_execution; the paper's Table III execution), instead
-    of the floating tool teleported to q_1."""
+    of the floating tool teleported to q_1. It plans around the observed cloud and, when it
+    cannot plan the pick, executes the next candidate it can."""
     t0 = time.time()
     T = bundle.dims.horizon
     bundle.door.index(goal)

@@ -42,8 +42,9 @@ PAPER_HELP = (
 
 EXECUTOR_HELP = (
     "tool: the floating tool teleported to q_1 (the tables' default); arm: the Panda on its "
-    "rail executes every push (checked IK over the waypoints, an RRTConnect approach, "
-    "physics), as the paper's Table III does"
+    "rail executes every push (checked IK over the waypoints, an RRTConnect approach around "
+    "the observed cloud, physics), as the paper's Table III does, falling back on the next "
+    "candidates when it cannot plan the pick"
 )
 
 
