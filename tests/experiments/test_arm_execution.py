@@ -13,8 +13,8 @@ from experiments.arm_execution import (
     execute_with_arm,
     release_arm,
 )
-from sim.perception.observe import observe
 from sim.objects.assets import get_assets
+from sim.perception.observe import observe
 from sim.push.arm import _ARMS
 from sim.push.scripted import plan_push
 from sim.scene import sample_object_pose
@@ -26,7 +26,8 @@ def _parked(world) -> bool:  # type: ignore[no-untyped-def]
     return bool(np.linalg.norm(base) > 100)
 
 
-def test_push_executed_or_left_with_the_arm_parked() -> None:
+def _closing_push():  # type: ignore[no-untyped-def]
+    """A held-out door open 1.0 rad and the scripted pusher's waypoints closing it to 0.3."""
     world = get_world()
     asset = get_assets("heldout")[0]
     la = world.load(asset)
@@ -34,6 +35,11 @@ def test_push_executed_or_left_with_the_arm_parked() -> None:
     pose = sample_object_pose(la, rng)
     world.activate(asset, pose, 1.0)
     wps = plan_push(world, la, 1.0, 0.3, rng, radius_frac=0.7, height_frac=0.5).waypoints[:7]
+    return world, asset, pose, wps
+
+
+def test_push_executed_or_left_with_the_arm_parked() -> None:
+    world, asset, pose, wps = _closing_push()
     try:
         done = execute_with_arm(asset, pose, 1.0, wps)
         assert done["arm_failure"] is None and done["start_reachable"] and done["contact"]
@@ -55,13 +61,7 @@ def test_the_arm_falls_back_on_the_next_candidate_planned_around_the_observed_cl
     """Candidates in order of preference: the arm skips the one it cannot plan and executes
     the next; planned around the partial cloud it observed, the closing push still closes
     the door under physics; bad candidate arrays are refused by name."""
-    world = get_world()
-    asset = get_assets("heldout")[0]
-    la = world.load(asset)
-    rng = np.random.default_rng(3)
-    pose = sample_object_pose(la, rng)
-    world.activate(asset, pose, 1.0)
-    wps = plan_push(world, la, 1.0, 0.3, rng, radius_frac=0.7, height_frac=0.5).waypoints[:7]
+    world, asset, pose, wps = _closing_push()
     cloud = observe(asset, pose, 1.0, viewpoint=0, n_points=1024, seed=0)
     try:
         cands = np.stack([wps + np.array([0.0, 0.0, 2.0]), wps])

@@ -4,11 +4,13 @@ points."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pybullet as p
 import pytest
 
-from planner_client.motion import CollisionChecker, MotionConfig, plan_motion, solve_ik
+from planner_client.motion import CollisionChecker, MotionConfig, plan_motion
 from planner_client.motion.cloud_obstacle import (
     RADIUS_M,
     cloud_obstacle,
@@ -16,9 +18,7 @@ from planner_client.motion.cloud_obstacle import (
     voxel_centres,
 )
 from planner_client.motion.planner import path_is_valid
-from sim.robot.panda import panda_in_new_client
-
-DOWN = np.array([1.0, 0.0, 0.0, 0.0])
+from tests.planner_client.motion.conftest import BOX_CENTER, BOX_HALF
 
 
 def _box_surface(center: list[float], half: list[float], step: float = 0.008) -> np.ndarray:
@@ -108,17 +108,11 @@ def test_distances_contact_filter_and_removal() -> None:
         p.disconnect(cid)
 
 
-def test_a_plan_around_a_wall_seen_as_points_clears_the_wall() -> None:
+def test_a_plan_around_a_wall_seen_as_points_clears_the_wall(scene: dict[str, Any]) -> None:
     """The wall exists only as scanned points: the checker refuses configurations whose links
     cross it, and a plan around the points is also collision-free against the solid box."""
-    panda = panda_in_new_client()
-    try:
-        rng = np.random.default_rng(0)
-        qa = solve_ik(panda, [-0.4, 0.55, 0.65], DOWN, rng=rng)
-        qb = solve_ik(panda, [0.4, 0.55, 0.65], DOWN, rng=rng)
-        assert qa is not None and qb is not None
-        center, half = [0.0, 0.55, 0.5], [0.05, 0.2, 0.25]
-        cloud = cloud_obstacle(panda.client, _box_surface(center, half))
+    panda, qa, qb = scene["panda"], scene["qa"], scene["qb"]
+    with perceived_obstacle(panda.client, _box_surface(BOX_CENTER, BOX_HALF)) as cloud:
         checker = CollisionChecker(panda, [cloud])
         assert checker.is_valid(qa) and checker.is_valid(qb)
         straight = [qa + (qb - qa) * t for t in np.linspace(0, 1, 21)]
@@ -126,8 +120,4 @@ def test_a_plan_around_a_wall_seen_as_points_clears_the_wall() -> None:
         plan = plan_motion(panda, qa, qb, [cloud], MotionConfig(seed=0, time_limit_s=5.0))
         assert plan.solved, plan.reason
         assert path_is_valid(panda, plan.path, [cloud])
-        col = panda.client.createCollisionShape(p.GEOM_BOX, halfExtents=half)
-        box = int(panda.client.createMultiBody(0, col, basePosition=center))
-        assert path_is_valid(panda, plan.path, [box])
-    finally:
-        panda.client.disconnect()
+    assert path_is_valid(panda, plan.path, [scene["box"]])

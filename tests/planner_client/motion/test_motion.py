@@ -4,11 +4,9 @@ restoring the robot's configuration."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-import pybullet as p
 import pytest
 
 import planner_client.motion.planner as planner_mod
@@ -22,35 +20,15 @@ from planner_client.motion import (
     plan_motion,
     solve_ik,
 )
-from sim.robot.panda import Panda, panda_in_new_client
+from sim.robot.panda import Panda
+from tests.planner_client.motion.conftest import DOWN
+from tests.planner_client.motion.conftest import box_body as _box
 
-DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # grasp frame pointing at the table
 RES = 0.05
-
-
-def _box(panda: Panda, center: list[float], half: list[float]) -> int:
-    col = panda.client.createCollisionShape(p.GEOM_BOX, halfExtents=half)
-    return int(panda.client.createMultiBody(0, col, basePosition=center))
 
 
 def _snapshot(panda: Panda) -> np.ndarray:
     return np.array([panda.get_joint(n) for n in panda.movable])
-
-
-@pytest.fixture(scope="module")
-def scene() -> Iterator[dict[str, Any]]:
-    """A Panda, a wall-like box in front of it, and two collision-free poses on either side
-    of the box (found by IK before the box exists, so each is a plain reach)."""
-    panda = panda_in_new_client()
-    try:
-        rng = np.random.default_rng(0)
-        qa = solve_ik(panda, [-0.4, 0.55, 0.65], DOWN, rng=rng)
-        qb = solve_ik(panda, [0.4, 0.55, 0.65], DOWN, rng=rng)
-        assert qa is not None and qb is not None
-        box = _box(panda, [0.0, 0.55, 0.5], [0.05, 0.2, 0.25])
-        yield {"panda": panda, "box": box, "qa": qa, "qb": qb}
-    finally:
-        panda.client.disconnect()
 
 
 @pytest.fixture
