@@ -38,7 +38,8 @@ from sim.world import get_world
 
 EXECUTORS = ("tool", "arm")
 # candidates the arm tries, the pick first, before it gives up on an episode: each one it
-# cannot plan costs ~0.3-1 s of IK over every grasp orientation
+# cannot plan costs IK over every grasp orientation (~0.3-1 s), and up to 2 s of RRT per
+# orientation whose approach fails
 ARM_FALLBACKS = 8
 F = TypeVar("F", bound=Callable[..., Any])
 
