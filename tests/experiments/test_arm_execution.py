@@ -13,12 +13,10 @@ from experiments.arm_execution import (
     execute_with_arm,
     release_arm,
 )
-from sim.objects.assets import get_assets
 from sim.perception.observe import observe
 from sim.push.arm import _ARMS
-from sim.push.scripted import plan_push
-from sim.scene import sample_object_pose
 from sim.world import get_world
+from tests.push_scenes import closing_push
 
 
 def _parked(world) -> bool:  # type: ignore[no-untyped-def]
@@ -27,15 +25,9 @@ def _parked(world) -> bool:  # type: ignore[no-untyped-def]
 
 
 def _closing_push():  # type: ignore[no-untyped-def]
-    """A held-out door open 1.0 rad and the scripted pusher's waypoints closing it to 0.3."""
     world = get_world()
-    asset = get_assets("heldout")[0]
-    la = world.load(asset)
-    rng = np.random.default_rng(3)
-    pose = sample_object_pose(la, rng)
-    world.activate(asset, pose, 1.0)
-    wps = plan_push(world, la, 1.0, 0.3, rng, radius_frac=0.7, height_frac=0.5).waypoints[:7]
-    return world, asset, pose, wps
+    s = closing_push(world)
+    return world, s["asset"], s["pose"], s["wps"]
 
 
 def test_push_executed_or_left_with_the_arm_parked() -> None:

@@ -9,15 +9,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim.objects.assets import get_assets
 from sim.push.arm import execute_arm_path, get_arm, park_arm, place_arm, unload_arm
 from sim.push.execute import execute_loaded
-from sim.push.scripted import plan_push
 from sim.robot.panda import Panda
-from sim.scene import sample_object_pose
 from sim.world import World
-
-START, TARGET = 1.0, 0.3  # a closing push
+from tests.push_scenes import START, closing_push
 
 
 def _quat(z: np.ndarray) -> np.ndarray:
@@ -57,13 +53,7 @@ def _joint_path(panda: Panda, wps: np.ndarray) -> np.ndarray:
 
 def _scene() -> dict[str, Any]:
     world = World()  # private client: no other test's bodies, no Panda yet
-    asset = get_assets("heldout")[0]
-    la = world.load(asset)
-    rng = np.random.default_rng(3)
-    pose = sample_object_pose(la, rng)
-    world.activate(asset, pose, START)
-    plan = plan_push(world, la, START, TARGET, rng, radius_frac=0.7, height_frac=0.5)
-    return {"world": world, "asset": asset, "la": la, "pose": pose, "wps": plan.waypoints[:7]}
+    return {"world": world, **closing_push(world)}
 
 
 @pytest.fixture(scope="module")

@@ -12,14 +12,11 @@ import pytest
 
 from planner_client.motion import path_is_valid
 from planner_client.motion.push import PushMotionConfig, grasp_quaternion, plan_arm_push
-from sim.objects.assets import get_assets
 from sim.push.arm import place_arm
-from sim.push.scripted import plan_push
 from sim.robot.panda import EE_LINK, HOME
-from sim.scene import sample_object_pose
 from sim.world import World
+from tests.push_scenes import closing_push
 
-START, TARGET = 1.0, 0.3  # a closing push the floating tool completes
 CFG = PushMotionConfig(orientation="push", seed=0)
 
 
@@ -27,14 +24,9 @@ CFG = PushMotionConfig(orientation="push", seed=0)
 def scene() -> Iterator[dict[str, Any]]:
     world = World()
     try:
-        asset = get_assets("heldout")[0]
-        la = world.load(asset)
-        rng = np.random.default_rng(3)
-        pose = sample_object_pose(la, rng)
-        world.activate(asset, pose, START)
-        plan = plan_push(world, la, START, TARGET, rng, radius_frac=0.7, height_frac=0.5)
+        s = closing_push(world)
         panda = place_arm(world)
-        yield {"world": world, "la": la, "pose": pose, "panda": panda, "wps": plan.waypoints[:7]}
+        yield {"world": world, "la": s["la"], "pose": s["pose"], "panda": panda, "wps": s["wps"]}
     finally:
         world.client.disconnect()
 
