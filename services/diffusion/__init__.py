@@ -1,19 +1,31 @@
-"""Diffusion schedules, samplers (DDPM / DDIM), inpainting and classifier guidance.
+"""Diffusion schedules, schedulers (DDPM / DDIM), the sampling loop, inpainting and guidance.
 
-Kept separate from the networks (like diffusers): samplers take an ``eps_fn(x, t)``.
+Kept separate from the networks (like diffusers): the loop takes an ``eps_fn(x, t)`` and a
+scheduler, which holds the only thing DDPM and DDIM do differently, the update rule.
 """
 
-from services.diffusion.ddim import ddim_sample
-from services.diffusion.ddpm import ddpm_sample
 from services.diffusion.guidance import GuidanceFn
 from services.diffusion.inpainting import Inpainting
+from services.diffusion.sampling import EpsFn, sample
+from services.diffusion.schedulers import (
+    SCHEDULERS,
+    DDIMScheduler,
+    DDPMScheduler,
+    Scheduler,
+    make_scheduler,
+)
 from services.diffusion.schedules import NoiseSchedule, make_schedule
 
 __all__ = [
+    "SCHEDULERS",
+    "DDIMScheduler",
+    "DDPMScheduler",
+    "EpsFn",
     "GuidanceFn",
     "Inpainting",
     "NoiseSchedule",
-    "ddim_sample",
-    "ddpm_sample",
+    "Scheduler",
     "make_schedule",
+    "make_scheduler",
+    "sample",
 ]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from services.diffusion import Inpainting, ddim_sample, ddpm_sample, make_schedule
+from services.diffusion import Inpainting, make_schedule, make_scheduler, sample
 from services.diffusion.guidance import GuidanceFn
 from services.models.checkpoint import PretrainedMixin
 from services.models.door_frame import Frame, frame_head_for, from_door
@@ -268,7 +268,9 @@ class DiffPush(nn.Module, PretrainedMixin):
         obj: Tensor | None = None,
         frame_latents: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """`frame_latents` [B, d_z] or [B, V, d_z]: other observations of the object that the
+        """`sampler`: a scheduler name ("ddpm", "ddim": services.diffusion.SCHEDULERS); `steps`
+        None: its default (every training step for DDPM, 25 for DDIM).
+        `frame_latents` [B, d_z] or [B, V, d_z]: other observations of the object that the
         door frame the sampled q is placed in is also estimated from (predict_frame's
         `extra`); they do not condition the diffusion."""
         z1, zT = self.conditioning(mode, z1, zT)
@@ -292,13 +294,18 @@ class DiffPush(nn.Module, PretrainedMixin):
         def eps_fn(x: Tensor, t: Tensor) -> Tensor:
             return self.eps(x, t, cm, obj)
 
-        kw = dict(inpaint=inpaint, guidance=guidance, clip=self.cfg.clip, device=dev)
-        if sampler == "ddpm":
-            x = ddpm_sample(eps_fn, shape, self.schedule, generators, steps=steps, **kw)
-        elif sampler == "ddim":
-            x = ddim_sample(eps_fn, shape, self.schedule, generators, steps=steps or 25, **kw)
-        else:
-            raise ValueError(f"unknown sampler {sampler!r} (ddpm, ddim)")
+        scheduler = make_scheduler(sampler, self.schedule)  # ValueError on unknown names
+        x = sample(
+            eps_fn,
+            shape,
+            scheduler,
+            generators,
+            steps=steps,
+            inpaint=inpaint,
+            guidance=guidance,
+            clip=self.cfg.clip,
+            device=dev,
+        )
         z, q = self.unnormalize(x)
         if self.door_frame:
             extra = None if frame_latents is None else frame_latents.to(dev).float()
