@@ -1,16 +1,23 @@
-"""Request building shared by the HTTP and Zenoh sampler clients (same methods on both)."""
+"""The client side of the contract: one exception, and the request building every sampler
+client shares (HTTP, Zenoh and in-process: the same methods on each).
+
+It lives beside the messages so that the planner's clients (planner_client.clients) and the
+service's in-process client (services.inprocess) implement one interface without importing
+each other."""
 
 from __future__ import annotations
 
+import json
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
 import numpy.typing as npt
 from pydantic import BaseModel, ValidationError
 
-from planner_client.clients.errors import SamplerError
-from shared_schemas import (
+from shared_schemas.errors import ErrorCode, ErrorEnvelope, envelope_from_validation
+from shared_schemas.messages import (
     ClassifyRequest,
     ClassifyResponse,
     CollisionRequest,
@@ -26,9 +33,56 @@ from shared_schemas import (
     GuidedDiffPushRequest,
     HealthResponse,
     ModelsResponse,
-    Operation,
     TrajectorySamples,
 )
+from shared_schemas.operations import Operation
+
+
+class SamplerError(RuntimeError):
+    """A failed sampler call: ``code`` (shared_schemas.ErrorCode), ``message``, ``field``."""
+
+    def __init__(
+        self,
+        code: ErrorCode | str,
+        message: str,
+        field: str | None = None,
+        status: int | None = None,
+    ) -> None:
+        try:
+            self.code: ErrorCode | str = ErrorCode(code)
+        except ValueError:
+            self.code = str(code)
+        self.message = message
+        self.field = field
+        self.status = status
+        where = f" [{field}]" if field else ""
+        super().__init__(f"{self.code}: {message}{where}")
+
+    @property
+    def retryable(self) -> bool:
+        return self.code in (ErrorCode.OVERLOADED, ErrorCode.NOT_READY, ErrorCode.TIMEOUT)
+
+    @classmethod
+    def from_envelope(
+        cls, payload: bytes | str | dict[str, Any], status: int | None = None
+    ) -> SamplerError:
+        """Parse an envelope; anything else becomes an INTERNAL error quoting the payload."""
+        try:
+            data = json.loads(payload) if isinstance(payload, bytes | str) else payload
+            env = ErrorEnvelope.model_validate(data)
+        except (ValueError, ValidationError, TypeError):
+            text = payload if isinstance(payload, str) else repr(payload)[:300]
+            code = (
+                ErrorCode.TIMEOUT if text.strip().strip("b'\"") == "Timeout" else ErrorCode.INTERNAL
+            )
+            return cls(code, f"unexpected error reply: {text}", None, status)
+        return cls(env.error.code, env.error.message, env.error.field, status)
+
+    @classmethod
+    def from_validation(cls, exc: ValidationError) -> SamplerError:
+        env = envelope_from_validation(exc)
+        return cls(env.error.code, env.error.message, env.error.field)
+
 
 M = TypeVar("M", bound=BaseModel)
 ArrayLike = npt.ArrayLike
@@ -60,6 +114,8 @@ class SamplerClientBase(ABC):
     """Subclasses implement ``call(op, request, response_cls)`` for their transport."""
 
     object_type: str = "microwave"
+    # requests call_many keeps outstanding at once (network clients)
+    max_in_flight: int = 8
 
     @abstractmethod
     def call(self, op: Operation, request: BaseModel | None, response: type[M]) -> M:
@@ -94,12 +150,39 @@ class SamplerClientBase(ABC):
         )
         return self.call(Operation.DECODE, req, DecodeResponse)
 
+    def call_many(self, op: Operation, requests: Sequence[BaseModel], response: type[M]) -> list[M]:
+        """Send several requests of one operation and return their replies in order.
+
+        Network clients keep up to ``max_in_flight`` of them outstanding, so the service's
+        batcher can merge them into shared forward passes; the in-process client merges them
+        itself. Seeded requests give the same replies whichever way they travel."""
+        if len(requests) <= 1:
+            return [self.call(op, r, response) for r in requests]
+        workers = min(len(requests), max(1, self.max_in_flight))
+        with ThreadPoolExecutor(workers, thread_name_prefix="dimsam-call") as pool:
+            return list(pool.map(lambda r: self.call(op, r, response), requests))
+
+    def sample_many(
+        self, op: Operation, fields: Sequence[dict[str, Any]]
+    ) -> list[TrajectorySamples]:
+        """DiffPush requests of one operation, each given by its fields (the keyword arguments
+        of forward / backward / bidirectional / guided), sent with ``call_many``."""
+        cls = _DIFFPUSH[op]
+        reqs = [_build(cls, **self._fields(f)) for f in fields]
+        return self.call_many(op, reqs, TrajectorySamples)
+
+    def _fields(self, fields: dict[str, Any]) -> dict[str, Any]:
+        out = dict(fields)
+        out["object_type"] = out.get("object_type") or self.object_type
+        if "guidance" in out:
+            out["guidance"] = _guidance(out["guidance"])
+        return out
+
     def _sample(
         self, op: Operation, request_cls: type[BaseModel], **fields: Any
     ) -> TrajectorySamples:
         # One builder for the four DiffPush operations: they differ only in conditioning fields.
-        fields["object_type"] = fields.get("object_type") or self.object_type
-        return self.call(op, _build(request_cls, **fields), TrajectorySamples)
+        return self.call(op, _build(request_cls, **self._fields(fields)), TrajectorySamples)
 
     def forward(
         self,
@@ -159,8 +242,14 @@ class SamplerClientBase(ABC):
         object_type: str | None = None,
         z1_mirrored: ArrayLike | None = None,
         zT_mirrored: ArrayLike | None = None,
+        outcome_target: float | None = None,
+        outcome_scale: float = 0.0,
+        **views: ArrayLike | None,
     ) -> TrajectorySamples:
-        """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T); the mirrored readings go together."""
+        """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T); the mirrored readings go together.
+        ``outcome_target`` (rad) with ``outcome_scale`` > 0 guides the waypoints towards pushes
+        the outcome model expects to end there; ``views``: frame_latents, initial_views and
+        their *_mirrored readings (other observations, see the request's fields)."""
         return self._sample(
             Operation.DIFFPUSH_BIDIRECTIONAL,
             DiffPushBidirectionalRequest,
@@ -168,6 +257,9 @@ class SamplerClientBase(ABC):
             zT=zT,
             z1_mirrored=z1_mirrored,
             zT_mirrored=zT_mirrored,
+            outcome_target=outcome_target,
+            outcome_scale=outcome_scale or None,
+            **views,
             num_samples=num_samples,
             seed=seed,
             steps=steps,
@@ -186,23 +278,26 @@ class SamplerClientBase(ABC):
         object_type: str | None = None,
         outcome_scale: float = 0.0,
         z1_mirrored: ArrayLike | None = None,
+        **views: ArrayLike | None,
     ) -> TrajectorySamples:
         """p(... | o, z_1, c(z_T) = True) for each (classifier, scale) in ``guidance``;
         ``outcome_scale`` > 0 also guides the waypoints by the service's push-outcome model;
         ``z1_mirrored`` (encode(..., mirror=True)) draws half the samples from the mirrored
-        reading and predicts every sample's outcome from both."""
+        reading and predicts every sample's outcome from both; ``views``: frame_latents,
+        initial_views and their *_mirrored readings (see the request's fields)."""
         return self._sample(
             Operation.DIFFPUSH_GUIDED,
             GuidedDiffPushRequest,
             z1=z1,
             z1_mirrored=z1_mirrored,
-            guidance=_guidance(guidance),
+            guidance=guidance,
             num_samples=num_samples,
             seed=seed,
             steps=steps,
             sampler=sampler,
             object_type=object_type,
             outcome_scale=outcome_scale,
+            **views,
         )
 
     def classify(
@@ -240,3 +335,11 @@ class SamplerClientBase(ABC):
 
     def health(self) -> HealthResponse:
         return self.call(Operation.HEALTH, None, HealthResponse)
+
+
+_DIFFPUSH: dict[Operation, type[BaseModel]] = {
+    Operation.DIFFPUSH_FORWARD: DiffPushForwardRequest,
+    Operation.DIFFPUSH_BACKWARD: DiffPushBackwardRequest,
+    Operation.DIFFPUSH_BIDIRECTIONAL: DiffPushBidirectionalRequest,
+    Operation.DIFFPUSH_GUIDED: GuidedDiffPushRequest,
+}

@@ -188,7 +188,68 @@ class DiffPushBackwardRequest(_LatentCondition):
     )
 
 
-class DiffPushBidirectionalRequest(_LatentCondition):
+# other observations of the same object a DiffPush request may carry (most views per field)
+MAX_VIEWS = 8
+_VIEW_FIELDS = ("frame_latents", "initial_views")
+
+
+class _OtherViews(_LatentCondition):
+    """Other observations than the conditioning ones: they locate the door frame the sampled
+    q is placed in and the outcome model reads q in, and (initial_views) join the outcome
+    prediction. Each comes with its mirrored reading when the request carries mirrored ones."""
+
+    frame_latents: Tensor | None = Field(
+        None,
+        description="[V, d_z] latents of other observations of the object (second views of "
+        "the initial or the target state): the door frame the samples are placed in and their "
+        "outcomes predicted in is estimated from them too; they do not condition the diffusion",
+    )
+    frame_latents_mirrored: Tensor | None = Field(
+        None, description="[V, d_z] the mirrored readings of frame_latents (with z1_mirrored)"
+    )
+    initial_views: Tensor | None = Field(
+        None,
+        description="[V, d_z] latents of other views of the initial state: the outcome model "
+        "predicts each sample's outcome from each of them too, and pools the predictions",
+    )
+    initial_views_mirrored: Tensor | None = Field(
+        None, description="[V, d_z] the mirrored readings of initial_views (with z1_mirrored)"
+    )
+
+    @field_validator(*_VIEW_FIELDS, "frame_latents_mirrored", "initial_views_mirrored")
+    @classmethod
+    def _views(cls, v: FloatArray | None) -> FloatArray | None:
+        if v is None:
+            return v
+        v = _expect(v, (1, 2), None, "[d_z] or [V, d_z]")
+        return v[None] if v.ndim == 1 else v
+
+    def check(self, dims: ModelDims, limits: Limits) -> None:
+        super().check(dims, limits)
+        mirrored = getattr(self, "z1_mirrored", None) is not None
+        for name in _VIEW_FIELDS:
+            own, alt = getattr(self, name), getattr(self, f"{name}_mirrored")
+            for f, v in ((name, own), (f"{name}_mirrored", alt)):
+                if v is not None:
+                    _check_dz(v, dims, f)
+                    if v.shape[0] > MAX_VIEWS:
+                        raise ContractError(f"at most {MAX_VIEWS} views, got {v.shape[0]}", f)
+            if own is not None and mirrored and alt is None:
+                raise ContractError(
+                    f"required with z1_mirrored and {name}: mirrored samples need the "
+                    "mirrored readings of the other views too",
+                    f"{name}_mirrored",
+                )
+            if alt is not None and (own is None or not mirrored):
+                raise ContractError(f"only with {name} and z1_mirrored", f"{name}_mirrored")
+            if own is not None and alt is not None and own.shape != alt.shape:
+                raise ContractError(
+                    f"must have the shape of {name} {list(own.shape)}, got {list(alt.shape)}",
+                    f"{name}_mirrored",
+                )
+
+
+class DiffPushBidirectionalRequest(_OtherViews):
     """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T)."""
 
     z1: Tensor = Field(description="[d_z] initial latent state")
@@ -203,12 +264,25 @@ class DiffPushBidirectionalRequest(_LatentCondition):
         None, description="[d_z] the final cloud's mirrored reading (see z1_mirrored)"
     )
 
+    outcome_target: float | None = Field(
+        None,
+        ge=-10.0,
+        le=10.0,
+        description="door angle (rad) the waypoints are guided towards by the push-outcome "
+        "model (with outcome_scale > 0; e.g. the angle read from the target cloud)",
+    )
+    outcome_scale: float = Field(
+        0.0, ge=0.0, le=1e4, description="scale of the outcome guidance towards outcome_target"
+    )
+
     def check(self, dims: ModelDims, limits: Limits) -> None:
-        super().check(dims, limits)
         # a mirrored branch conditions on both states: half of one would mix two objects
         if (self.z1_mirrored is None) != (self.zT_mirrored is None):
             missing = "zT_mirrored" if self.zT_mirrored is None else "z1_mirrored"
             raise ContractError("required with the other mirrored reading", missing)
+        super().check(dims, limits)
+        if self.outcome_scale > 0 and self.outcome_target is None:
+            raise ContractError("required with outcome_scale > 0", "outcome_target")
 
 
 class GuidanceTerm(_Base):
@@ -216,7 +290,7 @@ class GuidanceTerm(_Base):
     scale: float = Field(1.0, ge=0.0, le=1e4, description="classifier-guidance scale")
 
 
-class GuidedDiffPushRequest(_LatentCondition):
+class GuidedDiffPushRequest(_OtherViews):
     """p(... | o, z_1, c(z_T) = True) by classifier guidance on the final state."""
 
     z1: Tensor = Field(description="[d_z] initial latent state")

@@ -8,8 +8,6 @@ from typing import Any
 import httpx
 from pydantic import BaseModel, ValidationError
 
-from planner_client.clients.base import M, SamplerClientBase
-from planner_client.clients.errors import SamplerError
 from shared_schemas import (
     BINARY_CONTENT_TYPE,
     OPERATIONS,
@@ -19,6 +17,7 @@ from shared_schemas import (
     from_wire,
     to_wire,
 )
+from shared_schemas.client import M, SamplerClientBase, SamplerError
 
 
 class HttpSamplerClient(SamplerClientBase):

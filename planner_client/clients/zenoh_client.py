@@ -17,8 +17,6 @@ from typing import Any
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from planner_client.clients.base import M, SamplerClientBase
-from planner_client.clients.errors import SamplerError
 from shared_schemas import (
     ContractError,
     ErrorCode,
@@ -29,6 +27,7 @@ from shared_schemas import (
     keys,
     to_wire,
 )
+from shared_schemas.client import M, SamplerClientBase, SamplerError
 
 
 def client_config(endpoint: str | list[str], mode: str = "client") -> zenoh.Config:

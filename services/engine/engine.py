@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import secrets
 from collections.abc import Hashable, Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -49,6 +49,8 @@ from shared_schemas import (
 log = logging.getLogger("dimsam.engine")
 
 _MIRRORED = ("z1_mirrored", "zT_mirrored")
+# other observations a DiffPush request may carry, [V, d_z] each (with *_mirrored readings)
+_VIEWS = ("frame_latents", "initial_views")
 
 DEFAULT_TRAINING_STEPS = 250
 SAMPLERS: list[Any] = ["ddpm", "ddim"]
@@ -99,6 +101,7 @@ class Bundle(Protocol):
         steps: int | None = None,
         sampler: Any = "ddpm",
         guidance: Any = (),
+        **options: Any,
     ) -> tuple[torch.Tensor, torch.Tensor]: ...
 
     def classify(self, latents: torch.Tensor, names: list[str]) -> dict[str, torch.Tensor]: ...
@@ -136,6 +139,30 @@ def _plane(bundle: Any) -> float | None:
     """The mirror plane a bundle declares (ModelBundle.mirror_plane_x), else None."""
     value = getattr(bundle, "mirror_plane_x", None)
     return None if value is None else float(value)
+
+
+def _view_count(req: Any, name: str) -> int | None:
+    """How many other views a request carries in field `name` (None: the field is unset)."""
+    value = getattr(req, name, None)
+    return None if value is None else int(value.shape[0])
+
+
+class Reading(NamedTuple):
+    """What the outcome model reads each sample row with: its initial latent, the other
+    observations locating the door frame ([rows, V, d_z] or None) and other views of the
+    initial state ([rows, V, d_z] or None)."""
+
+    z1: torch.Tensor
+    frames: torch.Tensor | None
+    views: torch.Tensor | None
+
+
+def _frame(zT: torch.Tensor | None, frames: torch.Tensor | None) -> torch.Tensor | None:
+    """The observations besides z_1 that locate the door frame: the target state's (a
+    bidirectional sample knows it), then any other views."""
+    if zT is None:
+        return frames
+    return zT if frames is None else torch.cat([zT.detach()[:, None], frames], 1)
 
 
 def _fresh_seed() -> int:
@@ -222,6 +249,7 @@ class SamplerEngine:
                         f"unknown classifier {term.classifier!r}; available: {sorted(names)}",
                         f"guidance.{i}.classifier",
                     )
+        if isinstance(req, GuidedDiffPushRequest | DiffPushBidirectionalRequest):
             if req.outcome_scale > 0 and getattr(bundle, "outcome", None) is None:
                 raise ContractError(
                     "this checkpoint has no push-outcome model; send outcome_scale 0",
@@ -248,8 +276,12 @@ class SamplerEngine:
             guided = isinstance(req, GuidedDiffPushRequest)
             guidance = tuple((g.classifier, float(g.scale)) for g in req.guidance) if guided else ()
             outcome = float(req.outcome_scale) if guided else 0.0
+            if isinstance(req, DiffPushBidirectionalRequest):
+                outcome = float(req.outcome_scale)
             mirror = _has_mirrored(req)
-            return (op, req.object_type, int(steps), req.sampler, guidance, outcome, mirror)
+            # requests merge only when their other views stack into one tensor
+            views = tuple(_view_count(req, name) for name in _VIEWS)
+            return (op, req.object_type, int(steps), req.sampler, guidance, outcome, mirror, views)
         if op is Operation.CLASSIFY:
             names = req.classifiers
             return (op, req.object_type, tuple(names) if names is not None else None)
@@ -378,9 +410,9 @@ class SamplerEngine:
                     return None
                 if swap:
                     own, alt = alt, own
-                rows.append(np.broadcast_to(own[None], (r.num_samples - k, own.shape[-1])))
+                rows.append(np.broadcast_to(own[None], (r.num_samples - k, *own.shape)))
                 if k:
-                    rows.append(np.broadcast_to(alt[None], (k, own.shape[-1])))
+                    rows.append(np.broadcast_to(alt[None], (k, *own.shape)))
             return self._tensor(rows)
 
         guidance: list[tuple[str, float]] = []
@@ -390,9 +422,12 @@ class SamplerEngine:
             if first.outcome_scale > 0:
                 outcome = [(g.classifier, float(first.outcome_scale)) for g in first.guidance]
         z1, zT = rows_of("z1", False), rows_of("zT", False)
+        frames, views = rows_of("frame_latents", False), rows_of("initial_views", False)
+        kw: dict[str, Any] = {} if frames is None else {"frame_latents": frames}
         if mode == "guided":
             # classifier guidance differentiates through the classifiers: autograd stays on.
-            kw = {"outcome_guidance": outcome} if outcome else {}
+            if outcome:
+                kw["outcome_guidance"] = outcome
             z, q = bundle.sample_trajectories(
                 mode, z1, None, gens, steps=steps, sampler=first.sampler, guidance=guidance, **kw
             )
@@ -400,23 +435,40 @@ class SamplerEngine:
             with torch.no_grad():
                 names = [name for name, _ in guidance]
                 final = {k: _numpy(v) for k, v in bundle.classify(z[:, -1], names).items()}
+        elif getattr(first, "outcome_scale", 0.0) > 0:  # bidirectional, guided to an angle
+            targets = torch.tensor(
+                [float(r.outcome_target) for r in reqs for _ in range(r.num_samples)],
+                device=self.device,
+            )
+            kw["outcome_target"] = (targets, float(first.outcome_scale))
+            z, q = bundle.sample_trajectories(
+                mode, z1, zT, gens, steps=steps, sampler=first.sampler, **kw
+            )
+            z, q = z.detach(), q.detach()
+            final = {}
         else:
             with torch.no_grad():
                 z, q = bundle.sample_trajectories(
-                    mode, z1, zT, gens, steps=steps, sampler=first.sampler
+                    mode, z1, zT, gens, steps=steps, sampler=first.sampler, **kw
                 )
             final = {}
         # bidirectional samples know both states: the outcome model reads q in their frame
         zt = z[:, -1] if mode == "bidirectional" else None
+        own = Reading(z[:, 0], _frame(zt, frames), views)
         other = None
         if plane is not None and mode != "backward":  # backward: no other z_1 is known
-            other = (rows_of("z1", True), rows_of("zT", True) if zt is not None else None)
+            z1o = rows_of("z1", True)
+            if z1o is not None:
+                zto = rows_of("zT", True) if zt is not None else None
+                other = Reading(
+                    z1o,
+                    _frame(zto, rows_of("frame_latents", True)),
+                    rows_of("initial_views", True),
+                )
         q_world = q
         if plane is not None:
             q_world = torch.where(mirrored[:, None, None], reflect_x(q, plane), q)
-        pred = self._predicted_outcomes(
-            bundle, z[:, 0], q, [g for g, _ in guidance], zt, other, plane
-        )
+        pred = self._predicted_outcomes(bundle, own, q, [g for g, _ in guidance], other, plane)
         zn, qn = _numpy(z), _numpy(q_world)
         branch = ["mirrored" if m else "observed" for m in mirrored.tolist()]
         out: list[BaseModel] = []
@@ -444,18 +496,17 @@ class SamplerEngine:
     @staticmethod
     def _predicted_outcomes(
         bundle: Bundle,
-        z1: torch.Tensor,
+        own: Reading,
         q: torch.Tensor,
         goals: list[str],
-        zT: torch.Tensor | None = None,
-        other: tuple[torch.Tensor | None, torch.Tensor | None] | None = None,
+        other: Reading | None = None,
         plane: float | None = None,
     ) -> dict[str, Any]:
         """The push-outcome model's prediction for each sample, when the bundle has one.
-        z1 / q / zT are each row's own reading's (q in that reading's frame). `other`: the
-        rows' other reading (z1, zT) through the mirror plane, where every row has one; the
-        prediction is then the equal mixture of both readings' (the outcome is invariant
-        under the reflection, the networks' errors on the two readings only partly agree)."""
+        `own`: each row's own reading (q is in its frame). `other`: the rows' other reading
+        through the mirror plane, where every row has one; the prediction is then the equal
+        mixture of both readings' (the outcome is invariant under the reflection, the
+        networks' errors on the two readings only partly agree)."""
         outcome = getattr(bundle, "outcome", None)
         if outcome is None:
             return {}
@@ -464,10 +515,11 @@ class SamplerEngine:
 
         predict = bundle.predict_outcome  # type: ignore[attr-defined]
         with torch.no_grad():
-            mu, std = predict(z1.detach(), q.detach(), None if zT is None else zT.detach())
-            if other is not None and other[0] is not None and plane is not None:
-                z1o, zTo = other
-                mu2, std2 = predict(z1o, reflect_x(q.detach(), plane), zTo)
+            mu, std = predict(own.z1.detach(), q.detach(), own.frames, own.views)
+            if other is not None and plane is not None:
+                mu2, std2 = predict(
+                    other.z1, reflect_x(q.detach(), plane), other.frames, other.views
+                )
                 mu, std = outcome.mixture(torch.stack([mu, mu2]), torch.stack([std, std2]))
         out: dict[str, Any] = {
             "predicted_final_angle": _numpy(mu),
