@@ -5,7 +5,9 @@ robot's home configuration around the object) then `execute_arm_path` under phys
 The tables plan around the *observed* partial cloud of the initial state, as the paper does
 (planner_client.motion.cloud_obstacle); what the cloud does not show is free space to the
 planner, and executing under physics is what tells. They hand over their candidates in
-order of preference, and the arm executes the first of up to ARM_FALLBACKS it can plan: a
+order of preference (the protocol's `fallbacks`, 8: each one it cannot plan costs IK over
+every grasp orientation, ~0.3-1 s, and up to 2 s of RRT per orientation whose approach
+fails), and the arm executes the first it can plan: a
 sampler's best push is no use to an arm whose hand does not fit where it starts. When none
 can be planned nothing is executed: the door stays where it was, and the start counts as
 unreachable. The scripted pusher's reference pushes are planned around the true body.
@@ -13,13 +15,11 @@ unreachable. The scripted pusher's reference pushes are planned around the true 
 
 from __future__ import annotations
 
-import functools
-import inspect
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 
@@ -37,11 +37,6 @@ from sim.robot.panda import HOME, RAIL_LIMITS
 from sim.world import get_world
 
 EXECUTORS = ("tool", "arm")
-# candidates the arm tries, the pick first, before it gives up on an episode: each one it
-# cannot plan costs IK over every grasp orientation (~0.3-1 s), and up to 2 s of RRT per
-# orientation whose approach fails
-ARM_FALLBACKS = 8
-F = TypeVar("F", bound=Callable[..., Any])
 
 
 def check_executor(executor: str) -> None:
@@ -152,21 +147,13 @@ def release_arm() -> None:
     unload_arm(get_world())
 
 
-def uses_executor(fn: F) -> F:
-    """For a harness taking an `executor` argument: refuse an unknown one before any work,
-    and release the Panda when the run ends (however it ends)."""
-    sig = inspect.signature(fn)
-
-    @functools.wraps(fn)
-    def run(*args: Any, **kwargs: Any) -> Any:
-        bound = sig.bind(*args, **kwargs)
-        bound.apply_defaults()
-        executor = bound.arguments["executor"]
-        check_executor(executor)
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            if executor == "arm":
-                release_arm()
-
-    return run  # type: ignore[return-value]
+@contextmanager
+def executor_session(executor: str) -> Iterator[None]:
+    """For a harness run with `executor`: refuse an unknown one before any work, and release
+    the Panda when the run ends (however it ends)."""
+    check_executor(executor)
+    try:
+        yield
+    finally:
+        if executor == "arm":
+            release_arm()

@@ -1,10 +1,10 @@
 """Shared pieces of the paper-table harnesses: episodes on held-out assets, observation,
-sampling with each method, execution in PyBullet, summary statistics and plots."""
+execution in PyBullet, summary statistics and plots. How candidates are drawn and chosen is
+not here: the harnesses call planner_client.samplers.PushSampler through a client."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,9 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from services.models.bundle import ModelBundle
-from services.models.mirror import reflect_x
-from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, rank_by_clearance
+from shared_schemas.client import SamplerClientBase
 
 
 @dataclass
@@ -95,20 +93,6 @@ def door_points(ep: Episode, cloud: np.ndarray, theta: float) -> int:
     return int(on.sum())
 
 
-def frame_report(bundle: ModelBundle, eps: list[Episode], z1, zT) -> dict[str, float] | None:
-    """Errors of DiffPush's door-frame estimate against the simulator's, when it has one."""
-    from services.models.door_frame import frame_errors
-
-    dp = bundle.diffpush
-    if getattr(dp, "frame_head", None) is None:
-        return None
-    truth = [hinge_frame(e) for e in eps]
-    o = torch.from_numpy(np.stack([t[0] for t in truth])).float()
-    b = torch.from_numpy(np.stack([t[1] for t in truth])).float()
-    with torch.no_grad():
-        return frame_errors(dp.predict_frame(z1, zT), o, b)
-
-
 def observe_cloud(ep: Episode, theta: float, view: int, n_points: int) -> np.ndarray:
     from sim.perception.observe import observe
 
@@ -119,90 +103,25 @@ def observe_cloud(ep: Episode, theta: float, view: int, n_points: int) -> np.nda
 SECOND_VIEW = 104_729
 
 
-def second_view(
-    bundle: ModelBundle, eps: list[Episode], thetas: list[float], views: list[int]
-) -> tuple[torch.Tensor, np.ndarray]:
-    """(latents, clouds) of each episode's door at `thetas` from a second viewpoint, drawn
-    from its first view's seed (another camera pose and its own sensor noise)."""
-    n = bundle.dims.n_points
-    c = np.stack(
-        [
-            observe_cloud(e, t, int(v + SECOND_VIEW) % (2**31), n)
-            for e, t, v in zip(eps, thetas, views, strict=True)
-        ]
-    )
-    return bundle.encode(torch.from_numpy(c)), c
+def observe_views(
+    ep: Episode, theta: float, view: int, n_points: int, views: int = 1
+) -> list[np.ndarray]:
+    """One observation of the episode's door at `theta`: the cloud from viewpoint `view`,
+    and with views = 2 a second one from a viewpoint drawn from it (another camera pose and
+    its own sensor noise)."""
+    if views not in (1, 2):
+        raise ValueError(f"views must be 1 or 2, got {views}")
+    clouds = [observe_cloud(ep, theta, view, n_points)]
+    if views == 2:
+        clouds.append(observe_cloud(ep, theta, int(view + SECOND_VIEW) % (2**31), n_points))
+    return clouds
 
 
-def observe_episodes(bundle: ModelBundle, eps: list[Episode], target: bool = True) -> dict:
-    """Partial clouds of the initial (and target) states and their latents."""
-    n = bundle.dims.n_points
-    c1 = np.stack([observe_cloud(e, e.theta1, e.view1, n) for e in eps])
-    out: dict[str, Any] = {"cloud1": c1, "z1": bundle.encode(torch.from_numpy(c1))}
-    if target:
-        cT = np.stack([observe_cloud(e, e.thetaT, e.viewT, n) for e in eps])
-        out.update(cloudT=cT, zT=bundle.encode(torch.from_numpy(cT)))
-    return out
-
-
-def resolve_selection(bundle: ModelBundle, select: str, choices: dict, fallback: str) -> str:
-    """'auto' -> "outcome" when the bundle has a push-outcome model, else `fallback`; checks
-    that the selection exists and that outcome selection has its model."""
-    if select == "auto":
-        select = "outcome" if bundle.outcome is not None else fallback
-    if select not in choices:
-        raise ValueError(f"select must be auto or one of {sorted(choices)}, got {select!r}")
-    if select == "outcome" and bundle.outcome is None:
-        raise ValueError("--select outcome needs a checkpoint with a push-outcome model")
-    return select
-
-
-def rank_clear_starts(
-    q: torch.Tensor,
-    cloud: np.ndarray,
-    score: np.ndarray | None = None,
-    surface: np.ndarray | None = None,
-) -> np.ndarray:
-    """Candidates q [k, T, 3] in order of preference [k]: those whose pre-contact waypoint
-    q_1 is clear of the observed initial cloud first (the paper checks the initial state
-    against the partial cloud), by `score` (default: seed order); then the others, most
-    clearance first. `surface` [P, 3]: the initial state's decoded complete surface
-    (`decoded_surfaces`); clear starts that also keep off it go first
-    (sim.perception.clearance.rank_by_clearance, the demo's rule too)."""
-    q1 = q[:, 0].detach().cpu().numpy()
-    sc = None if surface is None else cloud_clearance(q1, surface)
-    return rank_by_clearance(cloud_clearance(q1, cloud), score, sc)
-
-
-def pick_clear_start(
-    q: torch.Tensor,
-    cloud: np.ndarray,
-    score: np.ndarray | None = None,
-    surface: np.ndarray | None = None,
-) -> int:
-    """The candidate to execute: the first of rank_clear_starts."""
-    return int(rank_clear_starts(q, cloud, score, surface)[0])
-
-
-def start_surfaces(
-    bundle: ModelBundle, branches: list[Branch], spec: SamplingSpec
-) -> np.ndarray | None:
-    """The decoded surfaces of the observed initial latents (branches[0].z1) when
-    spec.surface_check, else None."""
-    return decoded_surfaces(bundle, branches[0].z1) if spec.surface_check else None
-
-
-# the decoder's noise seeds of the start test's surfaces
-SURFACE_SEED = 0x5EED_D0C
-
-
-def decoded_surfaces(bundle: ModelBundle, z: torch.Tensor) -> np.ndarray:
-    """The complete surface [n, SURFACE_POINTS, 3] the decoder reconstructs from each latent
-    of z [n, d_z]: what the start test checks beside the partial cloud. Row i's decoder
-    noise is seeded by i alone: reproducible, and apart from the sampling generators."""
-    g = [torch.Generator().manual_seed(SURFACE_SEED + i) for i in range(len(z))]
-    with torch.no_grad():
-        return bundle.decode(z, SURFACE_POINTS, g).cpu().numpy().astype(np.float64)
+def episode_seeds(seed: int, n: int, k: int, offset: int = 0) -> list[int]:
+    """The sampling seed of each of n decisions of k candidates: decision i's candidate j
+    draws from seed * 1_000_003 + offset + i * k + j (the service seeds sample j of a
+    request with seed + j), so every episode's samples are its own whatever the batch."""
+    return [seed * 1_000_003 + offset + i * k for i in range(n)]
 
 
 def execute(
@@ -247,16 +166,15 @@ def execute_preferred(
     executor: str = "tool",
     cloud: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], int]:
-    """Execute an episode's preferred candidate of qs [k, >=T-1, 3] (waypoints q_1..; `order`
-    from rank_clear_starts, best first): the floating tool executes order[0]; the arm the
-    first of order[:ARM_FALLBACKS] it can plan around the observed `cloud`. Returns the
-    execution's row and the executed candidate (order[0] when the arm could plan none)."""
+    """Execute an episode's preferred candidate of qs [k, >=T-1, 3] (waypoints q_1..; `order`:
+    the candidates an executor may try, best first, PushCandidates.preferred): the floating
+    tool executes order[0]; the arm the first of them it can plan around the observed
+    `cloud`. Returns the execution's row and the executed candidate (order[0] when the arm
+    could plan none)."""
     first = int(order[0])
     if executor != "arm":
         return execute(ep, qs[first], theta, executor), first
-    from experiments.arm_execution import ARM_FALLBACKS
-
-    tried = np.asarray(order[:ARM_FALLBACKS], dtype=int)
+    tried = np.asarray(order, dtype=int)
     r = execute(ep, qs[tried], theta, executor, cloud=cloud)
     return r, first if r["arm_choice"] is None else int(tried[r["arm_choice"]])
 
@@ -284,6 +202,8 @@ def scripted_expert(
 
 
 def gens(seed: int, n: int, offset: int = 0) -> list[torch.Generator]:
+    """Generators for in-process models the service does not serve (the Table I baselines),
+    seeded like episode_seeds' candidates."""
     return [torch.Generator().manual_seed(seed * 1_000_003 + offset + i) for i in range(n)]
 
 
@@ -294,144 +214,28 @@ def mean_se(x: list[float] | np.ndarray) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else 0.0
 
 
-@dataclass(frozen=True)
-class SamplingSpec:
-    """How a harness draws DiffPush samples and picks the one it executes, the same for the
-    open-loop push and every closed-loop retry."""
-
-    sampler: str = "ddpm"
-    steps: int | None = None  # None: the model's own number of diffusion steps
-    candidates: int = 1  # samples per decision; `select` picks the executed one
-    select: str = "auto"  # a key of the table's SELECTIONS (resolved before sampling)
-    outcome_scale: float = 0.0  # push-outcome guidance on q (0: none)
-    batch: int = 64  # rows per sampling call
-    # also read every observation through the scene's mirror plane (`mirror_branch`): half
-    # the candidates are drawn from the reflected latents, and every candidate's outcome is
-    # predicted from both readings
-    mirror: bool = False
-    # prefer starts that also keep off the initial state's decoded complete surface
-    # (pick_clear_start's `surface`), not only off the partial cloud. Table I's default; off
-    # for Table II, whose opening starts must sit in a narrow gap near that surface
-    surface_check: bool = False
-
-
-@dataclass(frozen=True)
-class Branch:
-    """The latents a decision is drawn from and scored with: the observations as seen, or
-    their reflection through the scene's mirror plane (`plane_x`, services/models/mirror.py),
-    whose samples are reflected back before they are executed or scored."""
-
-    z1: torch.Tensor  # [n, d_z] the initial state
-    zT: torch.Tensor | None = None  # [n, d_z] the target state (bidirectional sampling)
-    extra: torch.Tensor | None = None  # [n, (V,) d_z] other observations locating the frame
-    views1: torch.Tensor | None = None  # [n, V', d_z] other views of the initial state
-    plane_x: float | None = None  # set on a reflected branch
-
-    def world(self, q: torch.Tensor) -> torch.Tensor:
-        """Waypoints drawn in this branch as world waypoints (and, the reflection being its
-        own inverse, world waypoints as this branch sees them)."""
-        return q if self.plane_x is None else reflect_x(q, self.plane_x)
-
-
-def check_views(views: int) -> None:
-    """The harnesses' `views`: 1 (the paper's protocol) or 2."""
-    if views not in (1, 2):
-        raise ValueError(f"views must be 1 or 2, got {views}")
-
-
-def mirror_branch(
-    bundle: ModelBundle,
-    cloud1: np.ndarray,
-    cloudT: np.ndarray | None = None,
-    extra: list[np.ndarray] | None = None,
-    views1: list[np.ndarray] | None = None,
-) -> Branch:
-    """The reflected branch of observations given as clouds (cloud1 / cloudT [n, N, 3];
-    `extra` and `views1`: lists of [n, N, 3], stacked like Branch's fields)."""
-    plane = bundle.mirror_plane_x
-    if plane is None:
-        raise ValueError("--mirror needs a checkpoint whose encoder declares mirror_plane_x")
-
-    def enc(c: np.ndarray) -> torch.Tensor:
-        return bundle.encode_mirrored(torch.from_numpy(np.ascontiguousarray(c)))
-
-    def stack(cs: list[np.ndarray] | None) -> torch.Tensor | None:
-        return None if cs is None else torch.stack([enc(c) for c in cs], 1)
-
-    zT = None if cloudT is None else enc(cloudT)
-    return Branch(enc(cloud1), zT, stack(extra), stack(views1), plane)
-
-
-def candidate_split(k: int, branches: int) -> list[int]:
-    """How many of k candidates each branch draws: as evenly as possible, the first
-    branches first (k = 8, 2 branches: 4 + 4; one candidate: the observed branch's)."""
-    return [k // branches + (1 if b < k % branches else 0) for b in range(branches)]
-
-
-def draw_by_branch(
-    branches: list[Branch],
-    k: int,
-    g: list[torch.Generator],
-    draw: Callable[[Branch, int, list[torch.Generator]], tuple[torch.Tensor, torch.Tensor]],
-) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
-    """k candidates per row, split between the branches (candidate_split: the observed
-    branch's first). Generator i * k + j draws row i's candidate j whichever branch it comes
-    from. `draw(branch, c, gens)` returns (zs, qs) [n * c, T, .] of c candidates per row, the
-    rows' c together. Returns (zs [n, k, T, d_z] in each branch's own latent space, world
-    q [n, k, T, 3], the branch of each candidate [k])."""
-    n = len(branches[0].z1)
-    zs_all, qs_all, src = [], [], []
-    start = 0
-    for b, (branch, c) in enumerate(zip(branches, candidate_split(k, len(branches)), strict=True)):
-        if c == 0:
-            continue
-        zs, qs = draw(branch, c, [g[i * k + start + j] for i in range(n) for j in range(c)])
-        zs_all.append(zs.view(n, c, *zs.shape[1:]))
-        qs_all.append(branch.world(qs.view(n, c, *qs.shape[1:])))
-        src += [b] * c
-        start += c
-    return torch.cat(zs_all, 1), torch.cat(qs_all, 1), src
-
-
-def pool_outcomes(
-    bundle: ModelBundle, predictions: list[tuple[torch.Tensor, torch.Tensor]]
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """One (mean, std) from the outcome predictions of several branches: their equal-weight
-    mixture, the same as pooling every branch's ensemble members."""
-    if len(predictions) == 1:
-        return predictions[0]
-    assert bundle.outcome is not None
-    mu = torch.stack([m for m, _ in predictions])
-    std = torch.stack([s for _, s in predictions])
-    return bundle.outcome.mixture(mu, std)
-
-
-def batched(fn, n: int, batch: int):
-    outs = [fn(i, min(n, i + batch)) for i in range(0, n, batch)]
-    return [torch.cat([o[k] for o in outs]) for k in range(len(outs[0]))]
-
-
 def plot_trajectory(
-    bundle: ModelBundle,
-    z: torch.Tensor,
-    q: torch.Tensor,
+    client: SamplerClientBase,
+    z: np.ndarray,
+    q: np.ndarray,
     path: Path,
     title: str,
     executed: list[float] | None = None,
     plane_x: float | None = None,
 ) -> None:
     """Decoded clouds of z_1..z_T (top and side views, colour = step) and the waypoints;
-    `plane_x`: z was drawn from reflected observations (Branch), so are its decoded clouds."""
+    `plane_x`: z was drawn from the mirror reading, and so are its decoded clouds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     T = z.shape[0]
-    pts = bundle.decode(z, 512, [torch.Generator().manual_seed(t) for t in range(T)]).cpu().numpy()
+    pts = np.asarray(client.decode(np.asarray(z), 512, seed=0).points)
     if plane_x is not None:
-        pts = reflect_x(pts, plane_x)
-    qq = q.cpu().numpy()
+        pts = pts.copy()
+        pts[..., 0] = 2 * plane_x - pts[..., 0]
+    qq = np.asarray(q)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
     cmap = plt.get_cmap("viridis")
     for ax, (a, b), lab in zip(axes, ((0, 1), (0, 2)), ("top (x-y)", "side (x-z)"), strict=True):
@@ -448,7 +252,3 @@ def plot_trajectory(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
-
-
-def load_bundle(checkpoint: str | None, device: str = "cpu") -> ModelBundle:
-    return ModelBundle.from_pretrained(checkpoint, device)

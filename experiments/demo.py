@@ -26,10 +26,9 @@ from typing import Any
 import numpy as np
 
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient
-from shared_schemas import TrajectorySamples
+from planner_client.samplers import PushSampler, get_protocol
 from sim.dataset.labels import door_classes
 from sim.objects.assets import get_assets
-from sim.perception.clearance import SURFACE_POINTS, cloud_clearance, pick_by_clearance
 from sim.push.execute import execute_waypoints, observe
 from sim.scene import sample_object_pose
 from sim.world import get_world
@@ -41,21 +40,12 @@ GOAL = "fully_closed"
 class DemoConfig:
     episodes: int = 4
     seed: int = 0
-    num_samples: int = 8
-    sampler: str = "ddim"
-    steps: int | None = 50
-    guidance_scale: float = 10.0
+    # how pushes are drawn and chosen: a named protocol (planner_client.samplers.PROTOCOLS),
+    # the tables' headline by default; the demo runs its decisions open loop
+    protocol: str = "headline"
     out: Path = Path("outputs/demo")
     checkpoints: Path | None = None
     startup_timeout_s: float = 180.0
-    # read every cloud twice, also through the service's mirror plane when it declares one:
-    # half the samples come from the mirrored reading, and both predict each one's outcome
-    # (Tables I and II's protocol)
-    mirror: bool = True
-    # the bidirectional start test also reads the complete surface the service decodes from
-    # z_1, not only the partial cloud (sim.perception.clearance; Table I's protocol, while
-    # guided picks read the cloud alone, as Table II's)
-    surface_check: bool = True
 
 
 @dataclass
@@ -128,30 +118,6 @@ def _execute(asset: Any, pose: np.ndarray, theta0: float, q: np.ndarray) -> floa
     return float(execute_waypoints(asset, pose, theta0, q[:-1]).final_angle)
 
 
-def _pick_start(
-    q1: np.ndarray, cloud: np.ndarray, surface: np.ndarray | None, score: np.ndarray | None
-) -> tuple[int, float | None]:
-    """The candidate to execute: the start test on the observed cloud (and the decoded
-    surface, when given) first, then the best score (sim.perception.clearance). Also its
-    q_1's distance to that surface (None without one)."""
-    sc = None if surface is None else cloud_clearance(q1, surface)
-    best = pick_by_clearance(cloud_clearance(q1, cloud), score, sc)
-    return best, None if sc is None else float(sc[best])
-
-
-def _guided_choice(s: TrajectorySamples, goal: str, cloud: np.ndarray) -> tuple[int, float]:
-    """The guided sample to execute, and its probability of `goal`: among those whose q_1
-    keeps the tool clear of the observed cloud, the one the push-outcome model gives the best
-    log-probability (a confident sample's probability rounds to 1.0, its log does not);
-    without an outcome model, the best classifier probability of its sampled final state."""
-    shown = s.outcome_probabilities or s.final_probabilities or {}
-    probs = np.asarray(shown.get(goal, [0.0] * len(s.q)), dtype=np.float64)
-    ranked = s.outcome_log_probabilities or {}
-    score = np.asarray(ranked[goal], dtype=np.float64) if goal in ranked else probs
-    best, _ = _pick_start(s.q[:, 0], cloud, None, score)
-    return best, float(probs[best])
-
-
 def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
     cfg.out.mkdir(parents=True, exist_ok=True)
     http_port, zenoh_port = _free_port(), _free_port()
@@ -175,9 +141,10 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 + log_path.read_text()[-2000:]
             )
         http.wait_ready(timeout=5.0)
-        info = http.models()
-        mirror = cfg.mirror and info.mirror_plane_x is not None
-        result.transport_check["mirror_plane_x"] = info.mirror_plane_x if mirror else None
+        sampler = PushSampler(http, get_protocol(cfg.protocol))
+        info = sampler.info
+        result.transport_check["protocol"] = cfg.protocol
+        result.transport_check["mirror_plane_x"] = info.mirror_plane_x if sampler.mirror else None
         zc = ZenohSamplerClient(f"tcp/127.0.0.1:{zenoh_port}", timeout=300.0)
         try:
             for ep in range(cfg.episodes):
@@ -187,35 +154,20 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                 pose = sample_object_pose(get_world().load(asset), rng)
                 theta0 = float(rng.uniform(0.5, 1.5))
                 cloud = observe(asset, pose, theta0, viewpoint=int(rng.integers(1 << 30)))
-                enc = http.encode(cloud, mirror=mirror)
-                z1 = enc.latents[0]
-                z1m = enc.mirrored_latents[0] if enc.mirrored_latents is not None else None
-                surface = None
-                if cfg.surface_check:
-                    surface = http.decode(z1[None], SURFACE_POINTS, seed=cfg.seed * 1000 + ep)
-                    surface = surface.points[0]
-
+                (r1,) = sampler.read([[cloud]])
                 if ep == 0:
                     zz = zc.encode(cloud).latents[0]
                     result.transport_check.update(
-                        http_vs_zenoh_max_abs_diff=float(np.max(np.abs(zz - z1))),
+                        http_vs_zenoh_max_abs_diff=float(np.max(np.abs(zz - r1.z[0]))),
                         replicas=zc.replicas(),
                         dims=info.dims.model_dump(),
                     )
                 # Guided: close the door from wherever it is.
                 t0 = time.perf_counter()
-                s = http.guided(
-                    z1,
-                    [(GOAL, cfg.guidance_scale)],
-                    num_samples=cfg.num_samples,
-                    seed=cfg.seed * 1000 + ep,
-                    steps=cfg.steps,
-                    sampler=cfg.sampler,
-                    z1_mirrored=z1m,
-                )
+                (c,) = sampler.toward_goal([r1], GOAL, [cfg.seed * 1000 + ep])
                 ms = 1e3 * (time.perf_counter() - t0)
-                best, prob = _guided_choice(s, GOAL, cloud)
-                final = _execute(asset, pose, theta0, s.q[best])
+                best = c.best
+                final = _execute(asset, pose, theta0, c.q[best])
                 result.episodes.append(
                     Episode(
                         "guided",
@@ -225,42 +177,27 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         final,
                         bool(door_classes(final)[GOAL]),
                         sample_ms=ms,
-                        chosen_prob=prob,
-                        chosen_branch=s.branches[best] if s.branches else None,
+                        chosen_prob=None if c.p_goal is None else float(c.p_goal[best]),
+                        chosen_branch=c.branches[best],
                     )
                 )
                 if ep == 0:
                     gif = cfg.out / "guided_close.gif"
                     from sim.render import render_execution
 
-                    render_execution(asset, pose, theta0, s.q[best][:-1], gif, target=0.0)
+                    render_execution(asset, pose, theta0, c.q[best][:-1], gif, target=0.0)
                     result.renders.append(str(gif))
                 # Bidirectional: reach a second observed state.
                 target = float(rng.uniform(0.15, 1.5))
                 cloud_t = observe(asset, pose, target, viewpoint=int(rng.integers(1 << 30)))
-                enc_t = http.encode(cloud_t, mirror=mirror)
-                zt = enc_t.latents[0]
-                ztm = enc_t.mirrored_latents[0] if enc_t.mirrored_latents is not None else None
+                (rT,) = sampler.read([[cloud_t]])
                 t0 = time.perf_counter()
-                s = http.bidirectional(
-                    z1,
-                    zt,
-                    num_samples=cfg.num_samples,
-                    seed=cfg.seed * 1000 + ep,
-                    steps=cfg.steps,
-                    sampler=cfg.sampler,
-                    z1_mirrored=z1m,
-                    zT_mirrored=ztm,
-                )
+                (c,) = sampler.toward_target([r1], [rT], [cfg.seed * 1000 + ep])
                 ms = 1e3 * (time.perf_counter() - t0)
-                # the sample whose predicted outcome is nearest the angle read from the target
-                # cloud, when the service predicts outcomes and reads angles
-                score = None
-                if s.predicted_final_angle and enc_t.door_angles:
-                    score = -np.abs(np.asarray(s.predicted_final_angle) - enc_t.door_angles[0])
-                best, best_surface_clearance = _pick_start(s.q[:, 0], cloud, surface, score)
-                final = _execute(asset, pose, theta0, s.q[best])
+                best = c.best
+                final = _execute(asset, pose, theta0, c.q[best])
                 err = abs(final - target)
+                sc = c.surface_clearance
                 result.episodes.append(
                     Episode(
                         "bidirectional",
@@ -271,8 +208,8 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
                         err < 0.1,
                         error=err,
                         sample_ms=ms,
-                        chosen_branch=s.branches[best] if s.branches else None,
-                        start_surface_clearance=best_surface_clearance,
+                        chosen_branch=c.branches[best],
+                        start_surface_clearance=None if sc is None else float(sc[best]),
                     )
                 )
         finally:

@@ -25,90 +25,83 @@ other selection rules can be studied offline without executing again.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from experiments.common import (
-    SamplingSpec,
-    check_views,
+    Episode,
+    episode_seeds,
     execute,
-    gens,
     hinge_frame,
     load_assets,
     make_episodes,
     mean_se,
-    observe_episodes,
-    pick_clear_start,
-    start_surfaces,
+    observe_views,
 )
 from experiments.kinematic_push import sweep_final_angle, true_geometry
-from experiments.table1_bidirectional import (
-    draw_candidates,
+from experiments.table2_guided import satisfied
+from planner_client.samplers import (
+    HEADLINE,
+    Protocol,
+    PushCandidates,
+    PushSampler,
     expected_error_score,
-    observe_views,
-    outcome_prediction,
 )
-from experiments.table2_guided import _guided_samples, observe_branches, satisfied
-from services.models.bundle import ModelBundle
 from services.models.classifiers import DOOR_RULES
-from sim.perception.clearance import cloud_clearance, pick_by_clearance, start_clearance_m
+from shared_schemas.client import SamplerClientBase
+from sim.perception.clearance import pick_by_clearance, start_clearance_m
 
 # a candidate that leaves the door within this of where it was did not move it
 MOVED_RAD = 0.02
 
 
-def run(
-    bundle: ModelBundle,
-    episodes: int = 100,
-    seed: int = 0,
-    assets: list[str] | None = None,
-    sampler: str = "ddim",
-    steps: int | None = 50,
-    candidates: int = 8,
-    batch: int = 64,
-    kinematic: bool = True,
-    save: Path | None = None,
-    plot: Path | None = None,
-    views: int = 1,
-    mirror: bool = False,
-    surface_check: bool = True,
-) -> dict[str, Any]:
-    """Table I's candidates, all executed (same episodes, generators and selection rule;
-    `views` = 2, `mirror` and `surface_check`: Table I's options, see
-    table1_bidirectional.run)."""
-    _check_rankable(bundle, candidates)
-    check_views(views)
+@dataclass
+class AuditConfig:
+    """One ranking audit: the tables' candidates (same protocol, episodes and seeds), all
+    executed. `goal` set: Table II's guided candidates for it (run_guided)."""
+
+    episodes: int = 100
+    seed: int = 0
+    assets: list[str] | None = None
+    protocol: Protocol = HEADLINE
+    goal: str | None = None
+    kinematic: bool = True  # also rank by a kinematic door fed the true geometry
+    save: Path | None = None  # npz of every candidate and its outcome
+    plot: Path | None = None  # predicted vs executed (PNG)
+
+
+def run(client: SamplerClientBase, cfg: AuditConfig | None = None) -> dict[str, Any]:
+    """Table I's candidates, all executed (same episodes, seeds and selection rule)."""
+    cfg = cfg or AuditConfig()
+    p = cfg.protocol.bidirectional
+    sampler = PushSampler(client, cfg.protocol)
+    _check_rankable(sampler, p.candidates)
     t0 = time.time()
-    T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(sampler, steps, candidates, "outcome", 0.0, batch, mirror, surface_check)
-    eps = make_episodes(load_assets(assets), episodes, seed)
+    T, n_pts, k = sampler.info.dims.horizon, sampler.info.dims.n_points, p.candidates
+    eps = make_episodes(load_assets(cfg.assets), cfg.episodes, cfg.seed)
     n = len(eps)
-    obs = observe_episodes(bundle, eps)
-    z1, zT = obs["z1"], obs["zT"]
-    clouds1, aT, branches = observe_views(bundle, eps, obs, views, mirror)  # as Table I does
-    extra = branches[0].extra
-    g = gens(seed, n * k)  # Table I's generators: row i's candidates are i*k .. i*k+k-1
-    _, qs, src = draw_candidates(bundle, branches, g, spec)
-    mu_t, std_t = outcome_prediction(bundle, branches, qs)
-    mu, std = mu_t.cpu().numpy(), std_t.cpu().numpy()
-    # Table I's own rule, on the predictions above (so the pick is Table I's)
-    score = expected_error_score(mu, std, aT.numpy())
+    r1 = sampler.read([observe_views(e, e.theta1, e.view1, n_pts, p.views) for e in eps])
+    rT = sampler.read([observe_views(e, e.thetaT, e.viewT, n_pts, p.views) for e in eps])
+    aT = np.array([r.angle for r in rT], dtype=np.float64)
+    cands = sampler.toward_target(r1, rT, episode_seeds(cfg.seed, n, k))  # Table I's
+    qs = np.stack([c.q for c in cands])
+    mu = np.stack([c.predicted_angle for c in cands])  # type: ignore[arg-type]
+    std = np.stack([c.predicted_std for c in cands])  # type: ignore[arg-type]
     tT = np.array([e.thetaT for e in eps])
     t1 = np.array([e.theta1 for e in eps])
-    clearance = _q1_clearance(qs, clouds1)
+    clearance = np.stack([c.cloud_clearance for c in cands])
     clear = clearance >= start_clearance_m()
-    surf = start_surfaces(bundle, branches, spec)
-    surface_clearance = None if surf is None else _q1_clearance(qs, surf)
+    surface_clearance = _surface_clearances(cands)
     final, kin, enclosed, reachable = _execute_all(
-        eps, qs[:, :, : T - 1], kinematic, "execute candidates"
+        eps, qs[:, :, : T - 1], cfg.kinematic, "execute candidates"
     )
 
     def picks(s: np.ndarray | None) -> list[int]:
-        # pick_clear_start's rule on the clearances above (computed once, not per rule)
+        # the start test's rule on the clearances above, ranked by another score
         sc = surface_clearance
         return [
             pick_by_clearance(
@@ -117,23 +110,25 @@ def run(
             for i in range(n)
         ]
 
-    def chosen(s: np.ndarray | None) -> np.ndarray:
-        return np.abs(final[np.arange(n), picks(s)] - tT)
+    def chosen(idx: list[int]) -> np.ndarray:
+        return np.abs(final[np.arange(n), idx] - tT)
 
     def summary(err: np.ndarray) -> dict[str, float]:
         m, se = mean_se(err)
         return {"mean": m, "stderr": se, "median": float(np.median(err))}
 
     errors = {
-        "picked_by_outcome": summary(chosen(score)),
-        "picked_with_true_target": summary(chosen(expected_error_score(mu, std, tT))),
+        "picked_by_outcome": summary(chosen([c.best for c in cands])),
+        "picked_with_true_target": summary(
+            chosen(picks(np.stack([expected_error_score(mu[i], std[i], tT[i]) for i in range(n)])))
+        ),
         "best_in_hindsight": summary(np.abs(final - tT[:, None]).min(1)),
         # among reachable starts only (an unreachable one counts as leaving the door still)
         "best_in_hindsight_reachable": summary(
             np.where(reachable, np.abs(final - tT[:, None]), np.abs(t1 - tT)[:, None]).min(1)
         ),
-        "first_clear": summary(chosen(None)),
-        "target_reading": summary(np.abs(aT.numpy() - tT)),
+        "first_clear": summary(chosen(picks(None))),
+        "target_reading": summary(np.abs(aT - tT)),
     }
     moved = np.abs(final - t1[:, None]) > MOVED_RAD
     pred_err = np.abs(mu - final)
@@ -147,164 +142,157 @@ def run(
             (np.abs(mu - t1[:, None])[~moved] > 0.1).mean() if (~moved).any() else 0.0
         ),
     }
+    best = [c.best for c in cands]
     res: dict[str, Any] = {
         "table": "ranking audit (Table I candidates, all executed)",
         "episodes": n,
-        "seed": seed,
-        "views": views,
-        "mirror": mirror,
-        "surface_check": surface_check,
-        "sampler": sampler,
-        "steps": steps or bundle.diffpush.cfg.n_steps,
+        "seed": cfg.seed,
+        "protocol": cfg.protocol.name,
+        "views": p.views,
+        "mirror": sampler.mirror and p.mirror,
+        "surface_check": p.surface_check,
+        "sampler": p.sampler,
+        "steps": p.steps or sampler.info.default_steps,
         "candidates": k,
-        "model_version": bundle.version,
         "errors": errors,
         "outcome_prediction": prediction,
         "enclosed_starts": {
             "candidates": float(enclosed.mean()),
-            "picked": float(enclosed[np.arange(n), picks(score)].mean()),
+            "picked": float(enclosed[np.arange(n), best].mean()),
         },
     }
-    if kinematic:
-        errors["kinematic_true_geometry"] = summary(chosen(-np.abs(kin - tT[:, None])))
+    if cfg.kinematic:
+        errors["kinematic_true_geometry"] = summary(chosen(picks(-np.abs(kin - tT[:, None]))))
         kerr = np.abs(kin - final)
         res["kinematic_prediction"] = {
             "mae": float(kerr.mean()),
             "median_ae": float(np.median(kerr)),
         }
     res["seconds"] = round(time.time() - t0, 1)
-    if save is not None:
+    if cfg.save is not None:
         frames = [hinge_frame(e) for e in eps]
         _save(
-            save,
+            cfg.save,
             **_executed_arrays(qs, final, enclosed, reachable, kin, eps),
             mu=mu,
             std=std,
             clear=clear,
-            clearance=clearance,  # m, q_1 to the observed cloud (pick_clear_start's test)
-            # m, q_1 to the decoded complete surface of z_1 (its `surface`; absent: not used)
+            clearance=clearance,  # m, q_1 to the observed cloud (the start test's)
+            # m, q_1 to the decoded complete surface of z_1 (absent: not read)
             **({} if surface_clearance is None else {"surface_clearance": surface_clearance}),
             thetaT=tT,
-            aT=aT.numpy(),
-            z1=z1.cpu().numpy(),
-            # mu / std were predicted in the (z1, zT) door frame, and with views = 2 in that
+            aT=aT,
+            z1=np.stack([r.z[0] for r in r1]),
+            # mu / std were predicted in the (z1, zT) door frame, and with two views in that
             # of the second views' latents too (second_views: [n, 2, d_z], z1's then zT's)
-            zT=zT.cpu().numpy(),
-            **({} if extra is None else {"second_views": extra.cpu().numpy()}),
-            # the branch each candidate was drawn from (0: as observed, 1: reflected)
-            branch=np.array(src),
+            zT=np.stack([r.z[0] for r in rT]),
+            **(
+                {}
+                if p.views == 1
+                else {
+                    "second_views": np.stack(
+                        [[a.z[1], b.z[1]] for a, b in zip(r1, rT, strict=True)]
+                    )
+                }
+            ),
+            # the reading each candidate was drawn from (0: as observed, 1: reflected)
+            branch=np.array([int(b == "mirrored") for b in cands[0].branches]),
             # the simulator's door frames, so a study can score against the true frame
             hinge_origin=np.stack([f[0] for f in frames]),
             hinge_basis=np.stack([f[1] for f in frames]),
         )
-    if plot is not None:
-        _plot(mu, std, final, kin if kinematic else None, plot)
+    if cfg.plot is not None:
+        _plot(mu, std, final, kin if cfg.kinematic else None, cfg.plot)
     return res
 
 
-def run_guided(
-    bundle: ModelBundle,
-    goal: str,
-    episodes: int = 100,
-    seed: int = 0,
-    assets: list[str] | None = None,
-    scale: float = 30.0,
-    sampler: str = "ddim",
-    steps: int | None = 50,
-    candidates: int = 8,
-    batch: int = 64,
-    kinematic: bool = True,
-    save: Path | None = None,
-    views: int = 1,
-    mirror: bool = False,
-    surface_check: bool = False,
-    outcome_scale: float = 0.0,
-) -> dict[str, Any]:
-    """Table II's candidates for `goal`, all executed (same episodes, generators, guidance;
-    `views` = 2, `mirror`, `surface_check` and `outcome_scale`: Table II's options, see
-    table2_guided.run)."""
-    _check_rankable(bundle, candidates)
-    check_views(views)
-    try:
-        bundle.door.index(goal)  # before any work
-    except KeyError:
-        raise ValueError(f"unknown goal {goal!r}; expected one of {list(DOOR_RULES)}") from None
+def run_guided(client: SamplerClientBase, cfg: AuditConfig) -> dict[str, Any]:
+    """Table II's candidates for cfg.goal, all executed (same episodes, seeds, guidance)."""
+    goal = cfg.goal
+    if goal not in DOOR_RULES:
+        raise ValueError(f"unknown goal {goal!r}; expected one of {list(DOOR_RULES)}")
+    p = cfg.protocol.guided
+    sampler = PushSampler(client, cfg.protocol)
+    _check_rankable(sampler, p.candidates)
     t0 = time.time()
-    T, k = bundle.dims.horizon, candidates
-    spec = SamplingSpec(
-        sampler, steps, candidates, "outcome", outcome_scale, batch, mirror, surface_check
-    )
-    eps = make_episodes(load_assets(assets), episodes, seed, need_target=False)
+    T, n_pts, k = sampler.info.dims.horizon, sampler.info.dims.n_points, p.candidates
+    eps = make_episodes(load_assets(cfg.assets), cfg.episodes, cfg.seed, need_target=False)
     n = len(eps)
-    obs = observe_episodes(bundle, eps, target=False)
-    # as Table II does it
-    branches, clouds = observe_branches(bundle, eps, obs["cloud1"], obs["z1"], spec, views)
-    draw = _guided_samples(bundle, goal, branches, clouds, seed, 0, scale, spec)
-    qs, pick, src, p = draw.qs, draw.pick, draw.src, draw.p.numpy()
+    r1 = sampler.read([observe_views(e, e.theta1, e.view1, n_pts, p.views) for e in eps])
+    cands = sampler.toward_goal(r1, goal, episode_seeds(cfg.seed, n, k, 3_000_000))  # Table II's
+    qs = np.stack([c.q for c in cands])
+    pgoal = np.stack([c.p_goal for c in cands])  # type: ignore[arg-type]
+    pick = np.array([c.best for c in cands])
     final, kin, enclosed, reachable = _execute_all(
-        eps, qs[:, :, : T - 1], kinematic, f"execute {goal} candidates"
+        eps, qs[:, :, : T - 1], cfg.kinematic, f"execute {goal} candidates"
     )
     ok = np.vectorize(lambda a: satisfied(goal, float(a)))(final)
     rows = np.arange(n)
-    first = [pick_clear_start(qs[i], clouds[i]) for i in range(n)]
+    clearance = np.stack([c.cloud_clearance for c in cands])
+    first = [pick_by_clearance(clearance[i]) for i in range(n)]
     rates = {
-        "picked_by_outcome": float(ok[rows, pick.numpy()].mean()),
-        "picked_by_outcome_reachable": float((ok & reachable)[rows, pick.numpy()].mean()),
+        "picked_by_outcome": float(ok[rows, pick].mean()),
+        "picked_by_outcome_reachable": float((ok & reachable)[rows, pick].mean()),
         "best_in_hindsight": float(ok.any(1).mean()),
         "best_in_hindsight_reachable": float((ok & reachable).any(1).mean()),
         "first_clear": float(ok[rows, first].mean()),
     }
-    predicted_ok = p >= 0.5
+    predicted_ok = pgoal >= 0.5
     res: dict[str, Any] = {
         "table": "ranking audit (Table II candidates, all executed)",
         "goal": goal,
-        "views": views,
-        "mirror": mirror,
-        "surface_check": surface_check,
+        "protocol": cfg.protocol.name,
+        "views": p.views,
+        "mirror": sampler.mirror and p.mirror,
+        "surface_check": p.surface_check,
         "episodes": n,
-        "seed": seed,
-        "scale": scale,
-        "outcome_guidance_scale": outcome_scale,
-        "sampler": sampler,
-        "steps": steps or bundle.diffpush.cfg.n_steps,
+        "seed": cfg.seed,
+        "scale": p.scale,
+        "outcome_guidance_scale": p.outcome_scale(goal),
+        "sampler": p.sampler,
+        "steps": p.steps or sampler.info.default_steps,
         "candidates": k,
-        "model_version": bundle.version,
         "success": rates,
         "outcome_prediction": {
             "candidates_succeeding": float(ok.mean()),
-            "mean_p_goal_of_successes": float(p[ok].mean()) if ok.any() else None,
-            "mean_p_goal_of_failures": float(p[~ok].mean()) if (~ok).any() else None,
+            "mean_p_goal_of_successes": float(pgoal[ok].mean()) if ok.any() else None,
+            "mean_p_goal_of_failures": float(pgoal[~ok].mean()) if (~ok).any() else None,
             # how often the model's call (p >= 0.5) matches the executed outcome
             "accuracy": float((predicted_ok == ok).mean()),
         },
         "enclosed_starts": {
             "candidates": float(enclosed.mean()),
-            "picked": float(enclosed[rows, pick.numpy()].mean()),
-            "picked_successes": int((enclosed & ok)[rows, pick.numpy()].sum()),
+            "picked": float(enclosed[rows, pick].mean()),
+            "picked_successes": int((enclosed & ok)[rows, pick].sum()),
         },
     }
-    if kinematic:
+    if cfg.kinematic:
         kin_ok = np.vectorize(lambda a: satisfied(goal, float(a)))(kin)
         # the first clear candidate the kinematic door says reaches the goal (argmax: seed order)
-        kpick = [pick_clear_start(qs[i], clouds[i], kin_ok[i].astype(float)) for i in range(n)]
+        kpick = [pick_by_clearance(clearance[i], kin_ok[i].astype(float)) for i in range(n)]
         rates["kinematic_true_geometry"] = float(ok[rows, kpick].mean())
         res["kinematic_prediction"] = {"accuracy": float((kin_ok == ok).mean())}
     res["seconds"] = round(time.time() - t0, 1)
-    if save is not None:
+    if cfg.save is not None:
         _save(
-            save,
+            cfg.save,
             **_executed_arrays(qs, final, enclosed, reachable, kin, eps),
-            p_goal=p,
+            p_goal=pgoal,
             # what the pick maximised: log p_goal, which keeps confident candidates apart
-            score=draw.score.numpy(),
-            picked=pick.numpy(),
-            branch=np.array(src),
-            # the start test's inputs, so a study can redo the pick: q_1 to the clearance
-            # test's cloud (m), and the initial latents
-            clearance=_q1_clearance(qs, clouds),
-            z1=obs["z1"].cpu().numpy(),
+            score=np.stack([c.score for c in cands]),  # type: ignore[arg-type]
+            picked=pick,
+            branch=np.array([int(b == "mirrored") for b in cands[0].branches]),
+            # the start test's inputs, so a study can redo the pick: q_1 to the observed
+            # cloud (m), and the initial latents
+            clearance=clearance,
+            z1=np.stack([r.z[0] for r in r1]),
         )
     return res
+
+
+def _surface_clearances(cands: list[PushCandidates]) -> np.ndarray | None:
+    sc = [c.surface_clearance for c in cands]
+    return None if any(s is None for s in sc) else np.stack(sc)  # type: ignore[arg-type]
 
 
 # 2: the Table I audit's npz carries zT (its mu / std are predicted in the frame of both
@@ -315,15 +303,8 @@ def run_guided(
 NPZ_FORMAT_VERSION = 4
 
 
-def _q1_clearance(qs: torch.Tensor, points: np.ndarray) -> np.ndarray:
-    """Each candidate's q_1 distance [n, k] (m) to its row's points [n, P, 3]: the observed
-    cloud, or the decoded surface."""
-    q1 = qs[:, :, 0].detach().cpu().numpy()
-    return np.stack([cloud_clearance(q1[i], points[i]) for i in range(len(q1))])
-
-
 def _executed_arrays(
-    qs: torch.Tensor,
+    qs: np.ndarray,
     final: np.ndarray,
     enclosed: np.ndarray,
     reachable: np.ndarray,
@@ -333,7 +314,7 @@ def _executed_arrays(
     """The npz arrays both audits save: every candidate, how its execution went, and the
     episodes' initial angles."""
     return {
-        "qs": qs.numpy(),
+        "qs": qs.astype(np.float32),
         "final": final,
         "enclosed": enclosed,
         "reachable": reachable,
@@ -354,15 +335,15 @@ def _enclosed_line(es: dict[str, Any]) -> str:
     )
 
 
-def _check_rankable(bundle: ModelBundle, candidates: int) -> None:
-    if bundle.outcome is None:
+def _check_rankable(sampler: PushSampler, candidates: int) -> None:
+    if not sampler.has_outcome:
         raise ValueError("the ranking audit needs a checkpoint with a push-outcome model")
     if candidates < 2:
         raise ValueError(f"candidates must be >= 2 to rank, got {candidates}")
 
 
 def _execute_all(
-    eps: list, qs: torch.Tensor, kinematic: bool, desc: str
+    eps: list[Episode], qs: np.ndarray, kinematic: bool, desc: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Executed final angle of every candidate q_1..q_{T-1} (qs [n, k, T-1, 3]), the
     kinematic door's prediction from the true geometry (NaN without `kinematic`), whether
@@ -376,7 +357,7 @@ def _execute_all(
     for i, e in enumerate(tqdm(eps, desc=desc, leave=False)):
         geom = true_geometry(e.asset, e.pose) if kinematic else None
         for j in range(k):
-            q = qs[i, j].numpy()
+            q = qs[i, j]
             r = execute(e, q)
             final[i, j], enclosed[i, j] = r["final_angle"], r["start_enclosed"]
             reachable[i, j] = r["start_reachable"]

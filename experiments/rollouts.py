@@ -2,9 +2,9 @@
 
 The scripted dataset only holds pushes that reached their target, so a model of "where does
 this push leave the door" trained on it never sees the ways sampled pushes fail (a q_1 inside
-the door, a push from the wrong side). Here the trained bundle samples candidates the way the
-harnesses do (bidirectional towards a random target, and guided towards a random goal), and
-PyBullet executes every one of them. The outcome model trains on rollouts on training assets
+the door, a push from the wrong side). Here the trained samplers, through a sampler client,
+draw candidates (bidirectional towards a random target, and guided towards a random goal),
+and PyBullet executes every one of them. The outcome model trains on rollouts on training assets
 only; rollouts on held-out assets measure it.
 
 Layout: ``DIR/shard_*.npz`` (per episode: cloud1 [E, N, 3], theta1, thetaT, asset_index,
@@ -24,19 +24,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from experiments.common import (
-    batched,
-    execute,
-    gens,
-    hinge_frame,
-    make_episodes,
-    observe_episodes,
-)
-from services.models.bundle import ModelBundle
+from experiments.common import execute, hinge_frame, make_episodes, observe_cloud
 from services.models.classifiers import DOOR_RULES
+from shared_schemas import ModelsResponse, Operation
+from shared_schemas.client import SamplerClientBase
 
 ROLLOUT_FORMAT = 1
 GOALS = tuple(DOOR_RULES)
@@ -53,7 +46,6 @@ class RolloutConfig:
     steps: int = 50  # the harnesses' default fast sampler
     shard_episodes: int = 50
     seed: int = 0
-    batch: int = 64
     # "train" feeds the outcome model; "heldout" only measures it (the tables' episodes use
     # other seeds on the held-out assets)
     split: str = "train"
@@ -70,19 +62,24 @@ def _episode_seed(cfg: RolloutConfig) -> int:
 
 
 def collect_rollouts(
-    bundle: ModelBundle, out: str | Path, cfg: RolloutConfig | None = None, progress: bool = True
+    client: SamplerClientBase,
+    out: str | Path,
+    cfg: RolloutConfig | None = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     from sim.objects.assets import get_assets
 
     cfg = cfg or RolloutConfig()
+    info = client.models()
+    checksums = {m.name: m.checksum for m in info.models}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     man_path = out / "manifest.json"
     # what the rollouts depend on: the models that sample and observe, not the whole bundle
     # (training the outcome model on them changes the bundle's version, not the rollouts)
-    samplers = {n: bundle.checksums[n] for n in SAMPLING_COMPONENTS}
-    if cfg.target_scale > 0 and bundle.angle_estimator is not None:  # it reads the targets
-        samplers["angle_estimator"] = bundle.checksums["angle_estimator"]
+    samplers = {n: checksums[n] for n in SAMPLING_COMPONENTS}
+    if cfg.target_scale > 0 and "angle_estimator" in checksums:  # it reads the targets
+        samplers["angle_estimator"] = checksums["angle_estimator"]
     header = {"format": ROLLOUT_FORMAT, "config": asdict(cfg), "samplers": samplers}
     if man_path.exists():
         # more episodes extend a run (episode i and shard s do not depend on the total)
@@ -95,7 +92,7 @@ def collect_rollouts(
                 f"{out} holds rollouts of another configuration or checkpoint "
                 f"({old.get('model_version')}); use a fresh --out"
             )
-    header["model_version"] = bundle.version
+    header["model_version"] = info.models[0].version if info.models else None
     man_path.write_text(json.dumps({**header, "complete": False}, indent=2))
     assets = get_assets(cfg.split)
     index = {a.asset_id: i for i, a in enumerate(assets)}
@@ -108,7 +105,7 @@ def collect_rollouts(
         path = out / f"shard_{s:05d}.npz"
         part = eps[s * cfg.shard_episodes : (s + 1) * cfg.shard_episodes]
         if not path.exists() or _episodes_in(path) != len(part):  # new, or a shorter run's last
-            arrays = _shard(bundle, part, index, cfg, s)
+            arrays = _shard(client, info, part, index, cfg, s)
             tmp = out / f".{path.stem}.partial.npz"  # not matched by shard_*.npz
             np.savez(tmp, **arrays)
             tmp.replace(path)
@@ -129,29 +126,40 @@ def _episodes_in(path: Path) -> int:
 
 
 def _shard(
-    bundle: ModelBundle, eps: list, index: dict[str, int], cfg: RolloutConfig, shard: int
+    client: SamplerClientBase,
+    info: ModelsResponse,
+    eps: list,
+    index: dict[str, int],
+    cfg: RolloutConfig,
+    shard: int,
 ) -> dict[str, np.ndarray]:
-    T = bundle.dims.horizon
-    obs = observe_episodes(bundle, eps)
-    z1, zT = obs["z1"], obs["zT"]
+    T, n_pts = info.dims.horizon, info.dims.n_points
+    cloud1 = np.stack([observe_cloud(e, e.theta1, e.view1, n_pts) for e in eps])
+    cloudT = np.stack([observe_cloud(e, e.thetaT, e.viewT, n_pts) for e in eps])
+    enc1, encT = client.encode(cloud1), client.encode(cloudT)
+    z1, zT = np.asarray(enc1.latents), np.asarray(encT.latents)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, shard, 0x0C0]))
     goal = rng.integers(0, len(GOALS), len(eps))
     scale = rng.choice(np.asarray(cfg.scales, dtype=float), len(eps))
     rows_ep, rows_mode, rows_goal, qs = [], [], [], []
     kb, kg = cfg.bidirectional, cfg.guided
-    base = 10_000_000 + 100_000 * shard
+    base = cfg.seed * 1_000_003 + 10_000_000 + 100_000 * shard
+    common = {"steps": cfg.steps, "sampler": cfg.sampler}
     if kb:
-        Z1, ZT = z1.repeat_interleave(kb, 0), zT.repeat_interleave(kb, 0)
-        g = gens(cfg.seed, len(Z1), base)
-        target = None
+        fields = [
+            {**common, "z1": z1[i], "zT": zT[i], "num_samples": kb, "seed": base + i * kb}
+            for i in range(len(eps))
+        ]
         if cfg.target_scale > 0:
-            aT = bundle.read_angle(torch.from_numpy(obs["cloudT"]), latents=zT)
-            target = (aT.repeat_interleave(kb, 0), cfg.target_scale)
-        _, q = _batched_sample(bundle, "bidirectional", Z1, ZT, g, cfg, None, target=target)
-        qs.append(q)
+            if encT.door_angles is None:
+                raise ValueError("target_scale needs a service that reads door angles")
+            for f, a in zip(fields, encT.door_angles, strict=True):
+                f.update(outcome_target=float(a), outcome_scale=cfg.target_scale)
+        samples = client.sample_many(Operation.DIFFPUSH_BIDIRECTIONAL, fields)
+        qs += [np.asarray(s.q) for s in samples]
         rows_ep += [i for i in range(len(eps)) for _ in range(kb)]
-        rows_mode += [0] * len(Z1)
-        rows_goal += [-1] * len(Z1)
+        rows_mode += [0] * (len(eps) * kb)
+        rows_goal += [-1] * (len(eps) * kb)
     if kg:
         # one goal and scale per episode, so each guided batch shares its guidance term
         for gi, name in enumerate(GOALS):
@@ -159,17 +167,24 @@ def _shard(
                 sel = [i for i in range(len(eps)) if goal[i] == gi and scale[i] == sc]
                 if not sel:
                     continue
-                Z1 = z1[sel].repeat_interleave(kg, 0)
-                g = gens(cfg.seed, len(Z1), base + 50_000 + 1_000 * gi + int(sc))
-                og = [(name, cfg.outcome_scale)] if cfg.outcome_scale > 0 else []
-                _, q = _batched_sample(
-                    bundle, "guided", Z1, None, g, cfg, [(name, float(sc))], outcome=og
-                )
-                qs.append(q)
+                seed0 = base + 50_000 + 1_000 * gi + int(sc)
+                fields = [
+                    {
+                        **common,
+                        "z1": z1[i],
+                        "guidance": [(name, float(sc))],
+                        "outcome_scale": cfg.outcome_scale,
+                        "num_samples": kg,
+                        "seed": seed0 + m * kg,
+                    }
+                    for m, i in enumerate(sel)
+                ]
+                samples = client.sample_many(Operation.DIFFPUSH_GUIDED, fields)
+                qs += [np.asarray(s.q) for s in samples]
                 rows_ep += [i for i in sel for _ in range(kg)]
-                rows_mode += [1] * len(Z1)
-                rows_goal += [gi] * len(Z1)
-    q_all = torch.cat(qs).numpy().astype(np.float32)
+                rows_mode += [1] * (len(sel) * kg)
+                rows_goal += [gi] * (len(sel) * kg)
+    q_all = np.concatenate(qs).astype(np.float32)
     final = np.zeros(len(q_all), np.float32)
     contact = np.zeros(len(q_all), bool)
     for r, (i, q) in enumerate(zip(rows_ep, q_all, strict=True)):
@@ -178,7 +193,7 @@ def _shard(
         contact[r] = res["contact"]
     frames = [hinge_frame(e) for e in eps]
     return {
-        "cloud1": obs["cloud1"].astype(np.float32),
+        "cloud1": cloud1.astype(np.float32),
         "theta1": np.array([e.theta1 for e in eps], np.float32),
         "thetaT": np.array([e.thetaT for e in eps], np.float32),
         "asset_index": np.array([index[e.asset.asset_id] for e in eps], np.int32),
@@ -192,21 +207,3 @@ def _shard(
         "final_angle": final,
         "contact": contact,
     }
-
-
-def _batched_sample(bundle, mode, Z1, ZT, g, cfg: RolloutConfig, guidance, outcome=(), target=None):
-    return batched(
-        lambda a, b: bundle.sample_trajectories(
-            mode,
-            Z1[a:b],
-            None if ZT is None else ZT[a:b],
-            g[a:b],
-            steps=cfg.steps,
-            sampler=cfg.sampler,
-            guidance=guidance or (),
-            outcome_guidance=outcome,
-            outcome_target=None if target is None else (target[0][a:b], target[1]),
-        ),
-        len(Z1),
-        cfg.batch,
-    )

@@ -14,22 +14,13 @@ app = typer.Typer(help="Run the end-to-end demo (service + planner side + simula
 def demo(
     episodes: int = typer.Option(4, min=1, max=100, help="held-out episodes"),
     seed: int = typer.Option(0, min=0),
-    num_samples: int = typer.Option(
-        8, min=1, max=64, help="candidates per request (guided and bidirectional)"
+    protocol: str = typer.Option(
+        "headline",
+        help="how pushes are drawn and chosen: headline (the tables' configuration), paper "
+        "(one DDPM sample), two-view",
     ),
-    sampler: str = typer.Option("ddim", help="ddpm | ddim"),
-    steps: int = typer.Option(50, min=1, help="denoising steps"),
     out: Path = typer.Option(Path("outputs/demo"), help="output folder"),
     checkpoints: Path = typer.Option(None, help="checkpoint dir (default: committed ones)"),
-    mirror: bool = typer.Option(
-        True,
-        help="also read every cloud through the service's mirror plane (when it declares one)",
-    ),
-    surface_check: bool = typer.Option(
-        True,
-        help="the bidirectional start test also reads the complete surface the service "
-        "decodes from z_1 (as Table I)",
-    ),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
     """Serve the samplers in their own process, then close and move unseen microwave doors
@@ -43,13 +34,9 @@ def demo(
     cfg = DemoConfig(
         episodes=episodes,
         seed=seed,
-        num_samples=num_samples,
-        sampler=sampler,
-        steps=steps,
+        protocol=protocol,
         out=out,
         checkpoints=checkpoints,
-        mirror=mirror,
-        surface_check=surface_check,
     )
     console = Console(stderr=True)
     with Progress(console=console, transient=True) as bar:

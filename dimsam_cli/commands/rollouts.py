@@ -25,15 +25,15 @@ def rollouts(
     target_scale: float = typer.Option(
         0.0, "--target-scale", help="second round: outcome-target guidance, bidirectional"
     ),
+    service: str = typer.Option(
+        None, "--service", help="sample through a running service (http://HOST:PORT, zenoh/...)"
+    ),
     threads: int = typer.Option(2, "--threads"),
     progress: bool = typer.Option(True, "--progress/--no-progress"),
 ) -> None:
     """Sample candidates on random episodes and execute each one (resumable shards)."""
-    import torch
-
-    torch.set_num_threads(threads)
+    from dimsam_cli.commands.eval import connect
     from experiments.rollouts import RolloutConfig, collect_rollouts
-    from services.models.bundle import ModelBundle
 
     if split not in ("train", "heldout"):
         raise typer.BadParameter(f"--split must be train or heldout, got {split!r}")
@@ -47,5 +47,5 @@ def rollouts(
         outcome_scale=outcome_scale,
         target_scale=target_scale,
     )
-    res = collect_rollouts(ModelBundle.from_pretrained(checkpoint), out, cfg, progress=progress)
+    res = collect_rollouts(connect(service, checkpoint, threads), out, cfg, progress=progress)
     typer.echo(json.dumps({k: v for k, v in res.items() if k != "config"}))

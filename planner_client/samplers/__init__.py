@@ -15,6 +15,7 @@ from planner_client.samplers.protocols import (
     GuidedProtocol,
     Protocol,
     get_protocol,
+    overridden,
 )
 from planner_client.samplers.push_sampler import (
     SURFACE_SEED,
@@ -39,4 +40,5 @@ __all__ = [
     "expected_error_score",
     "get_protocol",
     "medoid",
+    "overridden",
 ]

@@ -8,7 +8,7 @@ with no options run the same thing.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -127,3 +127,18 @@ def get_protocol(name: str) -> Protocol:
         return PROTOCOLS[name]
     except KeyError:
         raise ValueError(f"unknown protocol {name!r}; expected one of {list(PROTOCOLS)}") from None
+
+
+# DDIM's steps when a sampler is chosen without steps (DDPM runs the model's own)
+DDIM_STEPS = 50
+DecisionT = TypeVar("DecisionT", BidirectionalProtocol, GuidedProtocol)
+
+
+def overridden(cfg: DecisionT, **given: Any) -> DecisionT:
+    """`cfg` with each given (not None) field replaced, validated (ValueError naming the
+    field). A sampler given without steps takes its own default: DDIM_STEPS for DDIM, the
+    model's own for DDPM."""
+    update = {k: v for k, v in given.items() if v is not None}
+    if "sampler" in update and "steps" not in update:
+        update["steps"] = DDIM_STEPS if update["sampler"] == "ddim" else None
+    return type(cfg).model_validate({**cfg.model_dump(), **update})
