@@ -39,21 +39,35 @@ test: $(STAMP) lint typecheck
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow $(PYTEST_ARGS)
 
-# Regenerates the dataset and the default checkpoints from scratch (see README for timings).
-# The committed checkpoint was trained on viewpoints drawn before the camera kept its
-# standoff (--min-standoff 0); retrained on standoff data it measured no better (session 13).
+# Regenerates the data and the default checkpoint from scratch, in the order the committed
+# checkpoint was made (checkpoints/microwave/README.md, "Provenance"; wall times in
+# docs/RESULTS.md). "committed:" notes say where a committed component was made otherwise.
 models: $(STAMP)
+	# the viewpoints the committed checkpoint was trained on, from before the camera kept its
+	# 0.3 m standoff (docs/decisions/0009-camera-standoff.md)
 	$(BIN)/dimsam collect --out data --split train --trajectories 5000 --seed 0 --min-standoff 0
 	$(BIN)/dimsam collect --out data --split heldout --trajectories 200 --seed 0 --min-standoff 0
-	rm -rf runs/train_work  # resume state of earlier runs would otherwise be picked up
+	rm -rf runs/train_work  # dimsam train's resume state: an earlier run's would be picked up
+	# encoder, decoder, DiffPush, door classifiers, collision model, regression and EBM.
+	# committed: the encoder, decoder, door classifiers and collision model were trained on an
+	# earlier collection of the same command, made by the scripted pusher before it kept
+	# approach margins and had the handle primitive (this code no longer makes that data), the
+	# collision model then retrained by `dimsam train frames`; DiffPush and the regression were
+	# retrained on this collection by `dimsam train diffpush` and `dimsam train baselines`, the
+	# EBM by `dimsam train ebm`, all with the options `all` uses here
 	$(BIN)/dimsam train all --data data --out checkpoints/microwave
-	# a copy of the encoder fine-tuned on the door angle (target readings, closed loops)
-	$(BIN)/dimsam train angle --data data --out checkpoints/microwave
-	# the push-outcome model learns from the trained DiffPush's own executed samples
+	# the push-outcome model learns from the trained DiffPush's own executed samples.
+	# committed: its rollouts were observed before the camera standoff; `dimsam rollouts`
+	# observes with it
 	rm -rf data/rollouts data/rollouts_heldout
 	$(BIN)/dimsam rollouts --checkpoint checkpoints/microwave --out data/rollouts --episodes 2400
 	$(BIN)/dimsam rollouts --checkpoint checkpoints/microwave --out data/rollouts_heldout --split heldout --episodes 150 --seed 1
 	$(BIN)/dimsam train outcome --data data --out checkpoints/microwave
+	# a copy of the encoder fine-tuned on the door angle (target readings, closed loops); it
+	# fits its read-out calibration. committed: the calibration was refitted by `dimsam train
+	# calibrate` as the estimator's reading options changed, last with today's (8 point
+	# subsets of the cloud and 8 of its mirror reflection)
+	$(BIN)/dimsam train angle --data data --out checkpoints/microwave
 
 clean-venv:
 	rm -rf $(VENV)
