@@ -23,8 +23,8 @@ START_MARGIN_M = 0.008
 
 # from the decoded complete surface: the tool's radius plus the decoder's error. 3 cm is the
 # smallest margin that kept every Table I pick of tuning seeds 2 / 3 off a start no
-# free-space move reaches (docs/RESULTS.md, session 14): the sampled starts that are
-# reachable sit a median 8 cm from that surface, the unreachable ones 1.8-2.3 cm.
+# free-space move reaches (docs/decisions/0010-decoded-surface-start-test.md): the sampled
+# starts that are reachable sit a median 8 cm from that surface, the unreachable ones 1.8-2.3 cm.
 SURFACE_START_CLEARANCE_M = 0.03
 # points of the decoded surface the test reads
 SURFACE_POINTS = 2048

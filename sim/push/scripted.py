@@ -41,7 +41,8 @@ class PushConfig:
     # narrow_open_floor up, the contact moved out towards the free edge until the gap there
     # clears the tool by narrow_gap_margin. With narrow_open_p > 0 the data also starts that
     # many handle-less openings in the band. Off by default: retrained on such data (p = 0.1)
-    # the samplers opened no more of Table II's narrow starts (docs/RESULTS.md, session 12).
+    # the samplers opened no more of Table II's narrow starts
+    # (docs/decisions/0008-narrow-gap-demonstrations.md).
     narrow_open_p: float = 0.0
     narrow_open_min: float = 0.05
     narrow_gap_margin: float = 0.004  # m of free gap beyond the tool's diameter
