@@ -1,5 +1,5 @@
-"""`dimsam train {encoder,diffpush,classifiers,collision,baselines,all,frames,outcome,angle,
-calibrate,ebm}`.
+"""`dimsam train <stage>`: one command per stage of the registry
+(services/training/stages), plus `all`, which runs the stages it includes in dependency order.
 
 Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
 The encoder is trained first; its frozen latents feed every other stage.
@@ -13,21 +13,9 @@ from pathlib import Path
 
 import typer
 
-app = typer.Typer(help="Train encoder, DiffPush, classifiers, collision model and baselines.")
+from services.training.stages import STAGES, select
 
-STAGES = [
-    "encoder",
-    "diffpush",
-    "classifiers",
-    "collision",
-    "baselines",
-    "all",
-    "frames",
-    "outcome",
-    "angle",
-    "calibrate",
-    "ebm",
-]
+app = typer.Typer(help="Train encoder, DiffPush, classifiers, collision model and baselines.")
 
 
 def _run(
@@ -45,7 +33,8 @@ def _run(
     budget: str | None = None,
     rollouts: str | None = None,
 ) -> None:
-    from services.training.trainers import TrainConfig, train
+    from services.training.config import TrainConfig
+    from services.training.pipeline import train
 
     if synthetic:
         from services.training.data import write_synthetic_dataset
@@ -57,22 +46,12 @@ def _run(
     key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:8]
     work = str(Path("runs") / "train_work" / f"{out.name}-{key}")
     cfg = TrainConfig(seed=seed, size=size, d_z=d_z, threads=threads, work_dir=work)
-    for name in (
-        "encoder_steps",
-        "diffpush_steps",
-        "classifier_steps",
-        "collision_steps",
-        "baseline_steps",
-        "ebm_steps",
-        "outcome_steps",
-        "angle_steps",
-    ):
+    for name in filter(None, (s.steps_field for s in STAGES.values())):
         setattr(cfg, name, max(1, int(getattr(cfg, name) * steps_scale)))
     for item in filter(None, (stage_steps or "").split(",")):
         k, v = item.split("=")
-        attr = {"classifiers": "classifier_steps", "baselines": "baseline_steps"}.get(
-            k, f"{k}_steps"
-        )
+        # a stage's name, or the prefix of any `<k>_steps` field (e.g. frame=N)
+        attr = (STAGES[k].steps_field if k in STAGES else None) or f"{k}_steps"
         if not hasattr(cfg, attr):
             raise typer.BadParameter(f"unknown stage {k!r} in --stage-steps")
         setattr(cfg, attr, int(v))
@@ -138,19 +117,17 @@ def _make(stage: str):
             rollouts,
         )
 
-    cmd.__doc__ = {
-        "all": "Train every stage in order.",
-        "frames": "Refit the door-frame heads of a trained checkpoint (not part of 'all').",
-        "outcome": "Train the push-outcome model on DATA/rollouts (`dimsam rollouts`; not part "
-        "of 'all', it needs a trained DiffPush).",
-        "angle": "Fine-tune a copy of the trained encoder as the door-angle estimator (not part "
-        "of 'all'; z and every other model are untouched).",
-        "calibrate": "Refit the angle estimator's monotone read-out calibration on the training "
-        "pushes' final states, weights kept (`angle` fits it too).",
-        "ebm": "Retrain the EBM baseline alone (`baselines` trains it with the regression).",
-    }.get(stage, f"Train stage '{stage}'.")
+    cmd.__doc__ = _help(stage)
     return cmd
 
 
-for _s in STAGES:
+def _help(stage: str) -> str:
+    if stage == "all":
+        return f"Train every stage in dependency order: {', '.join(s.name for s in select('all'))}."
+    return STAGES[stage].help
+
+
+# the stages `all` runs, then `all`, then the ones run on their own
+_in_all = [n for n, s in STAGES.items() if s.in_all]
+for _s in [*_in_all, "all", *(n for n in STAGES if n not in _in_all)]:
     app.command(_s)(_make(_s))

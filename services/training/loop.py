@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
@@ -22,6 +23,11 @@ from tqdm import tqdm
 
 def pick_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def to_tensor(x: np.ndarray, dev: torch.device) -> Tensor:
+    """A numpy array on `dev` (made contiguous first: slices of the datasets often are not)."""
+    return torch.from_numpy(np.ascontiguousarray(x)).to(dev)
 
 
 def _save_state(
@@ -178,3 +184,8 @@ def fit(
         "train_seconds": round(time.time() - t0, 1),
         "loss_curve": extra["losses"][-20:],
     }
+
+
+def without_loss_curve(m: dict[str, Any]) -> dict[str, Any]:
+    """`fit`'s metrics less the loss curve, for models whose record keeps only the result."""
+    return {k: v for k, v in m.items() if k != "loss_curve"}
