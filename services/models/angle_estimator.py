@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -25,15 +26,26 @@ from services.models.mirror import reflect_x
 @dataclass
 class AngleEstimatorConfig(EncoderConfig):
     """The encoder backbone's fields (copied from the encoder it starts from); the angle head
-    is the output, so it is always on, and the door-frame head is not needed."""
+    is the output, so it is always on, and the door-frame head is not needed. Defaults: the
+    shipped estimator (checkpoints/microwave/angle_estimator)."""
 
     aux_angle: bool = True
     aux_frame: bool = False
+    test_subsets: int = 8
     # knots of the monotone raw-reading -> angle map (0: raw readings, no calibration)
-    calibration_knots: int = 0
+    calibration_knots: int = 40
     # inference: also read the cloud reflected through the plane x = mirror_plane_x (the same
     # angle, services/models/mirror.py) and average the two readings (each over test_subsets)
-    test_mirror: bool = False
+    test_mirror: bool = True
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = {
+        **EncoderConfig.FORMAT1_DEFAULTS,
+        "aux_frame": False,
+        "calibration_knots": 0,
+        "test_mirror": False,
+    }
 
 
 def fit_calibration(raw: np.ndarray, true: np.ndarray, knots: int) -> tuple[np.ndarray, ...]:
@@ -99,8 +111,10 @@ class DoorAngleEstimator(PointNet2Encoder):
         if enc.angle_head is None:
             raise ValueError("the encoder has no angle head to start from (aux_angle=False)")
         fields = {f.name for f in dataclasses.fields(AngleEstimatorConfig)}
+        # uncalibrated: it reads exactly what the encoder's head reads until calibrated
         cfg = AngleEstimatorConfig(
-            **{k: v for k, v in dataclasses.asdict(enc.cfg).items() if k in fields}
+            **{k: v for k, v in dataclasses.asdict(enc.cfg).items() if k in fields},
+            calibration_knots=0,
         )
         if test_subsets is not None:
             if test_subsets < 1:

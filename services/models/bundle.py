@@ -78,28 +78,11 @@ def default_repo_checkpoint(object_type: str = "microwave") -> Path:
     return Path(__file__).resolve().parents[2] / "checkpoints" / object_type
 
 
-# the EBM baseline as trained by default (session 9; Table I on held-out assets 0.504 / 0.587
-# -> 0.200 / 0.191 rad, episode seeds 0 / 1):
-# door-frame q like DiffPush and regression, counter-examples that only the context tells
-# apart (other rows' pushes, draws from a Gaussian over all pushes, near misses at 3 scales),
-# and a search that starts from that Gaussian (from uniform draws it finds minima that are
-# not pushes: 0.52 rad with the same weights)
-EBM_DEFAULTS: dict[str, Any] = dict(
-    hidden=256,
-    n_negatives=64,
-    q_frame="door",
-    frame_uncertainty=True,
-    uniform_negatives=0.125,
-    batch_negatives=0.25,
-    prior_negatives=0.25,
-    local_sigmas=(0.05, 0.15, 0.5),
-    prior=True,
-    dfo_iters=8,
-)
-
-
 def small_configs(dims: ModelDims) -> dict[str, Any]:
-    """Small but complete networks (tests, service development)."""
+    """Small but complete networks (tests, service development): the shipped layouts (the
+    config defaults) with narrow layers, and a few options kept as the small networks always
+    had them so tests and tiny training runs see what they did: one encoder subset at
+    inference, no mirror plane declared (tests set one where they need it), q loss weight 30."""
     return {
         "encoder": EncoderConfig(
             d_z=dims.d_z,
@@ -111,8 +94,8 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             sa2_k=8,
             sa2_mlp=(32, 64),
             global_mlp=(64, 64),
-            aux_frame=True,
-            center_input=True,
+            test_subsets=1,
+            mirror_plane_x=None,
         ),
         "decoder": DecoderConfig(d_z=dims.d_z, hidden=64),
         "diffpush": DiffPushConfig(
@@ -121,27 +104,13 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
             horizon=dims.horizon,
             dim=16,
             dim_mults=(1, 2),
-            global_cond=True,
             z_pca_dims=min(8, dims.d_z),
-            prediction="v",
-            q_frame="door",
-            frame_uncertainty=True,
+            q_loss_weight=30.0,
         ),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z, hidden=32),
-        "collision": CollisionConfig(
-            d_z=dims.d_z, hidden=32, obstacle_frame="door", frame_uncertainty=True
-        ),
-        "regression": RegressionConfig(
-            d_z=dims.d_z,
-            d_q=dims.d_q,
-            horizon=dims.horizon,
-            hidden=64,
-            q_frame="door",
-            frame_uncertainty=True,
-        ),
-        "ebm": EBMConfig(
-            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, **{**EBM_DEFAULTS, "hidden": 64}
-        ),
+        "collision": CollisionConfig(d_z=dims.d_z, hidden=32),
+        "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
+        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=64),
         "outcome": OutcomeConfig(
             d_z=dims.d_z,
             d_q=dims.d_q,
@@ -154,42 +123,17 @@ def small_configs(dims: ModelDims) -> dict[str, Any]:
 
 
 def default_configs(dims: ModelDims) -> dict[str, Any]:
-    """The configuration `dimsam train` uses by default."""
+    """The configuration `dimsam train` uses by default: the config defaults (the shipped
+    model's configuration), sized to `dims`."""
     return {
-        # 4 subsets of 512 of the 1024 observed points at inference: Table I error 0.199 ->
-        # 0.148 rad against one subset (same weights)
-        "encoder": EncoderConfig(
-            d_z=dims.d_z,
-            n_points=min(dims.n_points, 512),
-            aux_frame=True,
-            center_input=True,
-            test_subsets=4,
-        ),
+        "encoder": EncoderConfig(d_z=dims.d_z, n_points=min(dims.n_points, 512)),
         "decoder": DecoderConfig(d_z=dims.d_z),
-        "diffpush": DiffPushConfig(
-            d_z=dims.d_z,
-            d_q=dims.d_q,
-            horizon=dims.horizon,
-            global_cond=True,
-            z_pca_dims=32,
-            prediction="v",
-            q_loss_weight=10.0,  # 3 q channels x 10 ~ 32 z channels x 1: balanced groups
-            q_frame="door",
-            frame_uncertainty=True,
-        ),
+        "diffpush": DiffPushConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
         "door_classifiers": DoorClassifierConfig(d_z=dims.d_z),
-        "collision": CollisionConfig(d_z=dims.d_z, obstacle_frame="door", frame_uncertainty=True),
-        "regression": RegressionConfig(
-            d_z=dims.d_z,
-            d_q=dims.d_q,
-            horizon=dims.horizon,
-            q_frame="door",
-            frame_uncertainty=True,
-        ),
-        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, **EBM_DEFAULTS),
-        "outcome": OutcomeConfig(
-            d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon, hidden=256, ensemble=5
-        ),
+        "collision": CollisionConfig(d_z=dims.d_z),
+        "regression": RegressionConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "ebm": EBMConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
+        "outcome": OutcomeConfig(d_z=dims.d_z, d_q=dims.d_q, horizon=dims.horizon),
     }
 
 

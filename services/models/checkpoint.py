@@ -4,6 +4,17 @@ Every model class derives from :class:`PretrainedMixin` and declares ``config_cl
 dataclass) and ``kind``. ``save_pretrained(dir)`` writes ``config.json`` (config, kind,
 sha256 of the weights file) and ``model.safetensors``; ``from_pretrained(dir)`` re-computes
 the sha256 and refuses a mismatch.
+
+Config defaults are the shipped model's configuration (checkpoints/microwave), so
+``SomeConfig()`` is what ships. A config.json records ``config_format``; it says what a field
+missing from its ``config`` (one added to the dataclass after the file was written) means:
+
+- format 1 (files without the key): the default the field had before the defaults were made
+  the shipped model's (each config class's ``FORMAT1_DEFAULTS``; fields it does not list kept
+  their default), so files written then keep loading into the same model;
+- format 2: the dataclass default.
+
+A later change of a default that files may rely on needs a new format and its own table.
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ from safetensors.torch import load_file, save, save_file
 
 WEIGHTS_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
+CONFIG_FORMAT = 2  # see the module docstring
 
 
 class ChecksumError(RuntimeError):
@@ -46,10 +58,18 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
+def config_from_dict(cls: type, data: dict[str, Any], config_format: int = CONFIG_FORMAT) -> Any:
+    """The config dataclass `cls` from a config.json's ``config`` written in `config_format`:
+    fields it lacks take that format's defaults, keys `cls` does not know are ignored."""
+    if not 1 <= config_format <= CONFIG_FORMAT:
+        raise ValueError(
+            f"config format {config_format} is not one this code reads (1..{CONFIG_FORMAT})"
+        )
     names = {f.name for f in dataclasses.fields(cls)}
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in names}
-    return cls(**kw)
+    given = {k: v for k, v in data.items() if k in names}
+    if config_format == 1:
+        given = {**getattr(cls, "FORMAT1_DEFAULTS", {}), **given}
+    return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in given.items()})
 
 
 M = TypeVar("M", bound="PretrainedMixin")
@@ -76,6 +96,7 @@ class PretrainedMixin:
             "kind": self.kind,
             "class": type(self).__name__,
             "config": self.saved_config,
+            "config_format": CONFIG_FORMAT,
             "sha256": digest,
             "extra": extra or {},
         }
@@ -100,7 +121,7 @@ class PretrainedMixin:
                 raise ChecksumError(
                     f"{path / WEIGHTS_NAME}: sha256 {digest} does not match recorded {expected}"
                 )
-        cfg = config_from_dict(cls.config_class, meta["config"])
+        cfg = config_from_dict(cls.config_class, meta["config"], meta.get("config_format", 1))
         model = cls(cfg)  # type: ignore[call-arg]
         # the config as written: fields added to the dataclass later do not change a saved
         # checkpoint's version

@@ -10,6 +10,7 @@ world coordinates the MLP memorised the training boxes (train loss ~1e-4, val ac
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -21,11 +22,19 @@ from services.models.encoder import mlp
 
 @dataclass
 class CollisionConfig:
+    """Defaults: the shipped model (checkpoints/microwave/collision)."""
+
     d_z: int = 256
     hidden: int = 256
-    obstacle_frame: str = "world"  # "world" or "door" (False-compatible default for old files)
+    obstacle_frame: str = "door"  # "world" or "door" (see the module docstring)
     frame_hidden: int = 256
-    frame_uncertainty: bool = False  # door-frame head predicts its variance (see door_frame.py)
+    frame_uncertainty: bool = True  # door-frame head predicts its variance (see door_frame.py)
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = dict(
+        obstacle_frame="world", frame_uncertainty=False
+    )
 
 
 class PairwiseCollision(nn.Module, PretrainedMixin):

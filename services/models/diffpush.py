@@ -10,6 +10,7 @@ unconditional (guided) samplers, exactly as Diffuser conditions on its first sta
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -25,6 +26,8 @@ MODES = ("forward", "backward", "bidirectional", "guided", "unconditional")
 
 @dataclass
 class DiffPushConfig:
+    """Defaults: the shipped model (checkpoints/microwave/diffpush)."""
+
     d_z: int = 256
     d_q: int = 3
     horizon: int = 8
@@ -35,32 +38,43 @@ class DiffPushConfig:
     schedule: str = "cosine"
     clip: float = 6.0  # x0 clip in normalised units
     z_loss_weight: float = 1.0
-    # q has 3 of 259 channels: without up-weighting the loss is all z and q is barely learned
-    q_loss_weight: float = 30.0
+    # q has 3 of the 35 channels (32 principal components of z): 3 x 10 ~ 32 x 1 balances the
+    # two groups; without up-weighting the loss is all z and q is barely learned
+    q_loss_weight: float = 10.0
     # also feed the given (clean, normalised) z_1 / z_T to every U-Net block through the time
     # embedding: with inpainting alone the q channels only see the given states through the
     # horizon convolutions, and q was barely conditioned on them (0.3 m waypoint error).
-    # False keeps checkpoints written before this option loadable.
-    global_cond: bool = False
+    global_cond: bool = True
     # Diffuse z in its first k principal components (whitened) instead of all d_z dimensions.
     # Encoder latents are low-rank (99% of the variance in ~23 of 256 normalised dims); with
     # the U-Net's 48-channel first layer the noise in the ~230 empty directions can never be
     # predicted (z eps-MSE stayed at 1.0), so sampled z carried unit noise off the data
-    # manifold and the q channels, which read it, went 0.25-0.3 m wrong. 0 = off (old layout).
-    z_pca_dims: int = 0
+    # manifold and the q channels, which read it, went 0.25-0.3 m wrong. 0 = off (all of z).
+    z_pca_dims: int = 32
     # network output: "eps" (noise) or "v" (Salimans & Ho: v = sqrt(abar) eps - sqrt(1-abar) x0,
     # eps = sqrt(1-abar) x_t + sqrt(abar) v). With "eps" the z channels stayed at eps-MSE 1.0
     # even at t ~ T (where eps ~ x_t), so x0 = x_t / sqrt(abar) exploded to the clip value
     # and sampled z (and the q that read it) left the data; "v" starts from the best linear
     # predictor. The samplers always receive eps.
-    prediction: str = "eps"
+    prediction: str = "v"
     # frame of the diffused q: "world", or "door" (services/models/door_frame.py: q in the
     # closed door's frame, which a head on z predicts; sample() returns world q either way).
     # In the world frame held-out waypoints were ~14 cm off because the net had to learn the
     # object pose's rigid map from 48 objects.
-    q_frame: str = "world"
+    q_frame: str = "door"
     frame_hidden: int = 256
-    frame_uncertainty: bool = False  # door-frame head predicts its variance (see door_frame.py)
+    frame_uncertainty: bool = True  # door-frame head predicts its variance (see door_frame.py)
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = dict(
+        q_loss_weight=30.0,
+        global_cond=False,
+        z_pca_dims=0,
+        prediction="eps",
+        q_frame="world",
+        frame_uncertainty=False,
+    )
 
 
 class DiffPush(nn.Module, PretrainedMixin):

@@ -8,6 +8,7 @@ No batch norm anywhere, so a row's latent never depends on the other rows of the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -18,8 +19,10 @@ from services.models.door_frame import DoorFrameHead
 
 @dataclass
 class EncoderConfig:
+    """Defaults: the shipped encoder (checkpoints/microwave/encoder)."""
+
     d_z: int = 256
-    n_points: int = 256  # clouds are randomly subsampled (fixed seed per row) to this many points
+    n_points: int = 512  # clouds are randomly subsampled (fixed seed per row) to this many points
     sa1_centers: int = 64
     sa1_k: int = 16
     sa1_mlp: tuple[int, ...] = (32, 64)
@@ -30,21 +33,28 @@ class EncoderConfig:
     # auxiliary door-angle head: a training signal, and the "at target" test of closed loops
     aux_angle: bool = True
     # auxiliary door-frame head (hinge origin and directions, services/models/door_frame.py):
-    # a training signal that makes z locate the hinge to ~cm, which the waypoints need.
-    # False keeps checkpoints written before it loadable.
-    aux_frame: bool = False
+    # a training signal that makes z locate the hinge to ~cm, which the waypoints need
+    aux_frame: bool = True
     # run the set abstractions on the cloud minus its centroid and give the centroid to the
     # head: local features become translation-invariant and the position enters z linearly,
-    # instead of surviving two max-pools (the hinge was located to ~2.5 cm without it).
-    # False keeps checkpoints written before it loadable.
-    center_input: bool = False
+    # instead of surviving two max-pools (the hinge was located to ~2.5 cm without it)
+    center_input: bool = True
     # inference: average z over this many fixed random subsets of a larger cloud (each of
     # n_points, seeds 0..k-1), so every observed point is used rather than one subset
-    test_subsets: int = 1
+    # (4 of 512 of the 1024 observed points: Table I error 0.199 -> 0.148 rad against one
+    # subset, same weights)
+    test_subsets: int = 4
     # the vertical plane x = this the training scenes are mirror-symmetric about (None: not
     # known to be). z is not averaged over the reflection (it locates the door); what is
-    # invariant under it can be read twice (services/models/mirror.py).
-    mirror_plane_x: float | None = None
+    # invariant under it can be read twice (services/models/mirror.py). 0: sim.scene puts the
+    # object at x = 0 with symmetric jitter and views, hinges left or right equally often.
+    mirror_plane_x: float | None = 0.0
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = dict(
+        n_points=256, aux_frame=False, center_input=False, test_subsets=1, mirror_plane_x=None
+    )
 
 
 def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -24,19 +25,25 @@ from services.models.encoder import mlp
 
 @dataclass
 class OutcomeConfig:
+    """Defaults: the shipped model (checkpoints/microwave/outcome)."""
+
     d_z: int = 256
     d_q: int = 3
     horizon: int = 8
-    hidden: int = 512
+    hidden: int = 256
     # independently initialised members; their disagreement adds to the predicted variance
     # (a single net was over-confident on held-out assets: 47 % of errors within 1 std)
-    ensemble: int = 1
+    ensemble: int = 5
     q_frame: str = "door"
     frame_hidden: int = 256
     frame_uncertainty: bool = False
     # lower bound of the predicted standard deviation (rad): the simulator's own repeatability
     # is ~0.01 rad, a model claiming more certainty only over-ranks lucky candidates
     min_std: float = 0.01
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = dict(hidden=512, ensemble=1)
 
 
 class PushOutcome(nn.Module, PretrainedMixin):

@@ -13,6 +13,7 @@ Gaussian is where the search starts, so it searches among push-shaped trajectori
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -23,26 +24,49 @@ from services.models.door_frame import Frame, frame_head_for, from_door
 
 @dataclass
 class EBMConfig:
+    """Defaults: the shipped baseline (checkpoints/microwave/ebm). Door-frame q like DiffPush
+    and regression, counter-examples that only the context tells apart (other rows' pushes,
+    draws from a Gaussian over all pushes, near misses at 3 scales), and a search that starts
+    from that Gaussian (from uniform draws it finds minima that are not pushes: 0.52 rad with
+    the same weights). With these, Table I on held-out assets went from 0.504 / 0.587 rad
+    (uniform and small-noise counter-examples only, see the module docstring) to
+    0.200 / 0.191 rad (episode seeds 0 / 1)."""
+
     d_z: int = 256
     d_q: int = 3
     horizon: int = 8
-    hidden: int = 512
+    hidden: int = 256
     bound: float = 3.0  # uniform counter-examples / search box in normalised q units
-    n_negatives: int = 128
+    n_negatives: int = 64
     # "door": energies of q in the door frame predicted from z, like DiffPush and regression
-    q_frame: str = "world"
+    q_frame: str = "door"
     frame_hidden: int = 256
-    frame_uncertainty: bool = False
+    frame_uncertainty: bool = True
     # shares of the counter-examples (the rest are local perturbations of the positive)
-    uniform_negatives: float = 0.5
-    batch_negatives: float = 0.0  # pushes of other rows of the batch
-    prior_negatives: float = 0.0  # draws from the Gaussian over training pushes
+    uniform_negatives: float = 0.125
+    batch_negatives: float = 0.25  # pushes of other rows of the batch
+    prior_negatives: float = 0.25  # draws from the Gaussian over training pushes
     # standard deviations of the local perturbations (normalised units), cycled
-    local_sigmas: tuple[float, ...] = (0.3,)
+    local_sigmas: tuple[float, ...] = (0.05, 0.15, 0.5)
     # the search starts from the Gaussian prior over training pushes (else uniform in bound)
-    prior: bool = False
-    dfo_iters: int = 4
+    prior: bool = True
+    dfo_iters: int = 8
     dfo_sigma: float = 0.3
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = dict(
+        hidden=512,
+        n_negatives=128,
+        q_frame="world",
+        frame_uncertainty=False,
+        uniform_negatives=0.5,
+        batch_negatives=0.0,
+        prior_negatives=0.0,
+        local_sigmas=(0.3,),
+        prior=False,
+        dfo_iters=4,
+    )
 
 
 class EnergyModel(nn.Module, PretrainedMixin):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -13,15 +14,21 @@ from services.models.door_frame import Frame, frame_head_for, from_door
 
 @dataclass
 class RegressionConfig:
+    """Defaults: the shipped baseline (checkpoints/microwave/regression)."""
+
     d_z: int = 256
     d_q: int = 3
     horizon: int = 8
     hidden: int = 512
     # "door": regress q in the door frame predicted from z (as DiffPush does; same data, same
     # representation, so Table I compares the methods, not the frames)
-    q_frame: str = "world"
+    q_frame: str = "door"
     frame_hidden: int = 256
-    frame_uncertainty: bool = False  # door-frame head predicts its variance (see door_frame.py)
+    frame_uncertainty: bool = True  # door-frame head predicts its variance (see door_frame.py)
+
+    # what a missing field of a config.json without config_format (format 1) means: the
+    # defaults these fields had before they were made the shipped model's (checkpoint.py)
+    FORMAT1_DEFAULTS: ClassVar[dict[str, Any]] = dict(q_frame="world", frame_uncertainty=False)
 
 
 class RegressionModel(nn.Module, PretrainedMixin):

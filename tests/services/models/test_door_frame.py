@@ -91,7 +91,16 @@ def test_head_learns_frame() -> None:
 
 def test_diffpush_door_frame_returns_world_q() -> None:
     torch.manual_seed(0)
-    base = DiffPushConfig(d_z=8, dim=8, dim_mults=(1, 2), n_steps=20, global_cond=True)
+    base = DiffPushConfig(
+        d_z=8,
+        dim=8,
+        dim_mults=(1, 2),
+        n_steps=20,
+        z_pca_dims=0,
+        prediction="eps",
+        q_frame="world",
+        frame_uncertainty=False,
+    )
     world = DiffPush(base).eval()
     door = DiffPush(dataclasses.replace(base, q_frame="door")).eval()
     missing = door.load_state_dict(world.state_dict(), strict=False).missing_keys
@@ -112,7 +121,9 @@ def test_diffpush_door_frame_returns_world_q() -> None:
 
 def test_regression_door_frame() -> None:
     torch.manual_seed(0)
-    reg = RegressionModel(RegressionConfig(d_z=8, hidden=16, q_frame="door"))
+    reg = RegressionModel(
+        RegressionConfig(d_z=8, hidden=16, q_frame="door", frame_uncertainty=False)
+    )
     _fixed_head(reg.frame_head, [0.0, 0.8, 0.45], -0.2)
     z = torch.randn(3, 8)
     with torch.no_grad():
@@ -125,7 +136,9 @@ def test_collision_obstacle_in_door_frame() -> None:
     from services.models.collision import CollisionConfig, PairwiseCollision
 
     torch.manual_seed(0)
-    col = PairwiseCollision(CollisionConfig(d_z=8, hidden=16, obstacle_frame="door"))
+    col = PairwiseCollision(
+        CollisionConfig(d_z=8, hidden=16, obstacle_frame="door", frame_uncertainty=False)
+    )
     yaw = 0.3
     _fixed_head(col.frame_head, [0.1, 0.9, 0.45], yaw)
     z = torch.randn(2, 8)

@@ -6,11 +6,23 @@ import torch
 from services.models.baselines.ebm import EBMConfig, EnergyModel
 
 D_Z = 8
+# the plain model the tests start from (world-frame q, uniform and local counter-examples, no
+# prior); each test turns on what it checks
+PLAIN = dict(
+    q_frame="world",
+    frame_uncertainty=False,
+    uniform_negatives=0.5,
+    batch_negatives=0.0,
+    prior_negatives=0.0,
+    local_sigmas=(0.3,),
+    prior=False,
+    dfo_iters=4,
+)
 
 
 def _model(**kw) -> EnergyModel:
     torch.manual_seed(0)
-    return EnergyModel(EBMConfig(d_z=D_Z, hidden=16, n_negatives=16, **kw))
+    return EnergyModel(EBMConfig(d_z=D_Z, hidden=16, n_negatives=16, **{**PLAIN, **kw}))
 
 
 def test_energy_matches_the_concatenated_first_layer():
