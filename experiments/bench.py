@@ -57,8 +57,8 @@ def reconstruction_quality(
     bundle: ModelBundle, data_dir: Path, sampler: str, steps: int | None, n: int = 64, seed: int = 0
 ) -> dict:
     """Bidirectional samples on held-out trajectories (encoded clouds) vs the recorded q."""
+    from services.training.context import encode_clouds
     from services.training.data import load_trajectories
-    from services.training.trainers import encode_clouds
 
     d = load_trajectories(data_dir, "heldout")
     rng = np.random.default_rng(seed)
@@ -104,8 +104,8 @@ def diversity(
     """Mean pairwise waypoint distance among k samples for one (z1, zT): diffusion, the EBM
     (its search from k seeds) and regression (one answer: 0)."""
     if data_dir is not None:
+        from services.training.context import encode_clouds
         from services.training.data import load_trajectories
-        from services.training.trainers import encode_clouds
 
         d = load_trajectories(data_dir, "heldout")
         z = torch.from_numpy(encode_clouds(bundle.encoder, d.clouds[:n_cond]))
@@ -139,8 +139,9 @@ def diversity(
 
 
 def collision_metrics(bundle: ModelBundle, data_dir: Path) -> dict:
+    from services.training.context import encode_clouds
     from services.training.data import load_collision
-    from services.training.trainers import auroc, encode_clouds
+    from services.training.stages.collision import auroc
 
     cd = load_collision(data_dir, "heldout")
     if cd is None:

@@ -70,8 +70,8 @@ def hinge_frame(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
 
 
 # a cloud with fewer points than this on the door panel does not show the door: its angle
-# is read from the body alone (session 10: 45 of 600 held-out initial clouds, read 0.109 rad
-# off on average against 0.019-0.021 with 30 or more door points)
+# is read from the body alone (45 of 600 held-out initial clouds were read 0.109 rad off on
+# average, against 0.019-0.021 with 30 or more door points; docs/decisions/0006)
 DOOR_VISIBLE_POINTS = 10
 
 

@@ -5,7 +5,8 @@ reads them in an estimated one. `dimsam eval ranking --save F` keeps every candi
 episode together with its executed outcome, z_1, z_T and the simulator's frame, so the choice
 Table I would make can be recomputed for any frame:
 
-- `z1`: the outcome model's own head on z_1 (Table I before session 7);
+- `z1`: the outcome model's own head on z_1 (the frame Table I read before
+  docs/decisions/0003);
 - `joint`: DiffPush's head on (z_1, z_T), what Table I uses
   (`predict_outcome(z1, q, frame_latents=zT)`);
 - `true`: the simulator's frame, the bound a better frame estimate could approach.

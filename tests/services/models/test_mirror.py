@@ -12,7 +12,7 @@ import torch
 from services.models.angle_estimator import DoorAngleEstimator
 from services.models.bundle import ModelBundle
 from services.models.mirror import reflect_x
-from services.training.trainers import TrainConfig
+from services.training.config import TrainConfig
 from shared_schemas import ModelDims
 
 

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from services.models.bundle import ModelBundle
+from services.training.config import TrainConfig
 from services.training.data import (
     load_collision,
     load_rollouts,
@@ -18,7 +19,8 @@ from services.training.data import (
     write_synthetic_rollouts,
 )
 from services.training.loop import fit
-from services.training.trainers import TrainConfig, auroc, train
+from services.training.pipeline import train
+from services.training.stages.collision import auroc
 
 
 @pytest.fixture(scope="module")
