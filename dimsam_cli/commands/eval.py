@@ -48,6 +48,31 @@ EXECUTOR_HELP = (
 )
 
 
+# options the table commands share (typer reads each declaration per command)
+EPISODES = typer.Option(100, "--episodes")
+SEED = typer.Option(0, "--seed")
+ASSETS = typer.Option(None, "--asset", help="URDF path (repeatable); default held-out assets")
+PROTOCOL = typer.Option("headline", "--protocol", help=PROTOCOL_HELP)
+PAPER = typer.Option(False, "--paper", help=PAPER_HELP)
+SERVICE = typer.Option(None, "--service", help=SERVICE_HELP)
+CHECKPOINT = typer.Option(
+    None, "--checkpoint", help="bundle dir, in process (default checkpoints/microwave)"
+)
+SAMPLER = typer.Option(None, "--sampler", help="ddpm | ddim")
+STEPS = typer.Option(
+    None, "--steps", help="denoising steps (a sampler given alone: 50 for ddim, 250 ddpm)"
+)
+CANDIDATES = typer.Option(None, "--candidates", help="samples per episode")
+VIEWS = typer.Option(None, "--views", help="clouds per observation: 1 or 2")
+MIRROR = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP)
+SURFACE = typer.Option(None, "--surface-check/--no-surface-check", help=SURFACE_HELP)
+EXECUTOR = typer.Option("tool", "--executor", help=EXECUTOR_HELP)
+PLOTS = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory")
+OUT = typer.Option(None, "--out", help="also write the JSON result here")
+THREADS = typer.Option(2, "--threads")
+AS_JSON = typer.Option(False, "--json")
+
+
 def _protocol(name: str, paper: bool) -> Any:
     from planner_client.samplers import get_protocol
 
@@ -128,22 +153,16 @@ def _bundle(checkpoint: Path | None, threads: int):
 
 @app.command("bidirectional")
 def bidirectional(
-    episodes: int = typer.Option(100, "--episodes"),
-    seed: int = typer.Option(0, "--seed"),
-    asset: list[str] = typer.Option(
-        None, "--asset", help="URDF path (repeatable); default held-out assets"
-    ),
-    protocol: str = typer.Option("headline", "--protocol", help=PROTOCOL_HELP),
-    paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
-    service: str = typer.Option(None, "--service", help=SERVICE_HELP),
-    checkpoint: Path = typer.Option(
-        None, "--checkpoint", help="bundle dir, in process (default checkpoints/microwave)"
-    ),
-    sampler: str = typer.Option(None, "--sampler", help="ddpm | ddim"),
-    steps: int = typer.Option(
-        None, "--steps", help="denoising steps (a sampler given alone: 50 for ddim, 250 ddpm)"
-    ),
-    candidates: int = typer.Option(None, "--candidates", help="samples per episode"),
+    episodes: int = EPISODES,
+    seed: int = SEED,
+    asset: list[str] = ASSETS,
+    protocol: str = PROTOCOL,
+    paper: bool = PAPER,
+    service: str = SERVICE,
+    checkpoint: Path = CHECKPOINT,
+    sampler: str = SAMPLER,
+    steps: int = STEPS,
+    candidates: int = CANDIDATES,
     select: str = typer.Option(
         None,
         "--select",
@@ -163,16 +182,14 @@ def bidirectional(
         help="guide the waypoints towards pushes the push-outcome model expects to end at the "
         "angle read from the target cloud (0 = off)",
     ),
-    views: int = typer.Option(None, "--views", help="clouds per observation: 1 or 2"),
-    mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
-    surface_check: bool = typer.Option(
-        None, "--surface-check/--no-surface-check", help=SURFACE_HELP
-    ),
-    executor: str = typer.Option("tool", "--executor", help=EXECUTOR_HELP),
-    plots: Path = typer.Option(Path("outputs/eval"), "--plots", help="PNG directory"),
-    out: Path = typer.Option(None, "--out", help="also write the JSON result here"),
-    threads: int = typer.Option(2, "--threads"),
-    as_json: bool = typer.Option(False, "--json"),
+    views: int = VIEWS,
+    mirror: bool = MIRROR,
+    surface_check: bool = SURFACE,
+    executor: str = EXECUTOR,
+    plots: Path = PLOTS,
+    out: Path = OUT,
+    threads: int = THREADS,
+    as_json: bool = AS_JSON,
 ) -> None:
     """Table I: |theta_final - theta_target| for diffusion, regression and EBM."""
     from experiments import table1_bidirectional as t1
@@ -205,19 +222,17 @@ def guided(
     goal: list[str] = typer.Option(
         None, "--goal", help="classifier name (repeatable); default all four"
     ),
-    episodes: int = typer.Option(100, "--episodes"),
-    seed: int = typer.Option(0, "--seed"),
-    asset: list[str] = typer.Option(None, "--asset"),
-    protocol: str = typer.Option("headline", "--protocol", help=PROTOCOL_HELP),
-    paper: bool = typer.Option(False, "--paper", help=PAPER_HELP),
-    service: str = typer.Option(None, "--service", help=SERVICE_HELP),
-    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    episodes: int = EPISODES,
+    seed: int = SEED,
+    asset: list[str] = ASSETS,
+    protocol: str = PROTOCOL,
+    paper: bool = PAPER,
+    service: str = SERVICE,
+    checkpoint: Path = CHECKPOINT,
     scale: float = typer.Option(None, "--scale", help="classifier-guidance scale on z_T"),
-    sampler: str = typer.Option(None, "--sampler", help="ddpm | ddim"),
-    steps: int = typer.Option(
-        None, "--steps", help="denoising steps (a sampler given alone: 50 for ddim, 250 ddpm)"
-    ),
-    candidates: int = typer.Option(None, "--candidates", help="samples per episode"),
+    sampler: str = SAMPLER,
+    steps: int = STEPS,
+    candidates: int = CANDIDATES,
     select: str = typer.Option(
         None,
         "--select",
@@ -237,16 +252,14 @@ def guided(
         help="closed loop: re-observe, check the goal with the learned classifier, re-plan up "
         "to N times (0 = the paper's open loop only)",
     ),
-    views: int = typer.Option(None, "--views", help="clouds per observation: 1 or 2"),
-    mirror: bool = typer.Option(None, "--mirror/--no-mirror", help=MIRROR_HELP),
-    surface_check: bool = typer.Option(
-        None, "--surface-check/--no-surface-check", help=SURFACE_HELP
-    ),
-    executor: str = typer.Option("tool", "--executor", help=EXECUTOR_HELP),
-    plots: Path = typer.Option(Path("outputs/eval"), "--plots"),
-    out: Path = typer.Option(None, "--out"),
-    threads: int = typer.Option(2, "--threads"),
-    as_json: bool = typer.Option(False, "--json"),
+    views: int = VIEWS,
+    mirror: bool = MIRROR,
+    surface_check: bool = SURFACE,
+    executor: str = EXECUTOR,
+    plots: Path = PLOTS,
+    out: Path = OUT,
+    threads: int = THREADS,
+    as_json: bool = AS_JSON,
 ) -> None:
     """Table II: success rate of classifier-guided trajectories per goal predicate."""
     from experiments import table2_guided as t2
@@ -277,15 +290,15 @@ def guided(
 
 @app.command("ranking")
 def ranking(
-    episodes: int = typer.Option(100, "--episodes"),
-    seed: int = typer.Option(0, "--seed"),
-    asset: list[str] = typer.Option(None, "--asset"),
+    episodes: int = EPISODES,
+    seed: int = SEED,
+    asset: list[str] = ASSETS,
     goal: list[str] = typer.Option(
         None, "--goal", help="audit Table II's guided candidates for this goal (repeatable)"
     ),
-    protocol: str = typer.Option("headline", "--protocol", help=PROTOCOL_HELP),
-    service: str = typer.Option(None, "--service", help=SERVICE_HELP),
-    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    protocol: str = PROTOCOL,
+    service: str = SERVICE,
+    checkpoint: Path = CHECKPOINT,
     candidates: int = typer.Option(None, "--candidates", help="samples per episode (>= 2)"),
     kinematic: bool = typer.Option(
         True, "--kinematic/--no-kinematic", help="also rank by a kinematic door fed true geometry"
@@ -294,9 +307,9 @@ def ranking(
     plot: Path = typer.Option(
         Path("outputs/eval/ranking.png"), "--plot", help="predicted vs executed (PNG)"
     ),
-    out: Path = typer.Option(None, "--out"),
-    threads: int = typer.Option(2, "--threads"),
-    as_json: bool = typer.Option(False, "--json"),
+    out: Path = OUT,
+    threads: int = THREADS,
+    as_json: bool = AS_JSON,
 ) -> None:
     """Execute all of Table I's (or, with --goal, Table II's) candidates: what the ranking costs.
     The candidates are the tables' own (same protocol, episodes and seeds), without closed
@@ -347,10 +360,10 @@ def ranking(
 @app.command("rescore")
 def rescore(
     saved: list[Path] = typer.Argument(..., help="npz files of `dimsam eval ranking --save F`"),
-    checkpoint: Path = typer.Option(None, "--checkpoint"),
-    out: Path = typer.Option(None, "--out"),
-    threads: int = typer.Option(2, "--threads"),
-    as_json: bool = typer.Option(False, "--json"),
+    checkpoint: Path = CHECKPOINT,
+    out: Path = OUT,
+    threads: int = THREADS,
+    as_json: bool = AS_JSON,
 ) -> None:
     """Rescore saved Table I candidates in other door frames (z_1 alone, z_1 + z_T, true)."""
     from experiments import frame_rescore as fr
@@ -368,11 +381,11 @@ def rescore(
 
 @app.command("bench")
 def bench(
-    checkpoint: Path = typer.Option(None, "--checkpoint"),
+    checkpoint: Path = CHECKPOINT,
     data: Path = typer.Option(Path("data"), "--data", help="dataset root with a heldout split"),
-    threads: int = typer.Option(2, "--threads"),
-    out: Path = typer.Option(None, "--out"),
-    as_json: bool = typer.Option(False, "--json"),
+    threads: int = THREADS,
+    out: Path = OUT,
+    as_json: bool = AS_JSON,
 ) -> None:
     """Latency / samples-per-second of DDPM-250 vs DDIM, quality, diversity, collision AUROC."""
     from experiments import bench as bm
