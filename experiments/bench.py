@@ -83,11 +83,22 @@ def executed_quality(
     """Table I protocol (held-out assets, executed in PyBullet) on fewer episodes: the quality
     that matters. The waypoint error above compares with one of many valid pushes (radius and
     height are free choices of the scripted pushes), so it mostly measures diversity."""
+    from experiments.table1_bidirectional import Table1Config
     from experiments.table1_bidirectional import run as table1
+    from planner_client.samplers import PAPER, overridden
+    from services.engine.engine import SamplerEngine
+    from services.inprocess import InProcessSamplerClient
 
-    r = table1(
-        bundle, episodes=episodes, seed=seed, sampler=sampler, steps=steps, methods=("diffusion",)
-    )["results"]["diffusion"]
+    # the paper's protocol (one sample, open loop) with this sampler
+    one = overridden(PAPER.bidirectional, sampler=sampler, steps=steps)
+    cfg = Table1Config(
+        episodes=episodes,
+        seed=seed,
+        protocol=PAPER.model_copy(update={"bidirectional": one}),
+        methods=("diffusion",),
+    )
+    client = InProcessSamplerClient(SamplerEngine({bundle.object_type: bundle}))
+    r = table1(client, cfg)["results"]["diffusion"]
     return {
         "sampler": sampler,
         "steps": steps or bundle.diffpush.cfg.n_steps,
