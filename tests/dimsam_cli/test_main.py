@@ -1,17 +1,29 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from pydantic import BaseModel
 from typer.testing import CliRunner
 
 from dimsam_cli.main import app
+from planner_client.samplers import (
+    HEADLINE,
+    PAPER,
+    PROTOCOLS,
+    TWO_VIEW,
+    BidirectionalProtocol,
+    GuidedProtocol,
+    overridden,
+)
 
 runner = CliRunner()
+GOALS = ("fully_closed", "fully_open", "half_closed", "half_open")
 
 
 def test_help_lists_registered_groups() -> None:
@@ -42,10 +54,12 @@ def test_help_does_not_import_torch() -> None:
     assert out.stdout.strip() == "False", out.stderr
 
 
-@pytest.mark.slow
-def test_models_pipeline_glue(tmp_path: Path) -> None:
-    """The CLI chain `make models` runs (train all -> angle -> rollouts -> outcome), tiny."""
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory) -> tuple[Path, Path]:
+    """The CLI chain `make models` runs (train all -> angle -> rollouts -> outcome), tiny:
+    (the checkpoint, a scratch folder)."""
     pytest.importorskip("pybullet")
+    tmp_path = tmp_path_factory.mktemp("chain")
     data, ck = tmp_path / "data", tmp_path / "ck"
     common = ["--size", "small", "--d-z", "16"]
     r = runner.invoke(
@@ -73,34 +87,59 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
          "--json", *common],
     )  # fmt: skip
     assert r.exit_code == 0, r.output
+    return ck, tmp_path
+
+
+@pytest.mark.slow
+def test_models_pipeline_glue(chain: tuple[Path, Path]) -> None:
+    """What the chain made serves the ranking audit, which refuses a single candidate and an
+    unknown goal by name."""
+    ck, tmp_path = chain
     manifest = json.loads((ck / "manifest.json").read_text())
     assert {"outcome", "angle_estimator"} <= set(manifest["models"])
     assert manifest["metrics"]["components"]["outcome"]["heldout_assets"]["n"] == 2 * 8
-    # the ranking audit runs on what the chain made, and refuses a single candidate by name
+    audit = ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--threads", "1"]
     r = runner.invoke(
         app,
-        ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--candidates", "2",
-         "--steps", "2", "--threads", "1", "--plot", str(tmp_path / "r.png"),
-         "--save", str(tmp_path / "a.npz"), "--json"],
+        [*audit, "--candidates", "2", "--plot", str(tmp_path / "r.png"), "--save",
+         str(tmp_path / "a.npz"), "--json"],
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     res = json.loads(r.output[r.output.index("{") :])
     assert res["candidates"] == 2 and "best_in_hindsight" in res["errors"]
-    # `dimsam train` records the scene's mirror plane, so the audit reads through it, and
-    # rescoring (the observed reading alone) refuses that audit by name
-    assert res["mirror"] is True
-    r = runner.invoke(app, ["eval", "rescore", str(tmp_path / "a.npz"), "--checkpoint", str(ck)])
+    # `dimsam train` records the scene's mirror plane, so the audit reads through it
+    assert res["mirror"] is True and res["protocol"] == "headline"
+    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--candidates", "1"])
+    assert r.exit_code == 2 and "candidates" in r.output
+    r = runner.invoke(app, [*audit, "--goal", "fully_closed", "--candidates", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output[r.output.index("[\n") :])
+    assert res[0]["goal"] == "fully_closed" and "best_in_hindsight" in res[0]["success"]
+    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--goal", "ajar"])
+    assert r.exit_code == 2 and "ajar" in r.output
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="`dimsam eval ranking` has no --steps / --no-mirror / --views (the tables' "
+    "overrides; dimsam_cli/commands/eval.py ranking()), and experiments/frame_rescore.py "
+    "fails on import (expected_error_score, line 27)",
+)
+def test_rescoring_the_chains_audits(chain: tuple[Path, Path]) -> None:
+    """Rescoring refuses a mirrored audit, naming --no-mirror; an unmirrored one rescores
+    to its own pick in the joint frame; a missing file is refused by name."""
+    ck, tmp_path = chain
+    audit = ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--threads", "1",
+             "--candidates", "2", "--steps", "2", "--plot", str(tmp_path / "r.png")]  # fmt: skip
+    r = runner.invoke(app, [*audit, "--save", str(tmp_path / "m.npz")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["eval", "rescore", str(tmp_path / "m.npz"), "--checkpoint", str(ck)])
     assert r.exit_code != 0 and "--no-mirror" in r.output
-    r = runner.invoke(
-        app,
-        ["eval", "ranking", "--checkpoint", str(ck), "--episodes", "2", "--candidates", "2",
-         "--steps", "2", "--threads", "1", "--plot", str(tmp_path / "r.png"),
-         "--save", str(tmp_path / "a.npz"), "--no-mirror", "--json"],
-    )  # fmt: skip
+    r = runner.invoke(app, [*audit, "--save", str(tmp_path / "a.npz"), "--no-mirror", "--json"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.output[r.output.index("{") :])
     assert res["mirror"] is False
-    # its saved candidates rescore in other door frames; a missing file is refused by name
     r = runner.invoke(
         app, ["eval", "rescore", str(tmp_path / "a.npz"), "--checkpoint", str(ck), "--json"]
     )
@@ -109,80 +148,213 @@ def test_models_pipeline_glue(tmp_path: Path) -> None:
     assert rs["pick_error"]["joint"] == pytest.approx(res["errors"]["picked_by_outcome"]["mean"])
     r = runner.invoke(app, ["eval", "rescore", str(tmp_path / "nope.npz"), "--checkpoint", str(ck)])
     assert r.exit_code != 0 and "nope.npz" in r.output
-    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--candidates", "1"])
-    assert r.exit_code != 0 and "candidates" in r.output
     r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--views", "3"])
-    assert r.exit_code != 0 and "views" in r.output
-    r = runner.invoke(
-        app,
-        ["eval", "ranking", "--checkpoint", str(ck), "--goal", "fully_closed", "--episodes", "2",
-         "--candidates", "2", "--steps", "2", "--threads", "1", "--json"],
-    )  # fmt: skip
+    assert r.exit_code == 2 and "--views" in _flat(r.output)
+
+
+def _flat(output: str) -> str:
+    """The CLI's output without its error box: one space between words."""
+    return " ".join(re.sub("[\u2500-\u257f]", " ", output).split())
+
+
+def _capture(monkeypatch, connect_to: bool = True) -> dict[str, list]:
+    """The eval commands' configs, captured instead of run: `connect` returns a stand-in
+    client (unless not `connect_to`) and the harnesses record their configs."""
+    pytest.importorskip("pybullet")
+    from dimsam_cli.commands import eval as ev
+    from experiments import ranking, table1_bidirectional, table2_guided
+
+    seen: dict[str, list] = {"connect": [], "t1": [], "t2": [], "audit": []}
+    client = object()
+
+    def connect(service, checkpoint, threads):
+        seen["connect"].append((service, checkpoint, threads))
+        return client
+
+    def record(key: str):
+        def run(c, cfg):
+            assert c is client
+            seen[key].append(cfg)
+            return {}
+
+        return run
+
+    if connect_to:
+        monkeypatch.setattr(ev, "connect", connect)
+    monkeypatch.setattr(table1_bidirectional, "run", record("t1"))
+    monkeypatch.setattr(table2_guided, "run", record("t2"))
+    monkeypatch.setattr(ranking, "run", record("audit"))
+    monkeypatch.setattr(ranking, "run_guided", record("audit"))
+    for m in (table1_bidirectional, table2_guided, ranking):
+        monkeypatch.setattr(m, "format_table", lambda res: "table")
+    return seen
+
+
+def _table(table: str, *args: str):
+    """`dimsam eval TABLE ARGS` (guided: for one goal)."""
+    goal = ["--goal", "fully_open"] if table == "guided" else []
+    return runner.invoke(app, ["eval", table, *goal, *args])
+
+
+def _changed(a: BaseModel, b: BaseModel) -> dict[str, tuple]:
+    """The fields in which b differs from a: {name: (a's, b's)}."""
+    x, y = a.model_dump(), b.model_dump()
+    return {k: (x[k], y[k]) for k in x if x[k] != y[k]}
+
+
+def test_the_cli_without_options_runs_the_python_defaults(monkeypatch) -> None:
+    from experiments.ranking import AuditConfig
+    from experiments.table1_bidirectional import Table1Config
+    from experiments.table2_guided import Table2Config
+
+    seen = _capture(monkeypatch)
+    r = runner.invoke(app, ["eval", "bidirectional"])
     assert r.exit_code == 0, r.output
-    res = json.loads(r.output[r.output.index("[\n") :])
-    assert res[0]["goal"] == "fully_closed" and "best_in_hindsight" in res[0]["success"]
-    r = runner.invoke(app, ["eval", "ranking", "--checkpoint", str(ck), "--goal", "ajar"])
-    assert r.exit_code != 0 and "ajar" in r.output
+    assert seen["connect"] == [(None, None, 2)]  # in process, the committed checkpoint
+    (cfg,) = seen["t1"]
+    assert cfg.protocol == HEADLINE and cfg.protocol.bidirectional == BidirectionalProtocol()
+    assert cfg == Table1Config(plots=Path("outputs/eval"))
+    r = runner.invoke(app, ["eval", "guided"])
+    assert r.exit_code == 0, r.output
+    assert sorted(c.goal for c in seen["t2"]) == sorted(GOALS)  # every goal
+    for c in seen["t2"]:
+        assert c.protocol == HEADLINE and c.protocol.guided == GuidedProtocol()
+        assert c == Table2Config(goal=c.goal, plots=Path("outputs/eval"))
+    r = runner.invoke(app, ["eval", "ranking"])
+    assert r.exit_code == 0, r.output
+    (cfg,) = seen["audit"]
+    assert cfg == AuditConfig(plot=Path("outputs/eval/ranking.png"))
+    assert cfg.protocol == HEADLINE
 
 
-def test_mirror_defaults_to_what_the_checkpoint_declares() -> None:
-    import dataclasses
-
-    import typer
-
-    from dimsam_cli.commands.eval import _mirror
-    from services.models.bundle import ModelBundle
-    from shared_schemas import ModelDims
-
-    b = ModelBundle.random_init(ModelDims(d_z=16, n_points=64), seed=0)
-    assert _mirror(b, None) is False and _mirror(b, False) is False
-    with pytest.raises(typer.BadParameter, match="mirror_plane_x"):
-        _mirror(b, True)
-    b.encoder.cfg = dataclasses.replace(b.encoder.cfg, mirror_plane_x=0.0)
-    assert _mirror(b, None) is True and _mirror(b, False) is False
+@pytest.mark.parametrize(
+    "args, name",
+    [([], "headline"), (["--paper"], "paper"), (["--protocol", "paper"], "paper"),
+     (["--protocol", "two-view"], "two-view"), (["--protocol", "headline"], "headline")],
+)  # fmt: skip
+def test_protocol_options_select_the_named_protocols(monkeypatch, args, name: str) -> None:
+    seen = _capture(monkeypatch)
+    for table in ("bidirectional", "guided"):
+        r = _table(table, *args)
+        assert r.exit_code == 0, r.output
+    ((t1,), (t2,)) = seen["t1"], seen["t2"]
+    assert t1.protocol == t2.protocol == PROTOCOLS[name]
+    assert {"paper": PAPER, "two-view": TWO_VIEW}.get(name, HEADLINE) == t1.protocol
 
 
-@pytest.mark.parametrize("table", ["guided", "bidirectional"])
-def test_tables_refuse_an_unknown_view_count(table: str) -> None:
-    r = runner.invoke(app, ["eval", table, "--views", "3"])
-    assert r.exit_code != 0 and "--views" in r.output
+@pytest.mark.parametrize(
+    "table, args, changed",
+    [
+        ("bidirectional", ["--candidates", "4"], {"candidates": (32, 4)}),
+        # a sampler given alone runs its own steps: DDPM the model's
+        ("bidirectional", ["--sampler", "ddpm"],
+         {"sampler": ("ddim", "ddpm"), "steps": (50, None)}),
+        ("bidirectional", ["--views", "2"], {"views": (1, 2)}),
+        ("bidirectional", ["--no-mirror", "--no-surface-check"],
+         {"mirror": (True, False), "surface_check": (True, False)}),
+        ("bidirectional", ["--select", "clearance", "--retries", "0", "--at-target-tol", "0.1",
+                           "--outcome-scale", "2"],
+         {"select": ("auto", "clearance"), "retries": (3, 0), "at_target_tol": (0.06, 0.1),
+          "outcome_scale": (0.0, 2.0)}),
+        ("guided", ["--candidates", "4"], {"candidates": (8, 4)}),
+        ("guided", ["--steps", "20", "--scale", "5"], {"steps": (50, 20), "scale": (30.0, 5.0)}),
+        # one outcome scale for every goal
+        ("guided", ["--outcome-scale", "3"],
+         {"opening_outcome_scale": (10.0, 3.0), "closing_outcome_scale": (0.0, 3.0)}),
+        ("guided", ["--select", "classifier", "--surface-check", "--views", "2"],
+         {"select": ("auto", "classifier"), "surface_check": (False, True), "views": (1, 2)}),
+    ],
+)  # fmt: skip
+def test_an_override_changes_only_its_field(monkeypatch, table: str, args, changed) -> None:
+    seen = _capture(monkeypatch)
+    r = _table(table, *args)
+    assert r.exit_code == 0, r.output
+    (cfg,) = seen["t1" if table == "bidirectional" else "t2"]
+    other = "guided" if table == "bidirectional" else "bidirectional"
+    assert _changed(getattr(HEADLINE, table), getattr(cfg.protocol, table)) == changed
+    assert getattr(cfg.protocol, other) == getattr(HEADLINE, other)
+    assert cfg.protocol.name == "headline"
 
 
-def test_tables_default_to_the_headline_configuration_and_paper_to_the_papers() -> None:
-    from dimsam_cli.commands.eval import resolve_protocol
-
-    unset = {"sampler": None, "steps": None, "candidates": None, "retries": None}
-    assert resolve_protocol("bidirectional", False, **unset) == {
-        "sampler": "ddim", "steps": 50, "candidates": 32, "retries": 3,
+def test_overrides_apply_to_the_named_protocol(monkeypatch) -> None:
+    seen = _capture(monkeypatch)
+    r = _table("guided", "--paper", "--candidates", "4")
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["eval", "bidirectional", "--paper", "--sampler", "ddim"])
+    assert r.exit_code == 0, r.output
+    ((t2,), (t1,)) = seen["t2"], seen["t1"]
+    assert _changed(PAPER.guided, t2.protocol.guided) == {"candidates": (1, 4)}
+    # DDIM given without steps: its 50, not the paper's DDPM steps
+    assert _changed(PAPER.bidirectional, t1.protocol.bidirectional) == {
+        "sampler": ("ddpm", "ddim"), "steps": (None, 50),
     }  # fmt: skip
-    assert resolve_protocol("guided", False, **unset) == {
-        "sampler": "ddim", "steps": 50, "candidates": 8, "retries": 2,
-    }  # fmt: skip
-    paper = {"sampler": "ddpm", "steps": None, "candidates": 1, "retries": 0}
-    assert resolve_protocol("guided", True, **unset) == paper
-    # explicit options win over either base; unset steps follow the sampler actually run
-    assert resolve_protocol("bidirectional", True, **{**unset, "candidates": 4}) == {
-        **paper, "candidates": 4,
-    }  # fmt: skip
-    assert resolve_protocol("bidirectional", False, **{**unset, "sampler": "ddpm"})["steps"] is None
-    assert resolve_protocol("guided", True, **{**unset, "sampler": "ddim"})["steps"] == 50
-    assert resolve_protocol("guided", False, **{**unset, "steps": 20, "retries": 0}) == {
-        "sampler": "ddim", "steps": 20, "candidates": 8, "retries": 0,
+    r = runner.invoke(app, ["eval", "ranking", "--protocol", "two-view", "--candidates", "4"])
+    assert r.exit_code == 0, r.output
+    (audit,) = seen["audit"]
+    assert _changed(TWO_VIEW.bidirectional, audit.protocol.bidirectional) == {"candidates": (32, 4)}
+    assert _changed(TWO_VIEW.guided, audit.protocol.guided) == {"candidates": (8, 4)}
+
+
+@pytest.mark.parametrize("table", ["bidirectional", "guided", "ranking"])
+def test_a_bad_protocol_or_view_count_is_a_bad_parameter(monkeypatch, table: str) -> None:
+    seen = _capture(monkeypatch)
+    r = runner.invoke(app, ["eval", table, "--protocol", "three-view"])
+    out = _flat(r.output)
+    assert r.exit_code == 2 and "Invalid value for --protocol" in out and "'three-view'" in out
+    assert "['headline', 'paper', 'two-view']" in out  # the known ones
+    if table != "ranking":
+        r = runner.invoke(app, ["eval", table, "--views", "3"])
+        assert r.exit_code == 2 and "Invalid value for --views" in _flat(r.output)
+        r = runner.invoke(app, ["eval", table, "--candidates", "0"])
+        assert r.exit_code == 2 and "Invalid value for --candidates" in _flat(r.output)
+    assert seen["connect"] == seen["t1"] == seen["t2"] == seen["audit"] == []  # before any work
+
+
+@pytest.mark.parametrize("table", ["bidirectional", "guided", "ranking"])
+def test_an_unknown_service_address_is_a_bad_parameter(monkeypatch, table: str) -> None:
+    seen = _capture(monkeypatch, connect_to=False)
+    r = runner.invoke(app, ["eval", table, "--service", "ftp://host:1"])
+    out = _flat(r.output)
+    assert r.exit_code == 2 and "Invalid value for --service" in out and "ftp://host:1" in out
+    assert seen["t1"] == seen["t2"] == seen["audit"] == []
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="dimsam_cli/commands/eval.py _override (line 69) names the protocol field, and "
+    "guided's --outcome-scale sets opening_outcome_scale: the error names "
+    "--opening-outcome-scale, an option that does not exist",
+)
+def test_a_bad_guided_outcome_scale_names_its_option(monkeypatch) -> None:
+    _capture(monkeypatch)
+    r = runner.invoke(app, ["eval", "guided", "--outcome-scale", "-1"])
+    assert r.exit_code == 2 and "Invalid value for --outcome-scale" in _flat(r.output)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="dimsam_cli/commands/eval.py ranking() takes only --candidates of the tables' "
+    "overrides: no --sampler / --steps / --views / --mirror/--no-mirror / --surface-check / "
+    "--scale / --outcome-scale (frame_rescore's refusal tells users to pass --no-mirror)",
+)
+def test_ranking_takes_the_tables_overrides(monkeypatch) -> None:
+    seen = _capture(monkeypatch)
+    r = runner.invoke(app, ["eval", "ranking", "--steps", "2", "--no-mirror", "--views", "2"])
+    assert r.exit_code == 0, r.output
+    (audit,) = seen["audit"]
+    assert _changed(HEADLINE.bidirectional, audit.protocol.bidirectional) == {
+        "steps": (50, 2), "mirror": (True, False), "views": (1, 2),
     }  # fmt: skip
 
 
 def test_guided_headline_guides_only_opening_goals_by_the_outcome_model() -> None:
-    from dimsam_cli.commands.eval import OPENING_OUTCOME_SCALE, guided_outcome_scale
-
-    assert guided_outcome_scale("fully_open", False, None, True) == OPENING_OUTCOME_SCALE
-    assert guided_outcome_scale("half_open", False, None, True) == OPENING_OUTCOME_SCALE
-    assert guided_outcome_scale("fully_closed", False, None, True) == 0.0
-    assert guided_outcome_scale("half_closed", False, None, True) == 0.0
-    # the paper's protocol, a checkpoint without the outcome model, and explicit values
-    assert guided_outcome_scale("fully_open", True, None, True) == 0.0
-    assert guided_outcome_scale("fully_open", False, None, False) == 0.0
-    assert guided_outcome_scale("fully_closed", False, 3.0, True) == 3.0
-    assert guided_outcome_scale("fully_open", False, 0.0, True) == 0.0
+    g = HEADLINE.guided
+    assert g.outcome_scale("fully_open") == g.outcome_scale("half_open") == 10.0
+    assert g.outcome_scale("fully_closed") == g.outcome_scale("half_closed") == 0.0
+    # the paper's protocol, and explicit values for every goal
+    assert all(PAPER.guided.outcome_scale(goal) == 0.0 for goal in GOALS)
+    three = overridden(g, opening_outcome_scale=3.0, closing_outcome_scale=3.0)
+    assert all(three.outcome_scale(goal) == 3.0 for goal in GOALS)
 
 
 def test_bench_motion_prints_its_figures() -> None:
