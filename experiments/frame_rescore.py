@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from experiments.common import mean_se
-from experiments.table1_bidirectional import expected_error_score
+from planner_client.samplers import expected_error_score
 from services.models.bundle import ModelBundle
 from services.models.door_frame import Frame, to_door
 from sim.perception.clearance import pick_by_clearance
@@ -83,7 +83,7 @@ def rescore_file(bundle: ModelBundle, d: dict[str, np.ndarray]) -> dict[str, dic
         with torch.no_grad():
             mu, std = bundle.outcome.forward_frame(z1, to_door(q, frame))  # type: ignore[union-attr]
         mu, std = mu.view(n, k).numpy(), std.view(n, k).numpy()
-        score = expected_error_score(mu, std, d["aT"])
+        score = expected_error_score(mu, std, d["aT"][:, None])
         # the audit's start test: the decoded surface too when it read one
         sc = d.get("surface_clearance")
         pick = [

@@ -82,7 +82,13 @@ def _protocol(name: str, paper: bool) -> Any:
         raise typer.BadParameter(str(e), param_hint="--protocol") from e
 
 
+# protocol fields set by an option of another name
+OPTION_OF = {"opening_outcome_scale": "--outcome-scale", "closing_outcome_scale": "--outcome-scale"}
+
+
 def _override(cfg: Any, **given: Any) -> Any:
+    """The protocol decision `cfg` with the options given (not None); a bad value is a
+    BadParameter naming its option."""
     from pydantic import ValidationError
 
     from planner_client.samplers import overridden
@@ -91,8 +97,19 @@ def _override(cfg: Any, **given: Any) -> Any:
         return overridden(cfg, **given)
     except ValidationError as e:
         err = e.errors()[0]
-        field = "--" + str(err["loc"][0]).replace("_", "-") if err["loc"] else None
-        raise typer.BadParameter(err["msg"], param_hint=field) from e
+        name = str(err["loc"][0]) if err["loc"] else ""
+        hint = OPTION_OF.get(name, "--" + name.replace("_", "-")) if name else None
+        raise typer.BadParameter(err["msg"], param_hint=hint) from e
+
+
+def _check_mirror(client: Any, mirror: bool | None) -> None:
+    """An explicit --mirror needs a checkpoint that declares the mirror plane (the protocol's
+    default mirror is used only where it does)."""
+    if mirror and client.models().mirror_plane_x is None:
+        raise typer.BadParameter(
+            "the served checkpoint declares no mirror plane (encoder mirror_plane_x)",
+            param_hint="--mirror",
+        )
 
 
 def connect(service: str | None, checkpoint: Path | None, threads: int) -> Any:
@@ -210,6 +227,7 @@ def bidirectional(
         plots=plots,
     )
     client = connect(service, checkpoint, threads)
+    _check_mirror(client, mirror)
     try:
         res = t1.run(client, cfg)
     except ValueError as e:
@@ -275,6 +293,7 @@ def guided(
     )  # fmt: skip
     named = named.model_copy(update={"guided": decision})
     client = connect(service, checkpoint, threads)
+    _check_mirror(client, mirror)
     res = []
     for g in goals:
         cfg = t2.Table2Config(
@@ -299,7 +318,16 @@ def ranking(
     protocol: str = PROTOCOL,
     service: str = SERVICE,
     checkpoint: Path = CHECKPOINT,
+    sampler: str = SAMPLER,
+    steps: int = STEPS,
     candidates: int = typer.Option(None, "--candidates", help="samples per episode (>= 2)"),
+    views: int = VIEWS,
+    mirror: bool = MIRROR,
+    surface_check: bool = SURFACE,
+    scale: float = typer.Option(None, "--scale", help="Table II's guidance scale (with --goal)"),
+    outcome_scale: float = typer.Option(
+        None, "--outcome-scale", help="outcome guidance, every goal (Table I: towards the target)"
+    ),
     kinematic: bool = typer.Option(
         True, "--kinematic/--no-kinematic", help="also rank by a kinematic door fed true geometry"
     ),
@@ -318,13 +346,24 @@ def ranking(
 
     _check_goals(goal or [])
     named = _protocol(protocol, False)
+    shared = dict(
+        sampler=sampler, steps=steps, candidates=candidates, views=views, mirror=mirror,
+        surface_check=surface_check,
+    )  # fmt: skip
     named = named.model_copy(
         update={
-            "bidirectional": _override(named.bidirectional, candidates=candidates),
-            "guided": _override(named.guided, candidates=candidates),
+            "bidirectional": _override(named.bidirectional, **shared, outcome_scale=outcome_scale),
+            "guided": _override(
+                named.guided,
+                **shared,
+                scale=scale,
+                opening_outcome_scale=outcome_scale,
+                closing_outcome_scale=outcome_scale,
+            ),  # fmt: skip
         }
     )
     client = connect(service, checkpoint, threads)
+    _check_mirror(client, mirror)
 
     def saved(g: str) -> Path | None:
         return None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}")

@@ -120,12 +120,6 @@ def test_models_pipeline_glue(chain: tuple[Path, Path]) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="`dimsam eval ranking` has no --steps / --no-mirror / --views (the tables' "
-    "overrides; dimsam_cli/commands/eval.py ranking()), and experiments/frame_rescore.py "
-    "fails on import (expected_error_score, line 27)",
-)
 def test_rescoring_the_chains_audits(chain: tuple[Path, Path]) -> None:
     """Rescoring refuses a mirrored audit, naming --no-mirror; an unmirrored one rescores
     to its own pick in the joint frame; a missing file is refused by name."""
@@ -319,24 +313,12 @@ def test_an_unknown_service_address_is_a_bad_parameter(monkeypatch, table: str) 
     assert seen["t1"] == seen["t2"] == seen["audit"] == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="dimsam_cli/commands/eval.py _override (line 69) names the protocol field, and "
-    "guided's --outcome-scale sets opening_outcome_scale: the error names "
-    "--opening-outcome-scale, an option that does not exist",
-)
 def test_a_bad_guided_outcome_scale_names_its_option(monkeypatch) -> None:
     _capture(monkeypatch)
     r = runner.invoke(app, ["eval", "guided", "--outcome-scale", "-1"])
     assert r.exit_code == 2 and "Invalid value for --outcome-scale" in _flat(r.output)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="dimsam_cli/commands/eval.py ranking() takes only --candidates of the tables' "
-    "overrides: no --sampler / --steps / --views / --mirror/--no-mirror / --surface-check / "
-    "--scale / --outcome-scale (frame_rescore's refusal tells users to pass --no-mirror)",
-)
 def test_ranking_takes_the_tables_overrides(monkeypatch) -> None:
     seen = _capture(monkeypatch)
     r = runner.invoke(app, ["eval", "ranking", "--steps", "2", "--no-mirror", "--views", "2"])

@@ -2,32 +2,13 @@
 
 from __future__ import annotations
 
-import importlib
-from types import ModuleType
-
 import numpy as np
 import pytest
 
 pytest.importorskip("pybullet")
 
-from experiments import ranking  # noqa: E402
+from experiments import frame_rescore, ranking  # noqa: E402
 from experiments.ranking import AuditConfig  # noqa: E402
-
-# experiments/frame_rescore.py imports expected_error_score from
-# experiments.table1_bidirectional, which 22760c2 moved to planner_client.samplers (where it
-# takes one target angle, not one per row: rescore_file then needs d["aT"][:, None]); the
-# module, and `dimsam eval rescore`, fail on import. Imported inside each test meanwhile.
-BROKEN_IMPORT = pytest.mark.xfail(
-    strict=True,
-    raises=ImportError,
-    reason="experiments/frame_rescore.py:27 imports expected_error_score from "
-    "experiments.table1_bidirectional, which no longer defines it (22760c2)",
-)
-pytestmark = BROKEN_IMPORT
-
-
-def _frame_rescore() -> ModuleType:
-    return importlib.import_module("experiments.frame_rescore")
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +24,6 @@ def saved(bundle, client, tiny, tmp_path_factory):
 
 
 def test_joint_frame_is_table1s_pick(saved) -> None:
-    frame_rescore = _frame_rescore()
     b, audit, path = saved
     res = frame_rescore.run(b, [path, path])
     # Table I (and so the audit) scores in the joint frame: rescoring there gives its pick
@@ -57,7 +37,6 @@ def test_joint_frame_is_table1s_pick(saved) -> None:
 
 
 def test_rescoring_in_another_frame_changes_the_predictions(saved) -> None:
-    frame_rescore = _frame_rescore()
     b, _, path = saved
     r = frame_rescore.rescore_file(b, frame_rescore.load_saved(path))
     assert set(r) == set(frame_rescore.FRAMES)
@@ -65,7 +44,6 @@ def test_rescoring_in_another_frame_changes_the_predictions(saved) -> None:
 
 
 def test_rescore_refuses_what_it_cannot_rescore(saved, tmp_path) -> None:
-    frame_rescore = _frame_rescore()
     b, _, path = saved
     d = dict(np.load(path))
     del d["zT"], d["hinge_origin"]

@@ -456,13 +456,6 @@ def test_bench_diversity_reports_diffusion_and_the_ebm(bundle: ModelBundle) -> N
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="experiments/bench.py executed_quality (line 88) still calls "
-    "table1_bidirectional.run(bundle, episodes=..., sampler=..., steps=..., methods=...), "
-    "the API before 22760c2; run now takes (client, Table1Config)",
-)
 def test_bench_executed_quality(bundle: ModelBundle) -> None:
     r = bench.executed_quality(bundle, "ddim", 3, episodes=2)
     assert r["episodes"] == 2 and r["mean_angle_error_rad"] >= 0 and r["steps"] == 3
