@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from experiments.arm_execution import arm_failures, arm_fallbacks, executor_session
+from experiments.closed_loop import closed_loop
 from experiments.common import (
     DOOR_VISIBLE_POINTS,
     Episode,
@@ -207,51 +208,21 @@ def _closed_loop(
     seed: int,
     executor: str,
 ) -> dict[str, Any]:
-    """What a robot does after the open-loop push: observe the door again from a fresh
-    viewpoint, test "at target" with the learned angle reading (PushSampler.at_target, aT
-    read from the target observations), and if not, sample again from the new observation
-    towards the same target (the same candidates and selection) and execute from there. The
-    true angle only scores the result."""
+    """experiments.closed_loop with the "at target" test of the learned angle reading
+    (PushSampler.at_target, aT read from the target observations); a re-plan samples from
+    the new observation towards the same target (the same candidates and selection)."""
     p = sampler.protocol.bidirectional
-    T, n_pts = sampler.info.dims.horizon, sampler.info.dims.n_points
-    theta = [r["final_angle"] for r in rows]
-    attempts = [1] * len(eps)
-    done = [False] * len(eps)
-    unreachable = [not r["start_reachable"] for r in rows]  # any attempt's, see Table II
-    # strict: the door where it was before the first unreachable attempt (the robot could
-    # not have executed that one, nor planned from its result)
-    strict = [e.theta1 if u else t for e, u, t in zip(eps, unreachable, theta, strict=True)]
-    for rnd in range(1, p.retries + 1):
-        todo = [i for i in range(len(eps)) if not done[i]]
-        if not todo:
-            break
-        views = [int(eps[i].view1 + 7919 * rnd) % (2**31) for i in todo]
-        now = sampler.read(
-            [
-                observe_views(eps[i], theta[i], v, n_pts, p.views)
-                for i, v in zip(todo, views, strict=True)
-            ]
-        )
-        ok = sampler.at_target(now, aT[todo])
-        for i, o in zip(todo, ok, strict=True):
-            done[i] = bool(o)
-        replan = [m for m, o in enumerate(ok) if not o]
-        if not replan:
-            break
-        idx = [todo[m] for m in replan]
-        seeds = episode_seeds(seed, len(idx), p.candidates, 5_000_000 + 100_000 * rnd)
-        cands = sampler.toward_target(
-            [now[m] for m in replan], [rT[i] for i in idx], seeds, aT[idx]
-        )
-        for m, i, c in zip(replan, idx, cands, strict=True):
-            r, _ = execute_preferred(
-                eps[i], c.q[:, : T - 1], c.preferred(p.fallbacks), theta[i], executor, now[m].cloud
-            )
-            theta[i] = r["final_angle"]
-            unreachable[i] = unreachable[i] or not r["start_reachable"]
-            if not unreachable[i]:
-                strict[i] = theta[i]
-            attempts[i] += 1
+    loop = closed_loop(
+        sampler, eps, rows, p.retries, p.views, p.fallbacks, executor,
+        accept=lambda now, todo: sampler.at_target(now, aT[todo]),
+        replan=lambda now, idx, rnd: sampler.toward_target(
+            now, [rT[i] for i in idx],
+            episode_seeds(seed, len(idx), p.candidates, 5_000_000 + 100_000 * rnd), aT[idx],
+        ),
+    )  # fmt: skip
+    theta, attempts, done, unreachable, strict = (
+        loop.theta, loop.attempts, loop.done, loop.unreachable, loop.strict
+    )  # fmt: skip
     err = [abs(t - e.thetaT) for t, e in zip(theta, eps, strict=True)]
     m, se = mean_se(err)
     return {

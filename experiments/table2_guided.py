@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from experiments.arm_execution import arm_failures, arm_fallbacks, executor_session
+from experiments.closed_loop import closed_loop
 from experiments.common import (
     Episode,
     episode_seeds,
@@ -241,42 +242,19 @@ def _closed_loop(
     seed: int,
     executor: str,
 ) -> dict[str, Any] | None:
-    """Re-observe, check the goal with the learned classifier (PushSampler.goal_holds),
-    re-plan from the observed state."""
+    """experiments.closed_loop with the goal checked by the learned classifier
+    (PushSampler.goal_holds) and re-plans from the observed state."""
     p = sampler.protocol.guided
     if p.retries <= 0:
         return None
-    T, n_pts = sampler.info.dims.horizon, sampler.info.dims.n_points
-    theta = [r["final_angle"] for r in rows]
-    attempts = [1] * len(eps)
-    done = [False] * len(eps)
-    # an episode any of whose executed starts was teleported where no move leads
-    unreachable = [not r["start_reachable"] for r in rows]
-    for rnd in range(1, p.retries + 1):
-        # a fresh viewpoint per check: the robot cannot reuse the episode's first view's noise
-        views = [int(e.view1 + 7919 * rnd) % (2**31) for e in eps]
-        todo = [i for i in range(len(eps)) if not done[i]]
-        if not todo:
-            break
-        now = sampler.read(
-            [observe_views(eps[i], theta[i], views[i], n_pts, p.views) for i in todo]
-        )
-        ok = sampler.goal_holds(now, goal)
-        for i, o in zip(todo, ok, strict=True):
-            done[i] = bool(o)
-        replan = [m for m, o in enumerate(ok) if not o]
-        if not replan:
-            break
-        idx = [todo[m] for m in replan]
-        seeds = episode_seeds(seed, len(idx), p.candidates, 3_000_000 + 100_000 * rnd)
-        cands = sampler.toward_goal([now[m] for m in replan], goal, seeds)
-        for m, i, c in zip(replan, idx, cands, strict=True):
-            r, _ = execute_preferred(
-                eps[i], c.q[:, : T - 1], c.preferred(p.fallbacks), theta[i], executor, now[m].cloud
-            )
-            theta[i] = r["final_angle"]
-            unreachable[i] = unreachable[i] or not r["start_reachable"]
-            attempts[i] += 1
+    loop = closed_loop(
+        sampler, eps, rows, p.retries, p.views, p.fallbacks, executor,
+        accept=lambda now, todo: sampler.goal_holds(now, goal),
+        replan=lambda now, idx, rnd: sampler.toward_goal(
+            now, goal, episode_seeds(seed, len(idx), p.candidates, 3_000_000 + 100_000 * rnd)
+        ),
+    )  # fmt: skip
+    theta, attempts, done, unreachable = loop.theta, loop.attempts, loop.done, loop.unreachable
     succ = np.array([satisfied(goal, t) for t in theta])
     feasible = _feasible(goal, rows)
     unr = np.array(unreachable)

@@ -1,5 +1,5 @@
 """The tables measure what the service serves: a tiny Table I and Table II run through a
-real HTTP service give the episodes the in-process client gives."""
+real service, over HTTP and over Zenoh, give the episodes the in-process client gives."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 pytest.importorskip("pybullet")
 
 from experiments import table1_bidirectional, table2_guided  # noqa: E402
-from planner_client.clients import HttpSamplerClient  # noqa: E402
+from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa: E402
 from planner_client.samplers import HEADLINE, overridden  # noqa: E402
 from services.engine.engine import SamplerEngine  # noqa: E402
 from services.inprocess import InProcessSamplerClient  # noqa: E402
@@ -36,13 +36,18 @@ def engine() -> SamplerEngine:
 
 
 @pytest.fixture(scope="module")
-def http(engine: SamplerEngine) -> Iterator[HttpSamplerClient]:
+def server(engine: SamplerEngine) -> Iterator[SamplerServer]:
     # one request per forward pass on both sides, so the samples are bitwise the same
     settings = make_settings(batching=False, limits=Limits(), warmup=False)
     with SamplerServer(settings, engine=engine) as server:
-        client = HttpSamplerClient(server.http_url, timeout=120)
-        yield client
-        client.close()
+        yield server
+
+
+@pytest.fixture(scope="module")
+def http(server: SamplerServer) -> Iterator[HttpSamplerClient]:
+    client = HttpSamplerClient(server.http_url, timeout=120)
+    yield client
+    client.close()
 
 
 def _finals(res: dict) -> list[float]:
@@ -71,3 +76,11 @@ def test_table1_through_http_is_table1_in_process(engine, http) -> None:
     assert finals["remote"] == finals["local"]
     a, b = remote["results"]["diffusion"], local["results"]["diffusion"]
     assert a["mean_error"] == b["mean_error"] and a["closed_loop"] == b["closed_loop"]
+
+
+def test_table2_through_zenoh_is_table2_in_process(engine, server) -> None:
+    cfg = table2_guided.Table2Config(goal="half_closed", episodes=1, seed=4, protocol=PROTOCOL)
+    with ZenohSamplerClient(server.settings.zenoh_listen[0], timeout=120) as zenoh:
+        remote = table2_guided.run(zenoh, cfg)
+    local = table2_guided.run(InProcessSamplerClient(engine, batch_rows=K), cfg)
+    assert _finals(remote) == _finals(local)
