@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -112,30 +114,62 @@ def _check_mirror(client: Any, mirror: bool | None) -> None:
         )
 
 
+# how long a --service may take to report ready (it may still be loading its models)
+READY_TIMEOUT_S = 30.0
+
+
 def connect(service: str | None, checkpoint: Path | None, threads: int) -> Any:
     """A sampler client: in process on `checkpoint` (None: the committed one), or the
     service at `service` (http://HOST:PORT, or zenoh/ENDPOINT such as zenoh/tcp/HOST:7447)."""
-    import torch
-
-    torch.set_num_threads(threads)
     if service is None:
+        import torch
+
         from services.inprocess import InProcessSamplerClient
 
+        torch.set_num_threads(threads)
         return InProcessSamplerClient.from_pretrained(checkpoint)
+    if checkpoint is not None:
+        raise typer.BadParameter(
+            "the checkpoint is the service's when --service is given", param_hint="--checkpoint"
+        )
+    from shared_schemas.client import SamplerError
+
     token = os.environ.get("DIMSAM_API_TOKEN") or None
-    if service.startswith(("http://", "https://")):
-        from planner_client.clients import HttpSamplerClient
+    try:
+        if service.startswith(("http://", "https://")):
+            from planner_client.clients import HttpSamplerClient
 
-        client = HttpSamplerClient(service, token=token, timeout=600.0)
-        client.wait_ready(timeout=60.0)
-        return client
-    if service.startswith("zenoh/"):
-        from planner_client.clients import ZenohSamplerClient
+            client: Any = HttpSamplerClient(service, token=token, timeout=600.0)
+            client.wait_ready(timeout=READY_TIMEOUT_S)
+            return client
+        if service.startswith("zenoh/"):
+            from planner_client.clients import ZenohSamplerClient
 
-        return ZenohSamplerClient(service.removeprefix("zenoh/"), token=token, timeout=600.0)
+            client = ZenohSamplerClient(service.removeprefix("zenoh/"), token=token, timeout=600.0)
+            client.models()  # a zenoh get nobody answers is an error, not an empty reply
+            return client
+    except SamplerError as e:
+        raise typer.BadParameter(
+            f"cannot use the service at {service}: {e}", param_hint="--service"
+        ) from e
     raise typer.BadParameter(
         f"expected http://HOST:PORT or zenoh/tcp/HOST:PORT, got {service!r}", param_hint="--service"
     )
+
+
+@contextmanager
+def _clear_errors() -> Iterator[None]:
+    """A table's bad input as a BadParameter (exit 2), a failed service call as one line on
+    stderr and exit 1: never a traceback."""
+    from shared_schemas.client import SamplerError
+
+    try:
+        yield
+    except SamplerError as e:
+        typer.echo(f"error: the sampler service failed: {e}", err=True)
+        raise typer.Exit(1) from e
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
 
 
 def _check_goals(goals: list[str]) -> None:
@@ -228,10 +262,8 @@ def bidirectional(
     )
     client = connect(service, checkpoint, threads)
     _check_mirror(client, mirror)
-    try:
+    with _clear_errors():
         res = t1.run(client, cfg)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
     _dump(res, out, as_json, t1.format_table(res))
 
 
@@ -300,10 +332,8 @@ def guided(
             goal=g, episodes=episodes, seed=seed, assets=asset or None, protocol=named,
             executor=executor, plots=plots,
         )  # fmt: skip
-        try:
+        with _clear_errors():
             res.append(t2.run(client, cfg))
-        except ValueError as e:
-            raise typer.BadParameter(str(e)) from e
     _dump(res if len(res) > 1 else res[0], out, as_json, t2.format_table(res))
 
 
@@ -368,7 +398,7 @@ def ranking(
     def saved(g: str) -> Path | None:
         return None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}")
 
-    try:
+    with _clear_errors():
         if goal:
             res: Any = [
                 rk.run_guided(
@@ -391,8 +421,6 @@ def ranking(
                 ),
             )  # fmt: skip
             text = rk.format_table(res)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
     _dump(res, out, as_json, text)
 
 

@@ -355,3 +355,18 @@ def test_bench_arm_push_prints_its_table() -> None:
     assert r.exit_code == 0, r.output
     assert "2 episodes, seed 5" in r.output and "floating tool" in r.output
     assert get_world() not in _ARMS  # the harness unloads its Panda
+
+
+@pytest.mark.parametrize("transport", ["http", "zenoh"])
+def test_an_unreachable_service_is_a_clear_error(monkeypatch, transport: str) -> None:
+    from dimsam_cli.commands import eval as ev
+    from services.server import free_port
+
+    monkeypatch.setattr(ev, "READY_TIMEOUT_S", 0.5)
+    port = free_port()
+    url = f"http://127.0.0.1:{port}" if transport == "http" else f"zenoh/tcp/127.0.0.1:{port}"
+    r = runner.invoke(app, ["eval", "guided", "--service", url, "--episodes", "1"])
+    out = _flat(r.output)
+    assert r.exit_code == 2 and "Invalid value for --service" in out and "cannot use" in out
+    r = runner.invoke(app, ["eval", "guided", "--service", url, "--checkpoint", "x"])
+    assert r.exit_code == 2 and "Invalid value for --checkpoint" in _flat(r.output)
