@@ -18,24 +18,16 @@ from pydantic import BaseModel, ValidationError
 
 from shared_schemas.errors import ErrorCode, ErrorEnvelope, envelope_from_validation
 from shared_schemas.messages import (
-    ClassifyRequest,
     ClassifyResponse,
-    CollisionRequest,
     CollisionResponse,
-    DecodeRequest,
     DecodeResponse,
-    DiffPushBackwardRequest,
-    DiffPushBidirectionalRequest,
-    DiffPushForwardRequest,
-    EncodeRequest,
     EncodeResponse,
     GuidanceTerm,
-    GuidedDiffPushRequest,
     HealthResponse,
     ModelsResponse,
     TrajectorySamples,
 )
-from shared_schemas.operations import Operation
+from shared_schemas.operations import OPERATIONS, Operation
 
 
 class SamplerError(RuntimeError):
@@ -126,13 +118,10 @@ class SamplerClientBase(ABC):
     ) -> EncodeResponse:
         """Latents of the cloud(s); `mirror` also returns the reflected clouds' latents
         (mirrored_latents), which the DiffPush calls take as z1_mirrored / zT_mirrored."""
-        req = _build(
-            EncodeRequest,
-            points=points,
-            object_type=object_type or self.object_type,
+        return self._send(
+            Operation.ENCODE, EncodeResponse, points=points, object_type=object_type,
             mirror=mirror or None,
-        )
-        return self.call(Operation.ENCODE, req, EncodeResponse)
+        )  # fmt: skip
 
     def decode(
         self,
@@ -141,14 +130,10 @@ class SamplerClientBase(ABC):
         seed: int | None = None,
         object_type: str | None = None,
     ) -> DecodeResponse:
-        req = _build(
-            DecodeRequest,
-            latents=latents,
-            num_points=num_points,
-            seed=seed,
-            object_type=object_type or self.object_type,
-        )
-        return self.call(Operation.DECODE, req, DecodeResponse)
+        return self._send(
+            Operation.DECODE, DecodeResponse, latents=latents, num_points=num_points, seed=seed,
+            object_type=object_type,
+        )  # fmt: skip
 
     def call_many(self, op: Operation, requests: Sequence[BaseModel], response: type[M]) -> list[M]:
         """Send several requests of one operation and return their replies in order.
@@ -167,22 +152,23 @@ class SamplerClientBase(ABC):
     ) -> list[TrajectorySamples]:
         """DiffPush requests of one operation, each given by its fields (the keyword arguments
         of forward / backward / bidirectional / guided), sent with ``call_many``."""
-        cls = _DIFFPUSH[op]
-        reqs = [_build(cls, **self._fields(f)) for f in fields]
-        return self.call_many(op, reqs, TrajectorySamples)
+        if OPERATIONS[op].response is not TrajectorySamples:
+            raise ValueError(f"{op.value} is not a DiffPush operation")
+        return self.call_many(op, [self._request(op, f) for f in fields], TrajectorySamples)
 
-    def _fields(self, fields: dict[str, Any]) -> dict[str, Any]:
+    def _request(self, op: Operation, fields: dict[str, Any]) -> BaseModel:
+        """The validated request of `op` (its class from shared_schemas.OPERATIONS) from
+        keyword fields; None fields are left out, object_type defaults to the client's."""
         out = dict(fields)
         out["object_type"] = out.get("object_type") or self.object_type
         if "guidance" in out:
             out["guidance"] = _guidance(out["guidance"])
-        return out
+        cls = OPERATIONS[op].request
+        assert cls is not None, f"{op.value} takes no request"
+        return _build(cls, **out)
 
-    def _sample(
-        self, op: Operation, request_cls: type[BaseModel], **fields: Any
-    ) -> TrajectorySamples:
-        # One builder for the four DiffPush operations: they differ only in conditioning fields.
-        return self.call(op, _build(request_cls, **self._fields(fields)), TrajectorySamples)
+    def _send(self, op: Operation, response: type[M], **fields: Any) -> M:
+        return self.call(op, self._request(op, fields), response)
 
     def forward(
         self,
@@ -196,9 +182,9 @@ class SamplerClientBase(ABC):
     ) -> TrajectorySamples:
         """p(q_1, z_2, ..., q_T | o, z_1); with `z1_mirrored` half the samples come from the
         mirrored reading (see GuidedDiffPushRequest.z1_mirrored)."""
-        return self._sample(
+        return self._send(
             Operation.DIFFPUSH_FORWARD,
-            DiffPushForwardRequest,
+            TrajectorySamples,
             z1=z1,
             z1_mirrored=z1_mirrored,
             num_samples=num_samples,
@@ -219,9 +205,9 @@ class SamplerClientBase(ABC):
         zT_mirrored: ArrayLike | None = None,
     ) -> TrajectorySamples:
         """p(z_1, q_1, ..., q_T | o, z_T)."""
-        return self._sample(
+        return self._send(
             Operation.DIFFPUSH_BACKWARD,
-            DiffPushBackwardRequest,
+            TrajectorySamples,
             zT=zT,
             zT_mirrored=zT_mirrored,
             num_samples=num_samples,
@@ -250,9 +236,9 @@ class SamplerClientBase(ABC):
         ``outcome_target`` (rad) with ``outcome_scale`` > 0 guides the waypoints towards pushes
         the outcome model expects to end there; ``views``: frame_latents, initial_views and
         their *_mirrored readings (other observations, see the request's fields)."""
-        return self._sample(
+        return self._send(
             Operation.DIFFPUSH_BIDIRECTIONAL,
-            DiffPushBidirectionalRequest,
+            TrajectorySamples,
             z1=z1,
             zT=zT,
             z1_mirrored=z1_mirrored,
@@ -285,9 +271,9 @@ class SamplerClientBase(ABC):
         ``z1_mirrored`` (encode(..., mirror=True)) draws half the samples from the mirrored
         reading and predicts every sample's outcome from both; ``views``: frame_latents,
         initial_views and their *_mirrored readings (see the request's fields)."""
-        return self._sample(
+        return self._send(
             Operation.DIFFPUSH_GUIDED,
-            GuidedDiffPushRequest,
+            TrajectorySamples,
             z1=z1,
             z1_mirrored=z1_mirrored,
             guidance=guidance,
@@ -306,13 +292,11 @@ class SamplerClientBase(ABC):
         classifiers: Sequence[str] | None = None,
         object_type: str | None = None,
     ) -> ClassifyResponse:
-        req = _build(
-            ClassifyRequest,
-            latents=latents,
-            classifiers=list(classifiers) if classifiers is not None else None,
-            object_type=object_type or self.object_type,
-        )
-        return self.call(Operation.CLASSIFY, req, ClassifyResponse)
+        names = list(classifiers) if classifiers is not None else None
+        return self._send(
+            Operation.CLASSIFY, ClassifyResponse, latents=latents, classifiers=names,
+            object_type=object_type,
+        )  # fmt: skip
 
     def collision(
         self,
@@ -321,25 +305,13 @@ class SamplerClientBase(ABC):
         obstacle_size: ArrayLike,
         object_type: str | None = None,
     ) -> CollisionResponse:
-        req = _build(
-            CollisionRequest,
-            latents=latents,
-            obstacle_pose=obstacle_pose,
-            obstacle_size=obstacle_size,
-            object_type=object_type or self.object_type,
-        )
-        return self.call(Operation.COLLISION, req, CollisionResponse)
+        return self._send(
+            Operation.COLLISION, CollisionResponse, latents=latents, obstacle_pose=obstacle_pose,
+            obstacle_size=obstacle_size, object_type=object_type,
+        )  # fmt: skip
 
     def models(self) -> ModelsResponse:
         return self.call(Operation.MODELS, None, ModelsResponse)
 
     def health(self) -> HealthResponse:
         return self.call(Operation.HEALTH, None, HealthResponse)
-
-
-_DIFFPUSH: dict[Operation, type[BaseModel]] = {
-    Operation.DIFFPUSH_FORWARD: DiffPushForwardRequest,
-    Operation.DIFFPUSH_BACKWARD: DiffPushBackwardRequest,
-    Operation.DIFFPUSH_BIDIRECTIONAL: DiffPushBidirectionalRequest,
-    Operation.DIFFPUSH_GUIDED: GuidedDiffPushRequest,
-}

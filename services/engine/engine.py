@@ -147,7 +147,7 @@ def _view_count(req: Any, name: str) -> int | None:
     return None if value is None else int(value.shape[0])
 
 
-class Reading(NamedTuple):
+class OutcomeInputs(NamedTuple):
     """What the outcome model reads each sample row with: its initial latent, the other
     observations locating the door frame ([rows, V, d_z] or None) and other views of the
     initial state ([rows, V, d_z] or None)."""
@@ -454,13 +454,13 @@ class SamplerEngine:
             final = {}
         # bidirectional samples know both states: the outcome model reads q in their frame
         zt = z[:, -1] if mode == "bidirectional" else None
-        own = Reading(z[:, 0], _frame(zt, frames), views)
+        own = OutcomeInputs(z[:, 0], _frame(zt, frames), views)
         other = None
         if plane is not None and mode != "backward":  # backward: no other z_1 is known
             z1o = rows_of("z1", True)
             if z1o is not None:
                 zto = rows_of("zT", True) if zt is not None else None
-                other = Reading(
+                other = OutcomeInputs(
                     z1o,
                     _frame(zto, rows_of("frame_latents", True)),
                     rows_of("initial_views", True),
@@ -496,10 +496,10 @@ class SamplerEngine:
     @staticmethod
     def _predicted_outcomes(
         bundle: Bundle,
-        own: Reading,
+        own: OutcomeInputs,
         q: torch.Tensor,
         goals: list[str],
-        other: Reading | None = None,
+        other: OutcomeInputs | None = None,
         plane: float | None = None,
     ) -> dict[str, Any]:
         """The push-outcome model's prediction for each sample, when the bundle has one.
