@@ -213,16 +213,33 @@ def collect(
         help="Nearest the camera may come to the object, in m (CameraConfig.min_standoff; "
         "0 = the viewpoints of data collected before it).",
     ),
+    collision_mix: str = typer.Option(
+        "door_sweep=1",
+        help="Proportions of the collision labels' obstacle kinds, e.g. "
+        "door_sweep=0.3,around=0.4,cavity=0.3 (sim/dataset/labels.py, COLLISION_KINDS).",
+    ),
+    collision_only: bool = typer.Option(
+        False, help="Collision labels only, no push trajectories (minutes, not hours)."
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Collect scripted push trajectories + collision labels (sharded npz, resumable)."""
     from sim.dataset.collect import CollectConfig
     from sim.dataset.collect import collect as run
+    from sim.dataset.labels import COLLISION_KINDS
     from sim.objects.urdf_asset import load_urdf_asset
     from sim.perception.camera import CameraConfig
     from sim.push.scripted import PushConfig
 
+    mix = dict.fromkeys(COLLISION_KINDS, 0.0)
+    for item in filter(None, collision_mix.split(",")):
+        k, _, v = item.partition("=")
+        if k.strip() not in mix:
+            raise typer.BadParameter(f"unknown obstacle kind {k!r}; expected {COLLISION_KINDS}")
+        mix[k.strip()] = float(v)
     cfg = CollectConfig(
+        collision_mix=tuple(mix.values()),  # type: ignore[arg-type]
+        collision_only=collision_only,
         split=split,
         trajectories=trajectories,
         seed=seed,
@@ -248,3 +265,5 @@ def collect(
         f"{c['collision']} collision samples ({c['collision_positive_rate']:.0%} positive), "
         f"{m['timing']['this_run_seconds']:.1f} s"
     )
+    kinds = [f"{k} {v['n']} ({v['positive_rate']:.0%})" for k, v in c["collision_kinds"].items()]
+    typer.echo("collision samples by kind: " + ", ".join(kinds))

@@ -27,7 +27,14 @@ from sim.dataset.format import (
     shard_name,
     write_manifest,
 )
-from sim.dataset.labels import box_intersects, sample_obstacle_near_door
+from sim.dataset.labels import (
+    COLLISION_KINDS,
+    box_intersects,
+    cavity_box,
+    sample_obstacle_around_object,
+    sample_obstacle_in_cavity,
+    sample_obstacle_near_door,
+)
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.perception.camera import CameraConfig, sample_viewpoint
 from sim.perception.degrade import NO_DEGRADE, DegradeConfig, sample_degrade
@@ -46,6 +53,12 @@ from sim.world import World
 
 SPLIT_CODE = {"train": 1, "heldout": 2}
 PRIMITIVES = ("face", "handle")  # index stored as `primitive`
+MAX_COLLISION_PER_SLOT = 64  # collision sample j of slot i is seeded by i * 64 + j
+# cavity labels: the chance the door angle is drawn from [0, CAVITY_SMALL_ANGLE] rather than
+# the whole range, so that closed and barely open doors (which boxes in the cavity's
+# front can hit) are well represented
+CAVITY_SMALL_ANGLE_P = 0.5
+CAVITY_SMALL_ANGLE = 0.5
 
 
 @dataclass
@@ -58,7 +71,13 @@ class CollectConfig:
     n_full: int = 1024
     degrade: bool = True
     max_attempts: int = 5
-    collision_per_traj: int = 2
+    collision_per_traj: int = 2  # collision-label samples per slot (at most 64)
+    # proportions of the obstacle kinds of the collision labels, in COLLISION_KINDS order
+    # (door_sweep, around, cavity; sim/dataset/labels.py); normalised. The default is the
+    # door-sweep boxes alone, as collected before the other kinds existed
+    collision_mix: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    # collision labels only: no push trajectories (trajectory shards are written empty)
+    collision_only: bool = False
     n_assets: int | None = None  # first n assets of the split (None = all)
     workers: int = 2
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -78,6 +97,10 @@ class CollectConfig:
         d = self.to_dict()
         for k in ("workers", "trajectories"):
             d.pop(k)
+        # settings added later hash only when set, so earlier collections keep their hash
+        for k in ("collision_mix", "collision_only"):
+            if json.dumps(d[k]) == json.dumps(getattr(CollectConfig, k)):
+                d.pop(k)
         d["assets"] = [a.asset_id for a in assets]
         d["format_version"] = FORMAT_VERSION
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -180,18 +203,46 @@ def simulate_trajectory(
     }, None
 
 
+def collision_kind(sample_seed: int, mix: tuple[float, ...]) -> int:
+    """The obstacle kind (index into COLLISION_KINDS) of collision sample `sample_seed`,
+    drawn with the proportions `mix` from a stream of its own, so that the sample's other
+    draws are those it had before the kinds existed."""
+    w = np.asarray(mix, dtype=np.float64)
+    if w.shape != (len(COLLISION_KINDS),) or (w < 0).any() or w.sum() <= 0:
+        raise ValueError(f"collision_mix must be {len(COLLISION_KINDS)} weights >= 0, got {mix}")
+    if np.count_nonzero(w) == 1:
+        return int(np.flatnonzero(w)[0])
+    u = np.random.default_rng([int(sample_seed), 0x4B49]).random()
+    return int(min(np.searchsorted(np.cumsum(w / w.sum()), u, side="right"), len(w) - 1))
+
+
 def simulate_collision(
     world: World, assets: list[ArticulatedAsset], sample_seed: int, cfg: CollectConfig
 ) -> dict[str, Any] | None:
-    """One collision-label sample: cloud at a random angle + a box near the door sweep."""
+    """One collision-label sample: the object at a random pose and door angle, a box of the
+    sample's kind (`collision_kind`; `cavity` falls back to `door_sweep` for an asset
+    without a known cavity) labelled against true geometry, and the cloud a random
+    viewpoint observes."""
     rng = np.random.default_rng(sample_seed)
+    kind = collision_kind(sample_seed, cfg.collision_mix)
     ai = int(rng.integers(len(assets)))
     asset = assets[ai]
     la = world.load(asset)
     pose = sample_object_pose(la, rng)
-    angle = float(rng.uniform(0.0, min(cfg.push.max_angle, asset.theta_max)))
+    a_max = min(cfg.push.max_angle, asset.theta_max)
+    if COLLISION_KINDS[kind] == "cavity" and cavity_box(la) is None:
+        kind = COLLISION_KINDS.index("door_sweep")
+    if COLLISION_KINDS[kind] == "cavity":
+        small = np.random.default_rng([int(sample_seed), 0x4B4A]).random() < CAVITY_SMALL_ANGLE_P
+        a_max = min(a_max, CAVITY_SMALL_ANGLE) if small else a_max
+    angle = float(rng.uniform(0.0, a_max))
     world.activate(asset, pose, angle)
-    center, yaw, size = sample_obstacle_near_door(world, la, rng, floor_z=TABLE_TOP_Z)
+    if COLLISION_KINDS[kind] == "around":
+        center, yaw, size = sample_obstacle_around_object(world, la, rng, floor_z=TABLE_TOP_Z)
+    elif COLLISION_KINDS[kind] == "cavity":
+        center, yaw, size = sample_obstacle_in_cavity(world, la, rng)
+    else:
+        center, yaw, size = sample_obstacle_near_door(world, la, rng, floor_z=TABLE_TOP_Z)
     label = box_intersects(world, la, center, yaw, size)
     c, front = world.center_and_front(la)
     vp = sample_viewpoint(rng, c, front, cfg.camera, surface=world.surface_points(la))
@@ -201,6 +252,10 @@ def simulate_collision(
     except ValueError:
         return None
     rel, dyaw = relative_pose_in_object(pose, center, yaw)
+    # the closed door's hinge frame, as the trajectories record it (door-frame heads)
+    world.set_angle(la, 0.0)
+    hinge_origin, hinge_basis = world.door_basis(la)
+    world.set_angle(la, angle)
     return {
         "clouds": obs.points.astype(np.float32),
         "angles": np.float32(angle),
@@ -210,6 +265,9 @@ def simulate_collision(
         "obstacle_size": np.asarray(size, dtype=np.float32),
         "label": np.uint8(label),
         "asset_index": np.int32(ai),
+        "obstacle_kind": np.int8(kind),
+        "hinge_origin": hinge_origin.astype(np.float32),
+        "hinge_basis": hinge_basis.astype(np.float32),
     }
 
 
@@ -254,6 +312,9 @@ def _empty_coll_template(cfg: CollectConfig) -> dict[str, Any]:
         "obstacle_size": np.zeros(3, f),
         "label": np.uint8(0),
         "asset_index": np.int32(0),
+        "obstacle_kind": np.int8(0),
+        "hinge_origin": np.zeros(3, f),
+        "hinge_basis": np.zeros((3, 3), f),
     }
 
 
@@ -278,8 +339,8 @@ def collect_shard(
     reasons: dict[str, int] = {}
     failed_slots = []
     for slot in range(lo, hi):
-        ok = False
-        for attempt in range(cfg.max_attempts):
+        ok = cfg.collision_only
+        for attempt in range(0 if cfg.collision_only else cfg.max_attempts):
             attempts += 1
             s = slot_seed(cfg.seed, cfg.split, slot, attempt)
             rec, why = simulate_trajectory(world, assets, s, cfg)
@@ -319,6 +380,8 @@ def collect_shard(
         "n_trajectories": len(recs),
         "n_collision": len(colls),
         "n_collision_positive": int(sum(int(c["label"]) for c in colls)),
+        "n_collision_by_kind": _by_kind(colls),
+        "n_collision_positive_by_kind": _by_kind([c for c in colls if int(c["label"])]),
         "n_open": int(sum(int(r["direction"]) > 0 for r in recs)),
         "n_handle": int(sum(int(r["primitive"]) == 1 for r in recs)),
         "attempts": attempts,
@@ -326,6 +389,11 @@ def collect_shard(
         "reject_reasons": reasons,
         "seconds": round(time.time() - t0, 3),
     }
+
+
+def _by_kind(colls: list[dict[str, Any]]) -> dict[str, int]:
+    kinds = [int(c["obstacle_kind"]) for c in colls]
+    return {k: kinds.count(i) for i, k in enumerate(COLLISION_KINDS)}
 
 
 def _shard_done(split_dir: Path, shard: int, chash: str) -> bool:
@@ -358,6 +426,14 @@ def collect(
         raise ValueError(f"trajectories must be positive, got {cfg.trajectories}")
     if cfg.shard_size <= 0:
         raise ValueError(f"shard_size must be positive, got {cfg.shard_size}")
+    if not 0 <= cfg.collision_per_traj <= MAX_COLLISION_PER_SLOT:
+        raise ValueError(
+            f"collision_per_traj must be in [0, {MAX_COLLISION_PER_SLOT}], "
+            f"got {cfg.collision_per_traj}"
+        )
+    if cfg.collision_only and cfg.collision_per_traj == 0:
+        raise ValueError("collision_only with collision_per_traj = 0 collects nothing")
+    collision_kind(0, cfg.collision_mix)  # validates the mix
     if assets is None:
         assets = get_assets(cfg.split, cfg.n_assets)
     split_dir = Path(out_dir) / cfg.split
@@ -405,6 +481,11 @@ def collect(
         for e in sh:
             for r, c in e["reject_reasons"].items():
                 reasons[r] = reasons.get(r, 0) + c
+        kinds = {}
+        for k in COLLISION_KINDS:
+            n_k = sum(e.get("n_collision_by_kind", {}).get(k, 0) for e in sh)
+            p_k = sum(e.get("n_collision_positive_by_kind", {}).get(k, 0) for e in sh)
+            kinds[k] = {"n": n_k, "positive_rate": round(p_k / max(n_k, 1), 4)}
         return {
             "format_version": FORMAT_VERSION,
             "split": cfg.split,
@@ -427,6 +508,7 @@ def collect(
                 "handle": sum(e.get("n_handle", 0) for e in sh),
                 "collision": n_col,
                 "collision_positive_rate": round(n_pos / max(n_col, 1), 4),
+                "collision_kinds": kinds,
                 "reject_reasons": reasons,
             },
             "shards": sh,

@@ -48,6 +48,12 @@ COLLISION_ARRAYS: dict[str, tuple[str, str]] = {
     "label": ("uint8", "[M] 1 = object (door at angle) intersects the box"),
     "asset_index": ("int32", "[M]"),
 }
+# written since the obstacle kinds were added; older collision files lack them
+EXTRA_COLLISION_ARRAYS: dict[str, tuple[str, str]] = {
+    "obstacle_kind": ("int8", "[M] index into sim.dataset.labels.COLLISION_KINDS"),
+    "hinge_origin": ("float32", "[M, 3] closed door's hinge point, world frame"),
+    "hinge_basis": ("float32", "[M, 3, 3] closed door's columns e_r, e_v, axis"),
+}
 
 
 def shard_name(k: int) -> str:
@@ -105,7 +111,8 @@ def load_manifest(root: str | Path, split: str) -> dict[str, Any]:
 def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     if not parts:
         return {}
-    keys = parts[0].keys()
+    # arrays added to the format later are kept only when every shard has them
+    keys = [k for k in parts[0] if all(k in p for p in parts)]
     return {k: np.concatenate([p[k] for p in parts], axis=0) for k in keys}
 
 
@@ -121,14 +128,23 @@ def load_split(
     m = load_manifest(root, split)
     d = Path(root) / split
     traj, coll = [], []
+    empty: dict[str, dict[str, np.ndarray]] = {}  # a shard with no rows keeps the arrays' shapes
     for s in m["shards"]:
         arrays, _ = read_npz(d / s["file"])
         if len(arrays.get("angles", [])):
             traj.append(arrays)
+        else:
+            empty.setdefault("traj", arrays)
         if collision and s.get("collision_file"):
             ca, _ = read_npz(d / s["collision_file"])
             if len(ca.get("label", [])):
                 coll.append(ca)
+            else:
+                empty.setdefault("coll", ca)
+    if not traj and "traj" in empty:
+        traj = [empty["traj"]]
+    if not coll and "coll" in empty:
+        coll = [empty["coll"]]
     out: dict[str, Any] = {"manifest": m, **_concat(traj)}
     if collision:
         out["collision"] = _concat(coll)

@@ -96,3 +96,122 @@ def sample_obstacle_near_door(
     center[2] = floor_z + size[2] / 2
     del axis
     return center, float(rng.uniform(-math.pi, math.pi)), size
+
+
+# --- obstacle kinds of the collision labels (FORMAT.md, `obstacle_kind`) --------------------
+
+# index = the stored `obstacle_kind`; data collected before the kinds existed is all 0
+COLLISION_KINDS = ("door_sweep", "around", "cavity")
+CAVITY_REST_GAP = 0.001  # m between a resting box and the cavity floor (contact is a hit)
+
+
+def cavity_box(la: LoadedAsset) -> tuple[np.ndarray, np.ndarray] | None:
+    """The free interior of the asset's cavity, (lo, hi) corners in its base link frame, from
+    the procedural generator's parameters (sim/objects/microwave.py: walls of `wall`
+    thickness, the control panel beside the cavity, the open front at x = depth / 2 that
+    the closed door covers). None for assets without those parameters (external URDFs)."""
+    prm = la.asset.params
+    if la.asset.source != "procedural" or not {"depth", "width", "height", "wall"} <= prm.keys():
+        return None
+    d, w, h, t = (float(prm[k]) for k in ("depth", "width", "height", "wall"))
+    pw = float(prm.get("panel_width", 0.0))
+    y_lo, y_hi = -w / 2 + t, w / 2 - t
+    if pw > 0:  # the panel stands on the side opposite the hinge
+        if prm.get("hinge", "left") == "left":
+            y_hi = w / 2 - pw
+        else:
+            y_lo = -w / 2 + pw
+    return np.array([-d / 2 + t, y_lo, t]), np.array([d / 2, y_hi, h - t])
+
+
+def _base_pose(world: World, la: LoadedAsset) -> tuple[np.ndarray, np.ndarray, float]:
+    """(rotation, origin, yaw) of the asset's base link frame in the world."""
+    t = world.base_frame(la)
+    return t[:3, :3], t[:3, 3], math.atan2(t[1, 0], t[0, 0])
+
+
+def _footprint_half(size: np.ndarray, yaw: float) -> np.ndarray:
+    """Half extents along x, y of a box of `size` turned by `yaw` about z."""
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    return np.array([c * size[0] + s * size[1], s * size[0] + c * size[1]]) / 2
+
+
+def sample_obstacle_around_object(
+    world: World,
+    la: LoadedAsset,
+    rng: np.random.Generator,
+    floor_z: float,
+    above: float = 0.3,
+    margin: float = 0.3,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """An upright box (centre, yaw, size) anywhere in front of, around or above the object,
+    as a planner's arm links, tool or held object would be: sides 0.04-0.30 m, any yaw,
+    centre height from `floor_z` (the table top) to `above` over the object's top.
+
+    Half are drawn uniformly in the object's bounding box at its current door angle grown
+    by `margin` horizontally (base frame) and up to `above` over its top; half near a random
+    point of the object's surface (offsets up to half the box plus 5 cm), where whether the
+    box touches it is decided by centimetres.
+    """
+    size = rng.uniform(0.04, 0.30, 3)
+    yaw_rel = float(rng.uniform(-math.pi, math.pi))
+    rot, origin, base_yaw = _base_pose(world, la)
+    pts = world.surface_points(la)
+    local = (pts - origin) @ rot
+    lo, hi = local.min(0), local.max(0)
+    top_z = float(pts[:, 2].max())
+    if rng.random() < 0.5:
+        c_local = rng.uniform(
+            [lo[0] - margin, lo[1] - margin, 0.0], [hi[0] + margin, hi[1] + margin, 0.0]
+        )
+        center = origin + rot @ c_local
+        center[2] = float(rng.uniform(floor_z, top_z + above))
+    else:
+        anchor = pts[int(rng.integers(len(pts)))]
+        center = anchor + rng.uniform(-1.0, 1.0, 3) * (size / 2 + 0.05)
+        center[2] = float(np.clip(center[2], floor_z, top_z + above))
+    return center, float(base_yaw + yaw_rel), size
+
+
+def sample_obstacle_in_cavity(
+    world: World,
+    la: LoadedAsset,
+    rng: np.random.Generator,
+    protrude: float = 0.12,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """An object-sized box (centre, yaw, size; sides 3-12 cm) in the asset's cavity
+    (`cavity_box`), as a stowed object or one being put in: half rest on the cavity floor
+    (CAVITY_REST_GAP above it), half anywhere in its volume; half nearly aligned with the
+    cavity (yaw within 0.3 rad), half at any yaw; its front face from the back wall to
+    `protrude` beyond the open front (through the closed door's plane), half of them within
+    4 cm of that plane. Most lie within the walls (one in five may touch one); whether the
+    door hits it decides the rest.
+    Raises ValueError for an asset without a known cavity."""
+    cav = cavity_box(la)
+    if cav is None:
+        raise ValueError(f"{la.asset.asset_id}: no known cavity (not a procedural microwave)")
+    lo, hi = cav
+    ext = hi - lo
+    size = rng.uniform(0.03, 0.12, 3)
+    yaw_rel = float(
+        rng.uniform(-0.3, 0.3) if rng.random() < 0.5 else rng.uniform(-math.pi, math.pi)
+    )
+    # shrink a box whose footprint or height does not fit the cavity
+    half = _footprint_half(size, yaw_rel)
+    fit = min(1.0, *(0.95 * ext[:2] / (2 * half)), 0.95 * ext[2] / size[2])
+    size, half = size * fit, half * fit
+    slack = 0.01 if rng.random() < 0.2 else -0.002  # > 0: may touch a side wall
+    cy = float(rng.uniform(lo[1] + half[1] - slack, hi[1] - half[1] + slack))
+    # half near the closed door's plane (4 cm inside to `protrude` out), half anywhere
+    back = lo[0] + 2 * half[0] - slack
+    front = float(
+        rng.uniform(max(back, hi[0] - 0.04) if rng.random() < 0.5 else back, hi[0] + protrude)
+    )
+    cx = front - half[0]
+    if rng.random() < 0.5:
+        cz = lo[2] + CAVITY_REST_GAP + size[2] / 2
+    else:
+        cz = float(rng.uniform(lo[2] + size[2] / 2 - slack, hi[2] - size[2] / 2 + slack))
+    rot, origin, base_yaw = _base_pose(world, la)
+    center = origin + rot @ np.array([cx, cy, cz])
+    return center, float(base_yaw + yaw_rel), size

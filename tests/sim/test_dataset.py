@@ -2,14 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sim.dataset.collect import CollectConfig, collect, simulate_trajectory, slot_seed
-from sim.dataset.format import COLLISION_ARRAYS, FORMAT_VERSION, TRAJ_ARRAYS, load_split
+from sim.dataset.collect import (
+    CollectConfig,
+    collect,
+    collision_kind,
+    simulate_collision,
+    simulate_trajectory,
+    slot_seed,
+)
+from sim.dataset.format import (
+    COLLISION_ARRAYS,
+    EXTRA_COLLISION_ARRAYS,
+    FORMAT_VERSION,
+    TRAJ_ARRAYS,
+    load_split,
+)
+from sim.dataset.labels import COLLISION_KINDS
 from sim.world import World
 
 TINY = dict(
@@ -168,3 +183,66 @@ def test_the_static_camera_keeps_its_standoff_through_the_push() -> None:
     assert len(nearest["on"]) >= 8
     assert min(nearest["on"]) > 0.3 - 1e-3  # float32 eye
     assert min(nearest["off"]) < 0.3
+
+
+MIX = (0.3, 0.4, 0.3)
+
+
+def test_collision_only_collects_every_kind(tmp_path: Path) -> None:
+    """`collision_only`: no trajectories, every slot's collision labels, kinds mixed as
+    asked, each sample with its closed door's hinge frame; deterministic for any worker
+    count."""
+    cfg = CollectConfig(
+        **{**TINY, "trajectories": 6, "shard_size": 3, "collision_per_traj": 10},
+        collision_only=True,
+        collision_mix=MIX,
+    )
+    m = collect(tmp_path / "a", cfg, progress=False)
+    d = load_split(tmp_path / "a", "train")
+    assert m["complete"] and m["counts"]["trajectories"] == 0 and m["counts"]["attempts"] == 0
+    assert d["angles"].shape == (0, 8) and d["clouds"].shape == (0, 8, 96, 3)
+    c = d["collision"]
+    n = len(c["label"])
+    assert 55 <= n <= 60  # a sample whose viewpoint misses the object is dropped
+    for k, (dtype, _) in {**COLLISION_ARRAYS, **EXTRA_COLLISION_ARRAYS}.items():
+        assert c[k].dtype == np.dtype(dtype) and len(c[k]) == n, k
+    kinds = m["counts"]["collision_kinds"]
+    assert [kinds[k]["n"] for k in COLLISION_KINDS] == np.bincount(c["obstacle_kind"]).tolist()
+    assert all(kinds[k]["n"] >= 8 for k in COLLISION_KINDS)
+    b = c["hinge_basis"]
+    assert np.allclose(np.einsum("mji,mjk->mik", b, b), np.eye(3), atol=1e-4)
+    collect(tmp_path / "b", dataclasses.replace(cfg, workers=2), progress=False)
+    e = load_split(tmp_path / "b", "train")["collision"]
+    for k in c:
+        np.testing.assert_array_equal(c[k], e[k], err_msg=k)
+
+
+def test_collision_kind_draw() -> None:
+    draws = np.array([collision_kind(s, MIX) for s in range(3000)])
+    assert np.allclose(np.bincount(draws, minlength=3) / 3000, MIX, atol=0.03)
+    assert {collision_kind(s, (0, 0, 2.0)) for s in range(50)} == {2}
+    with pytest.raises(ValueError, match="collision_mix"):
+        collision_kind(0, (1.0, -1.0, 0.0))
+
+
+def test_default_mix_keeps_the_door_sweep_samples() -> None:
+    """The default mix (door-sweep boxes only) draws each sample as before the kinds, and
+    hashes as before; another mix changes the hash."""
+    from sim.objects.assets import get_assets
+
+    assets = get_assets("train", 4)
+    world = World()
+    cfg = CollectConfig(**TINY)
+    s = slot_seed(0, "train/collision", 5, 0)
+    r = simulate_collision(world, assets, s, cfg)
+    r3 = simulate_collision(world, assets, s, CollectConfig(**TINY, collision_mix=(3.0, 0, 0)))
+    assert r is not None and r3 is not None and int(r["obstacle_kind"]) == 0
+    for k in r:
+        np.testing.assert_array_equal(r[k], r3[k], err_msg=k)
+    d = CollectConfig(**TINY).to_dict()
+    assert cfg.content_hash(assets) == CollectConfig(**TINY, collision_only=False).content_hash(
+        assets
+    )
+    assert cfg.content_hash(assets) != CollectConfig(**TINY, collision_mix=MIX).content_hash(assets)
+    assert d["collision_mix"] == (1.0, 0.0, 0.0)
+    world.client.disconnect()
