@@ -1,22 +1,105 @@
 """Joint limits, configuration checks and collision queries for the Panda on its rail.
 
-A configuration is the 8-vector [rail, panda_joint1..7]; the fingers are never moved here.
-All checks set the robot's joints, so callers that must leave the robot untouched wrap them
-in `preserved_configuration`.
+A configuration is the 8-vector [rail, panda_joint1..7]; the fingers are never moved here,
+except to the holding opening an `Attachment` names. All checks set the robot's joints, so
+callers that must leave the robot untouched wrap them in `preserved_configuration`.
+
+An `Attachment` is an object held rigidly in the hand: the checker moves it with the grasp
+target and requires it to keep `margin` from the obstacles and to touch no robot link other
+than the hand and fingers.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pybullet as p
 
-from sim.robot.panda import ARM_JOINTS, RAIL_JOINT, Panda
+from sim.robot.panda import ARM_JOINTS, EE_LINK, FINGER_JOINTS, RAIL_JOINT, Panda
 
 DOF = 8
 CONFIG_JOINTS: tuple[str, ...] = (RAIL_JOINT, *ARM_JOINTS)
+# Links a held object may touch: it is squeezed between the fingers, next to the palm.
+# contact_only bodies: touching is allowed, entering deeper than this is not (m)
+CONTACT_TOLERANCE = 0.001
+HOLDING_LINKS = frozenset({"panda_hand", "panda_leftfinger", "panda_rightfinger", EE_LINK})
+
+
+def _pose_matrix(pos: Sequence[float], quat: Sequence[float]) -> np.ndarray:
+    """4x4 from a position and an xyzw quaternion."""
+    x, y, z, w = (float(v) for v in quat)
+    n = x * x + y * y + z * z + w * w
+    s = 2.0 / n if n > 0 else 0.0
+    m = np.eye(4)
+    m[:3, :3] = [
+        [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+        [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+        [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
+    ]
+    m[:3, 3] = [float(v) for v in pos]
+    return m
+
+
+def _matrix_quat(r: np.ndarray) -> tuple[float, float, float, float]:
+    """xyzw quaternion of a rotation matrix (Shepperd's method: stable for every angle)."""
+    t = float(r[0, 0] + r[1, 1] + r[2, 2])
+    if t > 0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) / s]
+        q[i] = s / 4
+        q[j] = (r[j, i] + r[i, j]) / s
+        q[k] = (r[k, i] + r[i, k]) / s
+    arr = np.asarray(q, dtype=np.float64)
+    arr = arr / np.linalg.norm(arr)
+    return tuple(float(v) for v in (arr if arr[3] >= 0 else -arr))  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """An object held rigidly in the hand, for collision checking while carrying it.
+
+    in_hand: 4x4 pose of the object's frame (a box: its centre) in the grasp-target frame
+        (`panda_grasptarget`); `planner_client.motion.grasp.object_in_hand` gives it.
+    size: full extents (m) of a box: the checker adds a collision-only box of that size to
+        the robot's client (in no collision group, so a simulation never feels it) and
+        removes it on `CollisionChecker.close()`.
+    body: instead of `size`, an existing body id in the robot's client (say, the planner's
+        model of the box): the checker moves it with the hand and puts it back on close().
+        If it is also listed among the obstacles, it is skipped there.
+    finger: opening per finger (m, panda_finger_joint1/2) to hold while checking, e.g. half
+        the grasp width; None leaves the fingers where they are.
+    """
+
+    in_hand: np.ndarray = field(compare=False)
+    size: tuple[float, float, float] | None = None
+    body: int | None = None
+    finger: float | None = None
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.in_hand, dtype=np.float64)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise ValueError(f"in_hand must be a finite 4x4 matrix, got shape {m.shape}")
+        if not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-6):
+            raise ValueError("in_hand's rotation part must be orthonormal")
+        object.__setattr__(self, "in_hand", m.copy())
+        if (self.size is None) == (self.body is None):
+            raise ValueError("an Attachment needs exactly one of size or body")
+        if self.size is not None:
+            sz = tuple(float(v) for v in self.size)
+            if len(sz) != 3 or not all(np.isfinite(v) and v > 0 for v in sz):
+                raise ValueError(f"size must be 3 positive extents (m), got {self.size!r}")
+            object.__setattr__(self, "size", sz)
+        if self.finger is not None and not (np.isfinite(self.finger) and self.finger >= 0):
+            raise ValueError(f"finger must be a finite opening >= 0 (m), got {self.finger!r}")
 
 
 def joint_limits(panda: Panda) -> tuple[np.ndarray, np.ndarray]:
@@ -83,15 +166,35 @@ class CollisionChecker:
     the URDF self-collision flags and the filtered link pairs); obstacle clearance uses
     closest-point queries so that a positive `margin` is exact rather than bounded by the
     contact breaking threshold.
+
+    attachment: an object held in the hand (see `Attachment`); call `close()` (or use the
+        checker as a context manager) to remove what it added to the client.
+    contact_only: bodies the robot (and the held object) may touch but not penetrate by
+        more than 1 mm; they get no margin. Any of them listed in `obstacles` too is
+        contact-only.
     """
 
-    def __init__(self, panda: Panda, obstacles: Iterable[int] = (), margin: float = 0.0) -> None:
+    def __init__(
+        self,
+        panda: Panda,
+        obstacles: Iterable[int] = (),
+        margin: float = 0.0,
+        attachment: Attachment | None = None,
+        contact_only: Iterable[int] = (),
+    ) -> None:
         if not np.isfinite(margin) or margin < 0:
             raise ValueError(f"margin must be a finite number >= 0, got {margin!r}")
+        if attachment is not None and not isinstance(attachment, Attachment):
+            raise TypeError(f"attachment must be an Attachment, got {type(attachment).__name__}")
         self.panda = panda
         self.client = panda.client
         self.body = panda.body
-        self.obstacles = check_obstacles(panda, obstacles)
+        # contact_only bodies may be touched, not entered: the box being grasped in the last
+        # centimetres of the approach, the support a held box is put down on
+        self.contact_only = check_obstacles(panda, contact_only)
+        self.obstacles = tuple(
+            o for o in check_obstacles(panda, obstacles) if o not in self.contact_only
+        )
         self.margin = float(margin)
         self.lower, self.upper = joint_limits(panda)
         self._joints = [panda.joint[n] for n in CONFIG_JOINTS]
@@ -99,12 +202,68 @@ class CollisionChecker:
         # getBodyInfo is (base link name, body name); createMultiBody bodies have no body name.
         self._body_names = {
             o: (info[1] or info[0]).decode(errors="replace")
-            for o, info in ((o, self.client.getBodyInfo(o)) for o in self.obstacles)
+            for o, info in (
+                (o, self.client.getBodyInfo(o)) for o in (*self.obstacles, *self.contact_only)
+            )
         }
+        self.attachment = attachment
+        self._held: int | None = None  # body id of the held object while checking
+        self._held_saved: tuple[Any, Any] | None = None
+        self._created = False
+        if attachment is not None:
+            self._attach(attachment)
+
+    # -- the held object ------------------------------------------------------------------
+    def _attach(self, att: Attachment) -> None:
+        c = self.client
+        if att.body is not None:
+            (held,) = check_obstacles(self.panda, [att.body])
+            self._held = held
+            self._held_saved = c.getBasePositionAndOrientation(held)
+        else:
+            assert att.size is not None
+            shape = c.createCollisionShape(p.GEOM_BOX, halfExtents=[v / 2 for v in att.size])
+            self._held = int(c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape))
+            # group 0 / mask 0: nothing in a simulation touches it; closest-point queries do
+            c.setCollisionFilterGroupMask(self._held, -1, 0, 0)
+            self._created = True
+        # the held object is carried, so it is no obstacle of its own (nor of the arm)
+        self._obstacles_robot = tuple(o for o in self.obstacles if o != self._held)
+        self._contact_only_held = tuple(o for o in self.contact_only if o != self._held)
+        self._holding_links = {self.panda.link[n] for n in HOLDING_LINKS if n in self.panda.link}
+        self._ee = self.panda.link[EE_LINK]
+        self._fingers = [self.panda.joint[n] for n in FINGER_JOINTS]
+
+    def close(self) -> None:
+        """Remove the collision box an `Attachment(size=...)` added, or put an
+        `Attachment(body=...)` back where it was. Safe to call twice."""
+        if self._held is None:
+            return
+        if self._created:
+            self.client.removeBody(self._held)
+        elif self._held_saved is not None:
+            self.client.resetBasePositionAndOrientation(self._held, *self._held_saved)
+        self._held = None
+
+    def __enter__(self) -> CollisionChecker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def held_pose(self) -> np.ndarray:
+        """4x4 world pose of the held object at the robot's current configuration."""
+        if self.attachment is None:
+            raise ValueError("this checker holds no object")
+        st = self.client.getLinkState(self.body, self._ee, computeForwardKinematics=True)
+        return _pose_matrix(st[4], st[5]) @ self.attachment.in_hand
 
     def set(self, q: Sequence[float] | np.ndarray) -> None:
         # One multi-joint reset is ~5x faster than eight resetJointState calls.
         self.client.resetJointStatesMultiDof(self.body, self._joints, [[float(v)] for v in q])
+        if self.attachment is not None and self.attachment.finger is not None:
+            f = float(self.attachment.finger)
+            self.client.resetJointStatesMultiDof(self.body, self._fingers, [[f], [f]])
 
     def within_limits(self, q: Sequence[float] | np.ndarray) -> bool:
         arr = np.asarray(q, dtype=np.float64)
@@ -120,13 +279,50 @@ class CollisionChecker:
             if pt[8] < 0 and pt[3] != pt[4]:
                 a, b = sorted((self._link_names[pt[3]], self._link_names[pt[4]]))
                 return f"self-collision between {a} and {b}"
+        if self.attachment is not None:
+            return self._collision_holding()
         for o in self.obstacles:
             for pt in self.client.getClosestPoints(self.body, o, self.margin):
                 if pt[8] < self.margin:
                     link = self._link_names.get(pt[3], str(pt[3]))
                     what = "collides with" if pt[8] < 0 else "is within the margin of"
                     return f"{link} {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
+        return self._contact_only_collision(self.body, self.contact_only)
+
+    def _contact_only_collision(self, body: int, others: tuple[int, ...]) -> str | None:
+        for o in others:
+            for pt in self.client.getClosestPoints(body, o, 0.0):
+                if pt[8] < -CONTACT_TOLERANCE:
+                    who = "held object" if body != self.body else self._link_names[pt[3]]
+                    return f"{who} penetrates body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
         return None
+
+    def _collision_holding(self) -> str | None:
+        """Obstacle clearance of the arm and the held object, and the object against the
+        arm links that are not holding it (the robot's joints are already set)."""
+        c, held = self.client, self._held
+        if held is None:
+            raise RuntimeError("CollisionChecker was closed; its attachment is gone")
+        for o in self._obstacles_robot:
+            for pt in c.getClosestPoints(self.body, o, self.margin):
+                if pt[8] < self.margin:
+                    link = self._link_names.get(pt[3], str(pt[3]))
+                    what = "collides with" if pt[8] < 0 else "is within the margin of"
+                    return f"{link} {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
+        t = self.held_pose()
+        c.resetBasePositionAndOrientation(held, t[:3, 3].tolist(), list(_matrix_quat(t[:3, :3])))
+        for o in self._obstacles_robot:
+            for pt in c.getClosestPoints(held, o, self.margin):
+                if pt[8] < self.margin:
+                    what = "collides with" if pt[8] < 0 else "is within the margin of"
+                    return f"held object {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
+        for pt in c.getClosestPoints(held, self.body, 0.0):
+            if pt[8] < 0 and pt[4] not in self._holding_links:
+                link = self._link_names.get(pt[4], str(pt[4]))
+                return f"held object collides with {link}, d={pt[8]:.4f} m"
+        return self._contact_only_collision(
+            self.body, self._contact_only_held
+        ) or self._contact_only_collision(held, self._contact_only_held)
 
     def is_valid(self, q: Sequence[float] | np.ndarray) -> bool:
         return self.collision(q) is None

@@ -6,6 +6,10 @@ is valid when it lies within the limits, has no self-collision and keeps `margin
 from every obstacle body. OMPL checks motions at `resolution` (the same metric); the
 returned path is the (optionally simplified) solution interpolated at that resolution, and
 every one of its waypoints is checked again before the plan is reported as solved.
+
+With an `Attachment` (an object held in the hand), the object moves rigidly with the grasp
+target and must also keep `margin` from the obstacles and touch no arm link other than the
+hand and fingers; without one, planning is exactly what it was.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from ompl import util as ou
 from planner_client.motion.collision import (
     CONFIG_JOINTS,
     DOF,
+    Attachment,
     CollisionChecker,
     as_config,
     preserved_configuration,
@@ -106,10 +111,12 @@ def path_is_valid(
     *,
     margin: float = 0.0,
     max_step: float | None = None,
+    attachment: Attachment | None = None,
 ) -> bool:
     """Every waypoint within the limits, free of self-collision and `margin` clear of the
-    obstacles; with `max_step`, also consecutive waypoints at most that far apart. Restores
-    the robot's configuration."""
+    obstacles; with `max_step`, also consecutive waypoints at most that far apart; with an
+    `attachment`, the held object too keeps `margin` from the obstacles and touches no arm
+    link but the hand and fingers. Restores the robot's configuration."""
     arr = np.asarray(path, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != DOF or len(arr) == 0:
         raise ValueError(f"path must have shape (n>=1, {DOF}), got shape {arr.shape}")
@@ -118,9 +125,12 @@ def path_is_valid(
     if max_step is not None and len(arr) > 1:
         if float(np.linalg.norm(np.diff(arr, axis=0), axis=1).max()) > max_step + 1e-9:
             return False
-    checker = CollisionChecker(panda, obstacles, margin)
-    with preserved_configuration(panda):
-        return all(checker.is_valid(q) for q in arr)
+    checker = CollisionChecker(panda, obstacles, margin, attachment)
+    try:
+        with preserved_configuration(panda):
+            return all(checker.is_valid(q) for q in arr)
+    finally:
+        checker.close()
 
 
 def _state(space: ob.RealVectorStateSpace, q: np.ndarray) -> Any:
@@ -180,19 +190,37 @@ def plan_motion(
     goal: Sequence[float] | np.ndarray,
     obstacles: Iterable[int] = (),
     config: MotionConfig | None = None,
+    *,
+    attachment: Attachment | None = None,
 ) -> MotionPlan:
     """A collision-free joint-space path from `start` to `goal` ([rail, 7 arm joints] each).
 
     Raises ValueError for malformed input (shape, NaN, outside the joint limits, unknown
     obstacle ids). A start or goal in collision, a planner timeout or a path that fails the
-    final re-validation give `solved=False` with a `reason`. The robot's configuration is
-    restored before returning.
+    final re-validation give `solved=False` with a `reason`. With `attachment`, the held
+    object is checked at every state too (see `Attachment`); a start where it still rests on
+    its support is invalid at a positive margin, so plan from the lifted configuration. The
+    robot's configuration (and an attachment body's pose) is restored before returning.
     """
     cfg = config if config is not None else MotionConfig()
     if not isinstance(cfg, MotionConfig):
         raise TypeError(f"config must be a MotionConfig, got {type(cfg).__name__}")
     t0 = time.perf_counter()
-    checker = CollisionChecker(panda, obstacles, cfg.margin)
+    checker = CollisionChecker(panda, obstacles, cfg.margin, attachment)
+    try:
+        return _plan(panda, checker, start, goal, cfg, t0)
+    finally:
+        checker.close()
+
+
+def _plan(
+    panda: Panda,
+    checker: CollisionChecker,
+    start: Sequence[float] | np.ndarray,
+    goal: Sequence[float] | np.ndarray,
+    cfg: MotionConfig,
+    t0: float,
+) -> MotionPlan:
     q_start = as_config("start", start, checker.lower, checker.upper)
     q_goal = as_config("goal", goal, checker.lower, checker.upper)
     empty = np.zeros((0, DOF))
