@@ -483,3 +483,35 @@ def bench(
         lines.append(f"collision: {res['collision']}")
     lines.append(f"diversity: {res['diversity']}")
     _dump(res, out, as_json, "\n".join(lines))
+
+
+@app.command("collision")
+def collision(
+    data: Path = typer.Option(
+        Path("data/collision"), "--data", help="dataset root with collision labels"
+    ),
+    split: str = typer.Option("heldout", "--split", help="split whose labels are scored"),
+    checkpoint: Path = typer.Option(
+        Path("checkpoints/microwave"), "--checkpoint", help="bundle dir: its encoder, collision"
+    ),
+    compare: list[Path] = typer.Option(
+        [], "--compare", help="another collision component dir to score beside it (repeatable)"
+    ),
+    threads: int = THREADS,
+    out: Path = OUT,
+    as_json: bool = AS_JSON,
+) -> None:
+    """Collision models per obstacle kind (door_sweep, around, cavity): accuracy, AUROC,
+    precision, recall on a split's collision labels (experiments/collision_eval.py)."""
+    import torch
+
+    from experiments import collision_eval as ce
+
+    torch.set_num_threads(threads)
+    models = {str(checkpoint / "collision"): checkpoint / "collision"}
+    models.update({str(p): p for p in compare})
+    try:
+        res = ce.run(data, models, checkpoint / "encoder", split)
+    except (ValueError, FileNotFoundError) as e:
+        raise typer.BadParameter(str(e)) from e
+    _dump(res, out, as_json, ce.format_table(res))

@@ -70,9 +70,25 @@ class CollisionData:
     obstacle_yaw: np.ndarray  # world frame
     obstacle_size: np.ndarray
     label: np.ndarray
+    # obstacle kind per sample (index into sim.dataset.labels.COLLISION_KINDS; 0, the
+    # door-sweep boxes, for data collected before the kinds) and the closed door's hinge
+    # frame (None for such data)
+    kind: np.ndarray | None = None
+    hinge_origin: np.ndarray | None = None
+    hinge_basis: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.clouds.shape[0])
+
+    @property
+    def has_frames(self) -> bool:
+        return self.hinge_origin is not None and self.hinge_basis is not None
+
+
+# the obstacle kinds of the collision labels, as sim.dataset.labels.COLLISION_KINDS names
+# them (services never import sim)
+COLLISION_KINDS = ("door_sweep", "around", "cavity")
+COLL_EXTRA_KEYS = ("obstacle_kind", "hinge_origin", "hinge_basis")
 
 
 def _concat(files: list[Path], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -139,6 +155,11 @@ def load_collision(root: str | Path, split: str) -> CollisionData | None:
     if not files:
         return None
     a = _concat(files, COLL_KEYS)
+    with_extra = True
+    for f in files:
+        with np.load(f, allow_pickle=False) as z:
+            with_extra = with_extra and all(k in z.files for k in COLL_EXTRA_KEYS)
+    extra = _concat(files, COLL_EXTRA_KEYS) if with_extra else {}
     pose = a["object_pose"].astype(np.float64)
     rot = quat_to_matrix(pose[:, 3:])
     pos_w = pose[:, :3] + np.einsum("mij,mj->mi", rot, a["obstacle_pos"].astype(np.float64))
@@ -151,6 +172,11 @@ def load_collision(root: str | Path, split: str) -> CollisionData | None:
         obstacle_yaw=yaw_w.astype(np.float32),
         obstacle_size=a["obstacle_size"].astype(np.float32),
         label=a["label"].astype(np.float32),
+        kind=extra["obstacle_kind"].astype(np.int64)
+        if extra
+        else np.zeros(len(a["label"]), np.int64),
+        hinge_origin=extra["hinge_origin"].astype(np.float32) if extra else None,
+        hinge_basis=extra["hinge_basis"].astype(np.float32) if extra else None,
     )
 
 

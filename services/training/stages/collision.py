@@ -1,5 +1,12 @@
 """Stage `collision`: the pairwise collision model (object latent x box obstacle) on the
-dataset's collision split, obstacles read in the door frame its frame head predicts."""
+dataset's collision split, obstacles read in the door frame its frame head predicts.
+
+The frame head learns from the trajectories' hinge labels, or, for a collision-only dataset
+(`dimsam collect --collision-only`: no trajectories), from those the collision samples carry.
+Reported: the labels of 20 % of the training split held back (training assets), and when the
+dataset has a held-out split with collision labels, those (held-out assets); each overall and
+per obstacle kind (door_sweep, around, cavity).
+"""
 
 from __future__ import annotations
 
@@ -8,16 +15,22 @@ import torch
 from torch import Tensor, nn
 
 from services.models.collision import PairwiseCollision
-from services.models.encoder import PointNet2Encoder
 from services.training.config import CollisionStageConfig
-from services.training.context import StageContext, encode_clouds
-from services.training.data import TrajectoryData, load_collision
+from services.training.context import StageContext
+from services.training.data import (
+    COLLISION_KINDS,
+    CollisionData,
+    TrajectoryData,
+    data_manifest_sha256,
+    load_collision,
+)
 from services.training.frame_heads import fit_frame_head
 from services.training.loop import pick_device, to_tensor
 
 
 def run(ctx: StageContext, cfg: CollisionStageConfig) -> dict:
-    return train_collision(ctx, cfg, ctx.latents())
+    # a collision-only dataset has no trajectories: the frame head then reads the labels'
+    return train_collision(ctx, cfg, ctx.latents() if len(ctx.data) else None)
 
 
 def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -39,29 +52,99 @@ def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - npos * (npos + 1) / 2) / (npos * nneg))
 
 
+def classification_metrics(p: np.ndarray, y: np.ndarray) -> dict:
+    """Accuracy, precision and recall at P > 0.5, AUROC, count and positive rate."""
+    y = np.asarray(y) > 0.5
+    pred = np.asarray(p) > 0.5
+    tp = int((pred & y).sum())
+    return {
+        "accuracy": float((pred == y).mean()) if len(y) else float("nan"),
+        "auroc": auroc(p, y),
+        "precision": tp / int(pred.sum()) if pred.any() else float("nan"),
+        "recall": tp / int(y.sum()) if y.any() else float("nan"),
+        "n": int(len(y)),
+        "positive_rate": float(y.mean()) if len(y) else float("nan"),
+    }
+
+
+def report_by_kind(p: np.ndarray, y: np.ndarray, kind: np.ndarray) -> dict:
+    """`classification_metrics` of all labels ("all") and of each obstacle kind present."""
+    res = {"all": classification_metrics(p, y)}
+    for i, name in enumerate(COLLISION_KINDS):
+        if (kind == i).any():
+            res[name] = classification_metrics(p[kind == i], y[kind == i])
+    return res
+
+
+@torch.no_grad()
+def predict(
+    model: PairwiseCollision, z: Tensor, cd: CollisionData, batch: int = 4096
+) -> np.ndarray:
+    """P(collision) of every label of `cd`, its clouds' latents `z` [M, d_z]."""
+    dev = z.device
+    P = to_tensor(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1), dev)
+    S = to_tensor(cd.obstacle_size, dev)
+    out = [
+        model(z[i : i + batch], P[i : i + batch], S[i : i + batch]) for i in range(0, len(z), batch)
+    ]
+    return torch.cat(out).cpu().numpy() if out else np.zeros(0, np.float32)
+
+
+def collision_latents(ctx: StageContext, split: str, cd: CollisionData) -> np.ndarray:
+    """The frozen encoder's latents of a split's collision clouds, cached in the work dir."""
+    key = f"collision_{split}_{data_manifest_sha256(ctx.data_dir, split)[:12]}"
+    return ctx.cached_latents(key, cd.clouds)
+
+
+def _frame_labels(cd: CollisionData) -> TrajectoryData:
+    """The collision samples as one-step "trajectories", for the frame head's hinge labels."""
+    m = len(cd)
+    return TrajectoryData(
+        clouds=cd.clouds[:, None],
+        full_clouds=np.zeros((m, 1, 0, 3), np.float32),
+        angles=cd.angles[:, None],
+        q=np.zeros((m, 1, 3), np.float32),
+        object_pose=cd.object_pose,
+        asset_index=np.zeros(m, np.int64),
+        traj_seed=np.zeros(m, np.int64),
+        direction=np.zeros(m, np.int64),
+        hinge_origin=cd.hinge_origin,
+        hinge_basis=cd.hinge_basis,
+    )
+
+
 def train_collision(
     ctx: StageContext,
     cfg: CollisionStageConfig,
-    traj: tuple[TrajectoryData, np.ndarray],
+    traj: tuple[TrajectoryData, np.ndarray] | None,
 ) -> dict:
     """`traj`: the trajectory split and its latents, whose hinge labels the door-frame head
-    learns from (the collision split has none)."""
+    learns from; None (no trajectories) uses the hinge labels of the collision samples."""
     dev = pick_device()
     torch.manual_seed(cfg.seed + 3)
     model = PairwiseCollision(cfg.configs(ctx.dims)["collision"]).to(dev)
     cd = load_collision(ctx.data_dir, "train")
     if cd is None:
         raise FileNotFoundError(f"no collision_*.npz under {ctx.data_dir / 'train'}")
-    enc = PointNet2Encoder.from_pretrained(ctx.out / "encoder", dev)
-    Z = to_tensor(encode_clouds(enc, cd.clouds, progress=cfg.progress), dev)
+    Z = to_tensor(collision_latents(ctx, "train", cd), dev)
     P = to_tensor(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1), dev)
     S, Y = to_tensor(cd.obstacle_size, dev), to_tensor(cd.label, dev)
     frame_m = None
     if model.frame_head is not None:
-        tdata, tz = traj
+        if traj is not None and len(traj[0]):
+            tdata, tz = traj
+        elif cd.has_frames:
+            tdata, tz = _frame_labels(cd), Z[:, None].cpu().numpy()
+        else:
+            raise ValueError(
+                "the door-frame head needs hinge labels: the dataset has no trajectories and "
+                "its collision samples none (collected before they recorded them)"
+            )
         frame_m = fit_frame_head(
             ctx, cfg, "collision_frame", model.frame_head, tdata, to_tensor(tz, dev)
         )
+        if traj is None or not len(traj[0]):
+            frame_m["labels"] = "collision samples"
     rng = np.random.default_rng(cfg.seed)
     perm = rng.permutation(len(cd))
     nval = max(1, len(cd) // 5)
@@ -94,13 +177,17 @@ def train_collision(
     )
     with torch.no_grad():
         p = model(Z[va], P[va], S[va]).cpu().numpy()
-    y = cd.label[perm[:nval]]
-    m["val"] = {
-        "accuracy": float(((p > 0.5) == (y > 0.5)).mean()),
-        "auroc": auroc(p, y),
-        "n": int(nval),
-        "positive_rate": float(y.mean()),
-    }
+    vi = perm[:nval]
+    y = cd.label[vi]
+    kind = cd.kind if cd.kind is not None else np.zeros(len(cd), np.int64)
+    val = classification_metrics(p, y)
+    m["val"] = {k: val[k] for k in ("accuracy", "auroc", "n", "positive_rate")}
+    m["val_by_kind"] = report_by_kind(p, y, kind[vi])
+    hd = load_collision(ctx.data_dir, "heldout") if ctx.has_heldout else None
+    if hd is not None and len(hd):
+        zh = to_tensor(collision_latents(ctx, "heldout", hd), dev)
+        hk = hd.kind if hd.kind is not None else np.zeros(len(hd), np.int64)
+        m["heldout_assets"] = report_by_kind(predict(model, zh, hd), hd.label, hk)
     if frame_m is not None:
         m["frame_head"] = frame_m
     model.save_pretrained(ctx.out / "collision", extra={"metrics": m})

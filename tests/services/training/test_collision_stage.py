@@ -1,0 +1,101 @@
+"""The collision stage on a collision-only dataset (no trajectories): the frame head learns
+from the labels' hinge frames, figures per obstacle kind on the held-out split, and the
+per-kind evaluation command's numbers equal the stage's."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from experiments import collision_eval
+from services.training.config import TrainConfig
+from services.training.data import COLLISION_KINDS, load_collision, write_synthetic_dataset
+from services.training.pipeline import train
+from services.training.stages.collision import classification_metrics, report_by_kind
+
+CFG = dict(
+    d_z=16, size="small", encoder_steps=30, collision_steps=60, frame_steps=30, batch=32,
+    progress=False, threads=1,
+)  # fmt: skip
+
+
+def _collision_only(src: Path, dst: Path, split: str, seed: int) -> None:
+    """`src/split` rewritten as `dimsam collect --collision-only` writes it: a trajectory
+    shard with no rows, collision labels with their kind and the closed door's hinge frame."""
+    rng = np.random.default_rng(seed)
+    d = dst / split
+    d.mkdir(parents=True)
+    with np.load(src / split / "shard_00000.npz") as z:
+        traj = {k: z[k][:0] for k in z.files}
+        origin, basis = z["hinge_origin"][0], z["hinge_basis"][0]
+    with np.load(src / split / "collision_00000.npz") as z:
+        coll = {k: z[k] for k in z.files}
+    m = len(coll["label"])
+    coll["obstacle_kind"] = rng.integers(0, len(COLLISION_KINDS), m).astype(np.int8)
+    coll["hinge_origin"] = np.tile(origin, (m, 1)).astype(np.float32)
+    coll["hinge_basis"] = np.tile(basis, (m, 1, 1)).astype(np.float32)
+    np.savez(d / "shard_00000.npz", **traj)
+    np.savez(d / "collision_00000.npz", **coll)
+    (d / "manifest.json").write_text(json.dumps({"synthetic": True, "collision_only": True}))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+    torch.set_num_threads(1)
+    full = tmp_path_factory.mktemp("full")
+    write_synthetic_dataset(full, "train", 8, seed=0, n_points=96, k_full=96, n_collision=96)
+    write_synthetic_dataset(full, "heldout", 2, seed=1, n_points=96, k_full=96, n_collision=48)
+    out = tmp_path_factory.mktemp("ckpt")
+    cfg = TrainConfig(**CFG)  # type: ignore[arg-type]
+    train("encoder", full, out, cfg)
+    only = tmp_path_factory.mktemp("only")
+    _collision_only(full, only, "train", 0)
+    _collision_only(full, only, "heldout", 1)
+    res = train("collision", only, out, cfg)
+    return only, out, res["collision"]
+
+
+def test_collision_only_dataset_trains(trained: tuple[Path, Path, dict]) -> None:
+    only, out, m = trained
+    assert m["frame_head"]["labels"] == "collision samples"
+    assert np.isfinite(m["frame_head"]["val"]["origin_m"])
+    assert set(m["heldout_assets"]) == {"all", *COLLISION_KINDS}
+    assert m["heldout_assets"]["all"]["n"] == 48
+    assert sum(m["heldout_assets"][k]["n"] for k in COLLISION_KINDS) == 48
+    assert set(m["val_by_kind"]["all"]) >= {"accuracy", "auroc", "precision", "recall"}
+    cfg = json.loads((out / "collision" / "config.json").read_text())
+    assert cfg["extra"]["metrics"]["heldout_assets"] == json.loads(json.dumps(m["heldout_assets"]))
+
+
+def test_eval_command_matches_the_stage(trained: tuple[Path, Path, dict]) -> None:
+    only, out, m = trained
+    res = collision_eval.run(only, {"new": out / "collision"}, out / "encoder", "heldout")
+    got = res["models"]["new"]
+    for k in ("all", *COLLISION_KINDS):
+        for f in ("accuracy", "auroc", "n"):
+            assert got[k][f] == pytest.approx(m["heldout_assets"][k][f], abs=1e-6), (k, f)
+    table = collision_eval.format_table(res)
+    assert all(k in table for k in COLLISION_KINDS)
+
+
+def test_metrics_by_hand() -> None:
+    p = np.array([0.9, 0.8, 0.2, 0.6, 0.1, 0.4])
+    y = np.array([1, 0, 1, 1, 0, 0])
+    r = classification_metrics(p, y)
+    assert r["accuracy"] == pytest.approx(4 / 6)
+    assert r["precision"] == pytest.approx(2 / 3) and r["recall"] == pytest.approx(2 / 3)
+    assert r["auroc"] == pytest.approx(6 / 9)
+    by = report_by_kind(p, y, np.array([0, 0, 0, 2, 2, 2]))
+    assert set(by) == {"all", "door_sweep", "cavity"}
+    assert by["cavity"]["accuracy"] == 1.0 and by["cavity"]["auroc"] == 1.0
+
+
+def test_older_collision_files_read_as_door_sweep(tmp_path: Path) -> None:
+    write_synthetic_dataset(tmp_path, "train", 2, seed=0, n_points=32, k_full=32, n_collision=8)
+    c = load_collision(tmp_path, "train")
+    assert c is not None and not c.has_frames and c.kind is not None
+    assert (c.kind == 0).all()
