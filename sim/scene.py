@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -27,12 +28,45 @@ POS_JITTER = 0.1
 YAW_JITTER = math.radians(20.0)
 
 
+OBJECT_MASS = 0.2  # kg, a box the robot picks
+OBSTACLE_MASS = 0.5  # kg, heavier: pushed aside less easily by a brushing arm
+BOX_FRICTION = 0.8  # lateral; the Panda's finger pads have 1.0, the table PyBullet's 0.5
+
+
 @dataclass
 class SceneBox:
+    """A box with known size and pose, a movable rigid body in the built scene.
+
+    mass: kg; None takes OBSTACLE_MASS for names starting with "obstacle", else OBJECT_MASS
+        (so specs written before the field existed build as today's).
+    friction: lateral friction coefficient (PyBullet multiplies the two bodies' values).
+    """
+
     name: str
     size: tuple[float, float, float]  # full extents, m
     pose: tuple[float, ...]  # xyz + quat xyzw of the box centre
     color: tuple[float, float, float, float] = (0.8, 0.3, 0.2, 1.0)
+    mass: float | None = None
+    friction: float = BOX_FRICTION
+
+    def __post_init__(self) -> None:
+        if self.mass is None:
+            self.mass = OBSTACLE_MASS if self.name.startswith("obstacle") else OBJECT_MASS
+        if not (math.isfinite(self.mass) and self.mass > 0):
+            raise ValueError(f"box {self.name!r}: mass must be > 0 kg, got {self.mass!r}")
+        if not (math.isfinite(self.friction) and self.friction >= 0):
+            raise ValueError(f"box {self.name!r}: friction must be >= 0, got {self.friction!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SceneBox:
+        return cls(
+            name=str(d["name"]),
+            size=tuple(float(v) for v in d["size"]),  # type: ignore[arg-type]
+            pose=tuple(float(v) for v in d["pose"]),
+            color=tuple(float(v) for v in d.get("color", (0.8, 0.3, 0.2, 1.0))),  # type: ignore[arg-type]
+            mass=None if d.get("mass") is None else float(d["mass"]),
+            friction=float(d.get("friction", BOX_FRICTION)),
+        )
 
 
 @dataclass
@@ -46,6 +80,27 @@ class SceneSpec:
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SceneSpec:
+        """Inverse of `to_dict` (JSON round trip); boxes without `mass` / `friction` get
+        the defaults."""
+        return cls(
+            asset=dict(d["asset"]),
+            object_pose=tuple(float(v) for v in d["object_pose"]),
+            door_angle=float(d["door_angle"]),
+            obstacles=[SceneBox.from_dict(b) for b in d.get("obstacles", [])],
+            objects=[SceneBox.from_dict(b) for b in d.get("objects", [])],
+            table_top_z=float(d.get("table_top_z", TABLE_TOP_Z)),
+        )
+
+    def box(self, name: str) -> SceneBox:
+        """The obstacle or object called `name`."""
+        for b in (*self.obstacles, *self.objects):
+            if b.name == name:
+                return b
+        names = [b.name for b in (*self.obstacles, *self.objects)]
+        raise KeyError(f"no box named {name!r}; boxes: {names}")
 
 
 def nominal_yaw(la: LoadedAsset) -> float:
@@ -155,9 +210,18 @@ class BuiltScene:
 
 
 def build_scene(
-    spec: SceneSpec, with_robot: bool = False, client: bullet_client.BulletClient | None = None
+    spec: SceneSpec,
+    with_robot: bool = False,
+    client: bullet_client.BulletClient | None = None,
+    rail_x: float = 0.0,
 ) -> BuiltScene:
-    """Instantiate `spec` in its own DIRECT client (table, microwave, boxes, optional Panda)."""
+    """Instantiate `spec` in its own DIRECT client (table, microwave, boxes, optional Panda).
+
+    Boxes are movable rigid bodies (`SceneBox.mass`, `.friction`) resting on the table; the
+    door is passive, held by a velocity motor with the asset's friction. The Panda starts
+    at HOME with its rail at `rail_x` (m) and its fingers open (0.04 m each)."""
+    if not math.isfinite(rail_x):
+        raise ValueError(f"rail_x must be finite, got {rail_x!r}")
     c = client or direct_client()
     c.setGravity(0, 0, -9.81)
     h = TABLE_TOP_Z
@@ -189,15 +253,24 @@ def build_scene(
         he = [s / 2 for s in b.size]
         col = c.createCollisionShape(p.GEOM_BOX, halfExtents=he)
         vis = c.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=list(b.color))
-        mass = 0.0 if b.name.startswith("obstacle") else 0.2
-        boxes[b.name] = c.createMultiBody(
-            mass, col, vis, basePosition=list(b.pose[:3]), baseOrientation=list(b.pose[3:])
+        body = c.createMultiBody(
+            float(b.mass or OBJECT_MASS),
+            col,
+            vis,
+            basePosition=list(b.pose[:3]),
+            baseOrientation=list(b.pose[3:]),
         )
+        # a little spinning / rolling friction so a box set down does not spin or creep
+        c.changeDynamics(
+            body, -1, lateralFriction=b.friction, spinningFriction=0.002, rollingFriction=0.0002
+        )
+        boxes[b.name] = body
     robot = None
     if with_robot:
-        from sim.robot.panda import Panda
+        from sim.robot.panda import RAIL_JOINT, Panda
 
         robot = Panda(c)
+        robot.set_joint(RAIL_JOINT, rail_x)
     return BuiltScene(client=c, spec=spec, microwave=mw, table=table, boxes=boxes, robot=robot)
 
 
