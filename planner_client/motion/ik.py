@@ -1,4 +1,5 @@
-"""Inverse kinematics for the Panda's grasp target, rail included, with checked answers.
+"""Inverse kinematics for a link of the Panda (by default its grasp target; the push tool's
+tip for pushing), rail included, with checked answers.
 
 PyBullet's damped least-squares IK ignores joint limits and never reports failure, so each
 attempt is projected back into the limits and verified: the forward kinematics of the
@@ -14,7 +15,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from planner_client.motion.collision import DOF, CollisionChecker, preserved_configuration
-from sim.robot.panda import EE_LINK, Panda
+from sim.robot.panda import GRASP_LINK, Panda
 
 
 def _vector(name: str, v: Sequence[float] | np.ndarray, n: int) -> np.ndarray:
@@ -60,12 +61,13 @@ def solve_ik(
     margin: float = 0.0,
     iterations: int = 5,
     max_num_iterations: int = 100,
+    link: str = GRASP_LINK,
 ) -> np.ndarray | None:
-    """A configuration [rail, 7 arm joints] whose grasp target reaches `pos` (and `orn`).
+    """A configuration [rail, 7 arm joints] whose `link` reaches `pos` (and `orn`).
 
     Args:
-        pos: target position of `panda_grasptarget` in world coordinates (m).
-        orn: optional target orientation, quaternion xyzw (normalised here).
+        pos: target position of `link` in world coordinates (m).
+        orn: optional target orientation of `link`'s frame, quaternion xyzw (normalised here).
         rng: numpy Generator for the random restart seeds (makes results reproducible).
         restarts: attempts in all; the first starts from the current configuration.
         pos_tol / orn_tol: accepted position error (m) / orientation error (rad).
@@ -74,6 +76,8 @@ def solve_ik(
         iterations: IK calls per attempt, each starting where the last one ended after it
             was projected into the joint limits.
         max_num_iterations: PyBullet's inner iteration cap per IK call.
+        link: the robot link that must reach the target: `panda_grasptarget` (GRASP_LINK,
+            between the fingertips) or `push_tool_tip` (sim.robot.panda.TOOL_TIP_LINK).
 
     Returns the configuration, or None when no attempt passed every check. The robot's
     configuration is restored before returning.
@@ -94,8 +98,9 @@ def solve_ik(
         if norm < 1e-9:
             raise ValueError("orn quaternion has zero norm")
         target_orn = target_orn / norm
+    ee = panda.link_index(link)  # ValueError naming the link when there is none
     checker = CollisionChecker(panda, obstacles, margin)
-    c, body, ee = panda.client, panda.body, panda.link[EE_LINK]
+    c, body = panda.client, panda.body
     lower, upper = checker.lower, checker.upper
     args: list[object] = [body, ee, target_pos.tolist()]
     if target_orn is not None:

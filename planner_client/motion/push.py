@@ -1,23 +1,25 @@
 """Turn tool waypoints [K, 3] into a joint path [n, 8] for the Panda on its rail.
 
-The push is executed with a fixed gripper orientation: every waypoint is an IK target of
-`panda_grasptarget` (between the closed fingertips), each solved seeded from the previous
-answer so the arm does not reconfigure mid-push. The push segment is then interpolated
-finely in joint space and its end-point deviation from the straight Cartesian segments is
-measured (segments are bisected with an extra IK point while it is too large). Finally an
-approach from the robot's current configuration to the first waypoint's configuration is
-planned with `plan_motion` around the given obstacles.
+The waypoints are targets of the push tool's tip (`push_tool_tip`, sim.robot.panda
+TOOL_TIP_LINK: the centre of a sphere as large as the floating tool the samplers' data was
+collected with), not of the hand. The push is executed with a fixed tool orientation: every
+waypoint is an IK target of the tip, each solved seeded from the previous answer so the arm
+does not reconfigure mid-push. The push segment is then interpolated finely in joint space
+and its tip deviation from the straight Cartesian segments is measured (segments are
+bisected with an extra IK point while it is too large). Finally, unless
+`PushMotionConfig(approach=False)`, an approach from the robot's current configuration to
+the first waypoint's configuration is planned with `plan_motion` around the given obstacles.
 
-Orientations (grasp z axis = the way the fingers point):
-- "push": horizontal, along the waypoints' main horizontal motion (head-on pushing), finger
-  spread vertical so rotating the door about its vertical hinge does not sweep the wide hand;
-- "down": fingers pointing down;
-- "side+" / "side-": horizontal, perpendicular to the motion (reaching along a gap);
-- a "~" suffix turns the hand half a turn about the finger axis (the closed hand is nearly
-  symmetric under it): the same push with joint 7 half a turn away, which avoids a joint-7
-  limit that would otherwise force a reconfiguration mid-push;
-- "auto": try "push", "push~", "side+", "side+~", "side-", "side-~", "down", "down~" in
-  order; the first that passes IK, the deviation check and approach planning wins.
+Orientations are named "AXIS/FINGERS": where the tool points (from the hand to the tip) and
+where the fingers point (the hand's z), both relative to u, the waypoints' main horizontal
+motion:
+- AXIS "push": along u (the hand trails the tip: head-on pushing, e.g. closing a door);
+  "side+" / "side-": horizontal, left / right of u (reaching along a gap with the hand
+  outside it, e.g. opening from inside the gap); "down": pointing down;
+- FINGERS, perpendicular to AXIS: "down", "up", "push" (+u), "back" (-u), "left", "right"
+  (left = up x u). The wrist sits on the side opposite the fingers.
+"auto" tries AUTO_ORDER in order; the first that passes IK, the deviation check and the
+approach planning wins.
 """
 
 from __future__ import annotations
@@ -34,20 +36,32 @@ from planner_client.motion.ik import solve_ik
 from planner_client.motion.planner import MotionConfig, plan_motion
 from sim.push.arm import ArmExecConfig, path_times
 from sim.push.execute import ExecConfig
-from sim.robot.panda import EE_LINK, Panda
+from sim.robot.panda import TOOL_TIP_LINK, Panda
 
-BASE_ORIENTATIONS = ("push", "side+", "side-", "down")
-ORIENTATIONS = tuple(n + f for n in BASE_ORIENTATIONS for f in ("", "~"))
+_UP = np.array([0.0, 0.0, 1.0])
+_AXIS_DIRECTION = {"push": "push", "side+": "left", "side-": "right", "down": "down"}
+# where the fingers may point for each tool axis: the four directions perpendicular to it
+_FINGERS = {
+    "push": ("down", "up", "left", "right"),
+    "side+": ("down", "up", "push", "back"),
+    "side-": ("down", "up", "push", "back"),
+    "down": ("push", "back", "left", "right"),
+}
+ORIENTATIONS = tuple(f"{a}/{f}" for a, fs in _FINGERS.items() for f in fs)
+AUTO_ORDER = ORIENTATIONS
 
 
 @dataclass(frozen=True)
 class PushMotionConfig:
-    orientation: str = "auto"  # one of ORIENTATIONS or "auto"
+    orientation: str = "auto"  # one of ORIENTATIONS or "auto" (AUTO_ORDER in order)
+    # False: the push alone, from the first waypoint's configuration (the caller plans how
+    # the robot gets there; that configuration still clears the obstacles by approach_margin)
+    approach: bool = True
     ik_restarts: int = 20
     pos_tol: float = 0.004  # m, IK position tolerance per waypoint
     orn_tol: float = 0.05  # rad
     push_resolution: float = 0.01  # largest joint step (rad / m) of the push segment
-    max_deviation: float = 0.005  # m, allowed end-point deviation of the interpolated push
+    max_deviation: float = 0.005  # m, allowed tip deviation of the interpolated push
     max_bisections: int = 3  # extra IK points per segment while the deviation is too large
     max_joint_jump: float = 1.0  # rad: consecutive waypoint solutions further apart = flip
     approach_margin: float = 0.003  # m, clearance of the approach (and its goal) to obstacles
@@ -76,7 +90,8 @@ class PushMotionConfig:
 
 @dataclass
 class ArmPushPlan:
-    """A joint path [n, 8]: rows [0, push_start] approach, [push_start, n) the push."""
+    """A joint path [n, 8]: rows [0, push_start] approach, [push_start, n) the push
+    (push_start == 0 when planned without the approach)."""
 
     ok: bool
     path: np.ndarray  # [n, 8]; [0, 8] when not ok
@@ -87,8 +102,8 @@ class ArmPushPlan:
     reason: str
     failed_waypoint: int | None  # index into the waypoints for IK failures
     orientation: str  # the one used (or the last tried)
-    quaternion: np.ndarray  # xyzw of the grasp frame
-    max_deviation: float  # m, end-point deviation of the push from the Cartesian segments
+    quaternion: np.ndarray  # xyzw of the tool tip frame (push_tool_tip)
+    max_deviation: float  # m, tool tip deviation of the push from the Cartesian segments
     ik_time_s: float
     approach_time_s: float
     total_time_s: float
@@ -139,33 +154,31 @@ def push_direction(waypoints: np.ndarray) -> np.ndarray:
     return np.array([0.0, 1.0, 0.0])
 
 
-def grasp_quaternion(name: str, direction: np.ndarray) -> np.ndarray:
-    """Quaternion xyzw of the grasp frame for orientation `name` and horizontal motion
-    `direction` (grasp z = where the fingers point, y = finger spread axis)."""
+def _directions(u: np.ndarray) -> dict[str, np.ndarray]:
+    left = np.cross(_UP, u)
+    return {"push": u, "back": -u, "left": left, "right": -left, "up": _UP, "down": -_UP}
+
+
+def tool_quaternion(name: str, direction: np.ndarray) -> np.ndarray:
+    """Quaternion xyzw of the tool tip frame (`push_tool_tip`: z along the tool, x where the
+    fingers point) for orientation `name` ("AXIS/FINGERS") and horizontal motion
+    `direction` (unit)."""
     if name not in ORIENTATIONS:
         raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {name!r}")
-    flip = name.endswith("~")
-    name = name.rstrip("~")
-    u = np.asarray(direction, dtype=np.float64)
-    up = np.array([0.0, 0.0, 1.0])
-    side = np.cross(up, u)
-    if name == "push":
-        z, y = u, up
-    elif name == "side+":
-        z, y = side, up
-    elif name == "side-":
-        z, y = -side, up
-    else:  # "down": the narrow finger side (grasp x) faces the motion
-        z, y = -up, side
-    if flip:
-        y = -y
-    x = np.cross(y, z)
-    return _matrix_to_quat(np.stack([x, y, z], axis=1))
+    axis, fingers = name.split("/")
+    d = _directions(np.asarray(direction, dtype=np.float64))
+    z, x = d[_AXIS_DIRECTION[axis]], d[fingers]
+    return _matrix_to_quat(np.stack([x, np.cross(z, x), z], axis=1))
+
+
+grasp_quaternion = tool_quaternion  # the name from before the tool (then: the grasp frame's)
 
 
 def _ee(panda: Panda, checker: CollisionChecker, q: np.ndarray) -> np.ndarray:
     checker.set(q)
-    st = panda.client.getLinkState(panda.body, panda.link[EE_LINK], computeForwardKinematics=True)
+    st = panda.client.getLinkState(
+        panda.body, panda.link[TOOL_TIP_LINK], computeForwardKinematics=True
+    )
     return np.asarray(st[4])
 
 
@@ -238,6 +251,7 @@ def _push_chain(
             orn_tol=cfg.orn_tol,
             obstacles=obstacles,
             margin=margin,
+            link=TOOL_TIP_LINK,
         )
 
     qs = []
@@ -299,26 +313,32 @@ def plan_arm_push(
     obstacles: Iterable[int] = (),
     config: PushMotionConfig | None = None,
     start: Sequence[float] | np.ndarray | None = None,
+    *,
+    approach: bool | None = None,
 ) -> ArmPushPlan:
-    """Joint path executing tool `waypoints` [K, 3] (world frame, the grasp target's
-    positions) with the Panda, approaching from `start` (default: its current configuration)
-    around `obstacles` (PyBullet body ids in the robot's client, e.g. the object at its
-    current state). The robot's joints are restored before returning."""
+    """Joint path executing tool `waypoints` [K, 3] (world frame, positions of the push
+    tool's tip, `push_tool_tip`) with the Panda, approaching from `start` (default: its
+    current configuration) around `obstacles` (PyBullet body ids in the robot's client, e.g.
+    the object at its current state). `approach` (default: `config.approach`) False returns
+    the push alone: path[0] is the first waypoint's configuration (IK seeded from `start`),
+    push_start == 0, and no motion is planned. The robot's joints are restored before
+    returning."""
     cfg = config or PushMotionConfig()
+    with_approach = cfg.approach if approach is None else bool(approach)
     wps = _check_waypoints(waypoints)
     obs = tuple(obstacles)
     checker = CollisionChecker(panda, (), 0.0)  # self-collision and limits only
     q0 = panda.config() if start is None else np.asarray(start, dtype=np.float64)
     if q0.shape != (DOF,) or not np.all(np.isfinite(q0)):
         raise ValueError(f"start must be {DOF} finite numbers, got {q0!r}")
-    names = ORIENTATIONS if cfg.orientation == "auto" else (cfg.orientation,)
+    names = AUTO_ORDER if cfg.orientation == "auto" else (cfg.orientation,)
     u = push_direction(wps)
     t_start = time.perf_counter()
     ik_time = approach_time = 0.0
     tried: dict[str, str] = {}
     fails: dict[str, _Fail] = {}
     for name in names:
-        quat = grasp_quaternion(name, u)
+        quat = tool_quaternion(name, u)
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, ORIENTATIONS.index(name)]))
         t0 = time.perf_counter()
         try:
@@ -330,28 +350,30 @@ def plan_arm_push(
             fails[name] = err
             continue
         ik_time += time.perf_counter() - t0
-        plan = plan_motion(
-            panda,
-            q0,
-            push[0],
-            obs,
-            MotionConfig(
-                time_limit_s=cfg.approach_time_s, seed=cfg.seed, margin=cfg.approach_margin
-            ),
-        )
-        approach_time += plan.planning_time_s
-        if not plan.solved:
-            fails[name] = _Fail("approach", f"approach: {plan.reason}")
-            tried[name] = fails[name].reason
-            continue
+        path_in = push[:1]
+        if with_approach:
+            plan = plan_motion(
+                panda,
+                q0,
+                push[0],
+                obs,
+                MotionConfig(
+                    time_limit_s=cfg.approach_time_s, seed=cfg.seed, margin=cfg.approach_margin
+                ),
+            )
+            approach_time += plan.planning_time_s
+            if not plan.solved:
+                fails[name] = _Fail("approach", f"approach: {plan.reason}")
+                tried[name] = fails[name].reason
+                continue
+            path_in = plan.path
         tried[name] = "ok"
-        approach = plan.path
-        off = len(approach) - 1
+        off = len(path_in) - 1
         push, wp_rows, t_push = _time_push(push, wp_rows, wps, cfg)
-        t_app = path_times(approach, cfg.approach_speeds)
+        t_app = path_times(path_in, cfg.approach_speeds)
         return ArmPushPlan(
             ok=True,
-            path=np.concatenate([approach, push[1:]]),
+            path=np.concatenate([path_in, push[1:]]),
             times=np.concatenate([t_app, t_app[-1] + t_push[1:]]),
             push_start=off,
             waypoint_rows=[off + r for r in wp_rows],
@@ -379,7 +401,7 @@ def plan_arm_push(
         reason=f.reason,
         failed_waypoint=f.index,
         orientation=name,
-        quaternion=grasp_quaternion(name, u),
+        quaternion=tool_quaternion(name, u),
         max_deviation=float("nan"),
         ik_time_s=ik_time,
         approach_time_s=approach_time,

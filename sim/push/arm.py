@@ -3,7 +3,8 @@
 The arm is the embodied counterpart of `sim.push.execute` (the floating tool): a path
 [n, 8] = [rail, panda_joint1..7] is tracked by PyBullet position motors limited to the
 Panda's rated efforts (87 / 12 Nm, rail 500 N), with the fingers held closed, and physics is
-stepped so the fingers push the passive door through contact.
+stepped so the push tool on the hand (sim.robot.panda: `push_tool`, tip `push_tool_tip`)
+pushes the passive door through contact.
 
 One Panda is loaded per `World` (lazily, on first use) and parked far away whenever it is
 not executing or being planned for, so floating-tool pushes in the same client give the same
@@ -20,7 +21,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
-from sim.robot.panda import ARM_JOINTS, FINGER_JOINTS, HOME, RAIL_JOINT, Panda
+from sim.robot.panda import (
+    ARM_JOINTS,
+    FINGER_JOINTS,
+    HOME,
+    RAIL_JOINT,
+    TOOL_LINKS,
+    TOOL_TIP_LINK,
+    Panda,
+)
 from sim.world import PARK_OFFSET, TIME_STEP, LoadedAsset, World
 
 __all__ = [
@@ -40,7 +49,10 @@ __all__ = [
 ARM_BASE_Y = 0.0  # sim.scene: the rail runs along X at y = 0, the microwave at y ~ 0.9
 ARM_PARK = (-PARK_OFFSET, -PARK_OFFSET, 0.0)  # opposite corner from the parked assets
 FINGER_CLOSED = 0.0
-EXPECTED_CONTACT_LINKS = frozenset({"panda_leftfinger", "panda_rightfinger", "panda_hand"})
+# links meant to touch the object: the push tool, and the hand and fingers it is mounted on
+EXPECTED_CONTACT_LINKS = frozenset(
+    {"panda_leftfinger", "panda_rightfinger", "panda_hand", *TOOL_LINKS}
+)
 CONFIG_JOINTS = (RAIL_JOINT, *ARM_JOINTS)
 
 _ARMS: weakref.WeakKeyDictionary[World, Panda] = weakref.WeakKeyDictionary()
@@ -74,14 +86,14 @@ class ArmExecutionResult:
     final_angle: float
     contact: bool  # any robot link touched the object
     touched_links: list[str]  # robot links that touched it, sorted
-    unexpected_links: list[str]  # touched links other than fingers / hand
+    unexpected_links: list[str]  # touched links other than the tool, fingers and hand
     first_contact_row: int | None  # path row being tracked at the first contact
     max_tracking_error: float  # max |commanded - actual| over joints and steps (rad or m)
     final_tracking_error: float  # same, at the end of settling
     angle_trace: np.ndarray  # [S] door angle after every physics step
     sim_steps: int
     stable: bool
-    ee_trace: np.ndarray | None = field(default=None, repr=False)  # [S, 3] grasp target
+    ee_trace: np.ndarray | None = field(default=None, repr=False)  # [S, 3] tool tip centre
 
 
 def get_arm(world: World) -> Panda:
@@ -245,7 +257,7 @@ def execute_arm_path(
     _reset(panda, q_path[0])
     joints = [panda.joint[n] for n in CONFIG_JOINTS]
     names = {v: k for k, v in panda.link.items()}
-    ee = panda.link["panda_grasptarget"]
+    ee = panda.link[TOOL_TIP_LINK]
 
     angles: list[float] = []
     ee_trace: list[np.ndarray] = []

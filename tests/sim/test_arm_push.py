@@ -1,5 +1,6 @@
-"""Panda execution of joint paths (sim.push.arm): the fingers push a door, the floating
-tool's results are unchanged by the parked Panda, malformed input is refused."""
+"""Panda execution of joint paths (sim.push.arm): the push tool on the hand pushes a door
+(its links expected contacts, its tip the recorded trace), the floating tool's results are
+unchanged by the parked Panda, malformed input is refused."""
 
 from __future__ import annotations
 
@@ -11,15 +12,16 @@ import pytest
 
 from sim.push.arm import execute_arm_path, get_arm, park_arm, place_arm, unload_arm
 from sim.push.execute import execute_loaded
-from sim.robot.panda import Panda
+from sim.robot.panda import TOOL_LINKS, TOOL_TIP_LINK, Panda
 from sim.world import World
 from tests.push_scenes import START, closing_push
 
 
 def _quat(z: np.ndarray) -> np.ndarray:
-    """xyzw of a grasp frame pointing its fingers (z) along horizontal `z`, spread (y) up."""
-    y = np.array([0.0, 0.0, 1.0])
-    r = np.stack([np.cross(y, z), y, z], axis=1)
+    """xyzw of a tool tip frame pointing the tool (z) along horizontal `z`, the fingers (x)
+    down."""
+    x = np.array([0.0, 0.0, -1.0])
+    r = np.stack([x, np.cross(z, x), z], axis=1)
     w = np.sqrt(max(1e-12, 1.0 + np.trace(r))) / 2
     return np.array(
         [
@@ -40,9 +42,9 @@ def _joint_path(panda: Panda, wps: np.ndarray) -> np.ndarray:
     for wp in wps:
         for _ in range(5):
             panda.set_config(q[0], q[1:])
-            q = panda.ik(wp, orn)
+            q = panda.ik(wp, orn, link=TOOL_TIP_LINK)
         panda.set_config(q[0], q[1:])
-        assert np.linalg.norm(panda.ee_pose()[0] - wp) < 0.01
+        assert np.linalg.norm(panda.ee_pose(TOOL_TIP_LINK)[0] - wp) < 0.01
         qs.append(q)
     rows = [qs[0]]
     for a, b in zip(qs[:-1], qs[1:], strict=True):
@@ -99,10 +101,16 @@ def test_floating_tool_unchanged_by_parked_panda() -> None:
         assert res.sim_steps == before.sim_steps and res.contact == before.contact
 
 
-def test_fingers_push_the_door(scene: dict[str, Any]) -> None:
-    res = execute_arm_path(scene["world"], scene["la"], START, _arm_path(scene))
+def test_the_tool_pushes_the_door(scene: dict[str, Any]) -> None:
+    path = _arm_path(scene)
+    res = execute_arm_path(scene["world"], scene["la"], START, path, record_trace=True)
     assert res.contact and res.stable
-    assert {"panda_leftfinger", "panda_rightfinger"} & set(res.touched_links)
+    assert set(TOOL_LINKS) & set(res.touched_links)
+    assert res.unexpected_links == []  # the tool (and hand) are the expected contacts
+    # the recorded trace is the tip's: it follows the tip waypoints
+    assert res.ee_trace is not None and res.ee_trace.shape == (res.sim_steps, 3)
+    assert np.linalg.norm(res.ee_trace[0] - scene["wps"][0]) < 0.01
+    assert min(np.linalg.norm(res.ee_trace - scene["wps"][-2], axis=1)) < 0.02
     assert res.final_angle < START - 0.3  # closed most of the way towards TARGET
     assert len(res.angle_trace) == res.sim_steps
     assert res.max_tracking_error < 0.2

@@ -1,6 +1,7 @@
 """Tool waypoints -> Panda joint path (planner_client.motion.push): the IK chain of a
-feasible scripted push, a failing waypoint named by index, a collision-free approach around
-the microwave, and input validation."""
+feasible scripted push puts the push tool's tip at the waypoints, a failing waypoint named
+by index, a collision-free approach around the microwave, the push alone without the
+approach, and input validation."""
 
 from __future__ import annotations
 
@@ -8,16 +9,24 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from planner_client.motion import path_is_valid
-from planner_client.motion.push import PushMotionConfig, grasp_quaternion, plan_arm_push
-from sim.push.arm import place_arm
-from sim.robot.panda import EE_LINK, HOME
+from planner_client.motion.push import (
+    AUTO_ORDER,
+    ORIENTATIONS,
+    PushMotionConfig,
+    plan_arm_push,
+    push_direction,
+    tool_quaternion,
+)
+from sim.push.arm import path_times, place_arm
+from sim.robot.panda import HOME, TOOL_TIP_LINK
 from sim.world import World
 from tests.push_scenes import closing_push
 
-CFG = PushMotionConfig(orientation="push", seed=0)
+CFG = PushMotionConfig(orientation="push/down", seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +51,7 @@ def test_feasible_push_chain(scene: dict[str, Any], home: np.ndarray) -> None:
     panda, wps = scene["panda"], scene["wps"]
     plan = plan_arm_push(panda, wps, [scene["la"].body], CFG)
     assert plan.ok, plan.tried
-    assert plan.failure is None and plan.orientation == "push"
+    assert plan.failure is None and plan.orientation == "push/down"
     assert plan.max_deviation <= CFG.max_deviation
     assert np.array_equal(plan.path[0], home)  # starts where the robot is
     assert np.array_equal(panda.config(), home)  # and leaves it there
@@ -53,7 +62,7 @@ def test_feasible_push_chain(scene: dict[str, Any], home: np.ndarray) -> None:
     c = panda.client
     for i, row in enumerate(plan.waypoint_rows):
         panda.set_config(plan.path[row][0], plan.path[row][1:])
-        st = c.getLinkState(panda.body, panda.link[EE_LINK], computeForwardKinematics=True)
+        st = c.getLinkState(panda.body, panda.link[TOOL_TIP_LINK], computeForwardKinematics=True)
         assert np.linalg.norm(np.asarray(st[4]) - wps[i]) <= CFG.pos_tol + 1e-9
         assert np.dot(np.asarray(st[5]), plan.quaternion) ** 2 > 0.99  # fixed orientation
 
@@ -91,4 +100,55 @@ def test_bad_waypoints_raise(scene: dict[str, Any], home: np.ndarray) -> None:
     with pytest.raises(ValueError, match="orientation"):
         PushMotionConfig(orientation="sideways")
     with pytest.raises(ValueError, match="orientation"):
-        grasp_quaternion("sideways", np.array([0.0, 1.0, 0.0]))
+        PushMotionConfig(orientation="push/push")  # the fingers cannot point along the tool
+    with pytest.raises(ValueError, match="orientation"):
+        tool_quaternion("sideways", np.array([0.0, 1.0, 0.0]))
+
+
+def test_push_alone_without_the_approach(scene: dict[str, Any], home: np.ndarray) -> None:
+    """approach=False: the path starts at the first waypoint's configuration (a TAMP planner
+    plans how to get there), with valid times; the same push rows as with the approach."""
+    panda, wps, la = scene["panda"], scene["wps"], scene["la"]
+    full = plan_arm_push(panda, wps, [la.body], CFG)
+    alone = plan_arm_push(panda, wps, [la.body], CFG, approach=False)
+    by_cfg = plan_arm_push(
+        panda, wps, [la.body], PushMotionConfig(orientation="push/down", approach=False)
+    )
+    assert full.ok and alone.ok and by_cfg.ok, (alone.tried, by_cfg.tried)
+    assert alone.push_start == 0 and alone.waypoint_rows[0] == 0
+    assert alone.approach_time_s == 0.0
+    np.testing.assert_array_equal(alone.path, full.path[full.push_start :])
+    np.testing.assert_array_equal(by_cfg.path, alone.path)
+    assert [r - full.push_start for r in full.waypoint_rows] == alone.waypoint_rows
+    assert alone.times.shape == (len(alone.path),) and alone.times[0] == 0.0
+    assert np.all(np.diff(alone.times) > 0)
+    panda.set_config(alone.path[0][0], alone.path[0][1:])
+    assert np.linalg.norm(panda.ee_pose(TOOL_TIP_LINK)[0] - wps[0]) <= CFG.pos_tol + 1e-9
+    # the first waypoint's configuration still clears the object, as the approach's goal did
+    assert path_is_valid(panda, alone.path[:1], [la.body], margin=CFG.approach_margin)
+    panda.set_config(home[0], home[1:])
+    # the push's own timing is kept: the same durations as after an approach
+    np.testing.assert_allclose(
+        alone.times, full.times[full.push_start :] - full.times[full.push_start], atol=1e-9
+    )
+    assert len(path_times(alone.path)) == len(alone.path)
+
+
+def test_tool_orientations() -> None:
+    """Every orientation is a rotation whose z (the tool) and x (the fingers) point as
+    named; auto tries each one once."""
+    u = np.array([0.6, 0.8, 0.0])
+    left = np.array([-0.8, 0.6, 0.0])
+    named = {"push": u, "back": -u, "left": left, "right": -left,
+             "up": np.array([0.0, 0.0, 1.0]), "down": np.array([0.0, 0.0, -1.0])}  # fmt: skip
+    axes = {"push": u, "side+": left, "side-": -left, "down": named["down"]}
+    for name in ORIENTATIONS:
+        q = tool_quaternion(name, u)
+        r = np.array(p.getMatrixFromQuaternion(q.tolist())).reshape(3, 3)
+        axis, fingers = name.split("/")
+        np.testing.assert_allclose(r[:, 2], axes[axis], atol=1e-9)
+        np.testing.assert_allclose(r[:, 0], named[fingers], atol=1e-9)
+    assert sorted(AUTO_ORDER) == sorted(set(AUTO_ORDER)) and set(AUTO_ORDER) <= set(ORIENTATIONS)
+    # the main motion leaves out the pre-contact first and the retreat last waypoints
+    wps = np.array([[0, 0, 0.5], [0, 0.1, 0.5], [0.1, 0.1, 0.5], [0.2, 0.1, 0.5], [0, 0, 0.5]])
+    np.testing.assert_allclose(push_direction(wps), [1.0, 0.0, 0.0])
