@@ -301,7 +301,7 @@ class PlaceConfs:
 
     q_preplace: the grasp target `offset` along `retreat` (world) from the place pose, the
         arm and the held box `margin` clear of every obstacle and the support.
-    q_place: the held box at its target pose.
+    q_place: the held box at `box_pose`.
     approach: [n, 8] straight Cartesian path from q_preplace to q_place (as in
         `GraspConfs.approach`); the support is contact-only in its last `exempt_distance`.
     """
@@ -311,6 +311,7 @@ class PlaceConfs:
     approach: np.ndarray
     preplace_pose: tuple[np.ndarray, np.ndarray]
     place_pose: tuple[np.ndarray, np.ndarray]
+    box_pose: np.ndarray  # 7, world: where the box goes (the target, or it turned half a turn)
 
 
 def _ee_pose(panda: Panda) -> tuple[np.ndarray, np.ndarray]:
@@ -510,6 +511,7 @@ def place_configs(
     tries: int = 5,
     exempt_distance: float | None = None,
     max_deviation: float = 0.005,
+    flip: bool = True,
 ) -> PlaceConfs | None:
     """Configurations to put the box held with `grasp` (`attachment`) down at `box_pose7`,
     coming in along -`retreat` (world, default straight down) from `offset` metres away,
@@ -519,7 +521,9 @@ def place_configs(
     until one where the held box too keeps `margin` from `obstacles` and `support`); the
     approach is a `cartesian_path` on which `support` (the table, the microwave) is
     contact-only within `exempt_distance` of the place pose (default margin + 1 cm). Put
-    the box a few millimetres above its support: it drops onto it on release.
+    the box a few millimetres above its support: it drops onto it on release. With `flip`,
+    the target turned half a turn about the box's z axis (the same space filled) is tried
+    when the target itself fails; `PlaceConfs.box_pose` says which one was used.
     """
     b = _box_pose(box_pose7)
     r = np.asarray(retreat, dtype=np.float64)
@@ -528,10 +532,42 @@ def place_configs(
     r = r / np.linalg.norm(r)
     sup = () if support is None else (int(support),)
     obs = tuple(int(o) for o in obstacles if int(o) not in sup)
-    g_pos, quat = hand_pose(b, grasp)
-    pre_pos = g_pos + offset * r
     if exempt_distance is None:
         exempt_distance = margin + 0.01
+    targets = [b]
+    if flip:
+        # a box turned half a turn about its own z axis fills the same space, with the hand
+        # (and the push tool on its side) the other way round
+        t = _pose_matrix(b[:3], b[3:]) @ np.diag([-1.0, -1.0, 1.0, 1.0])
+        targets.append(np.r_[b[:3], _matrix_quat(t[:3, :3])])
+    for target in targets:
+        found = _place_at(
+            panda, target, grasp, attachment, rng, obs, sup, margin, r, offset, restarts, tries,
+            exempt_distance, max_deviation,
+        )  # fmt: skip
+        if found is not None:
+            return found
+    return None
+
+
+def _place_at(
+    panda: Panda,
+    b: np.ndarray,
+    grasp: Grasp,
+    attachment: Attachment,
+    rng: np.random.Generator,
+    obs: tuple[int, ...],
+    sup: tuple[int, ...],
+    margin: float,
+    r: np.ndarray,
+    offset: float,
+    restarts: int,
+    tries: int,
+    exempt_distance: float,
+    max_deviation: float,
+) -> PlaceConfs | None:
+    g_pos, quat = hand_pose(b, grasp)
+    pre_pos = g_pos + offset * r
     with preserved_configuration(panda):
         _set_fingers(panda, attachment.finger)
         with CollisionChecker(panda, (*obs, *sup), margin, attachment) as checker:
@@ -572,4 +608,5 @@ def place_configs(
         approach=path,
         preplace_pose=(pre_pos, quat),
         place_pose=(g_pos, quat),
+        box_pose=b.copy(),
     )

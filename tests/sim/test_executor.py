@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from planner_client.motion import (
+    MAX_GRASP_WIDTH,
     MotionConfig,
     cartesian_path,
     grasp_configs,
@@ -192,3 +193,91 @@ def test_scene_boxes_are_movable_and_the_spec_round_trips() -> None:
         assert built.robot.get_joint("panda_finger_joint1") == pytest.approx(0.04)  # open
     finally:
         built.client.disconnect()
+
+
+def _seeded_box_scene(seed: int) -> tuple[SceneSpec, tuple[float, float, float]]:
+    """The default scene with the object replaced by a random 3-8 cm box at a random yaw,
+    beside the microwave and within the arm's reach."""
+    rng = np.random.default_rng(seed)
+    spec = _spec()
+    size = tuple(float(v) for v in rng.uniform([0.03, 0.03, 0.04], [0.08, 0.08, 0.1]))
+    x = float(rng.choice([-1, 1]) * rng.uniform(0.35, 0.6))
+    pose = (x, float(rng.uniform(0.52, 0.6)), TABLE_TOP_Z + size[2] / 2)
+    quat = tuple(float(v) for v in yaw_quat(float(rng.uniform(-3, 3))))
+    spec.objects = [SceneBox("object_0", size, pose + quat)]  # type: ignore[arg-type]
+    spec.obstacles = []
+    return spec, size  # type: ignore[return-value]
+
+
+@pytest.mark.slow
+def test_pick_and_place_success_over_seeded_boxes() -> None:
+    """20 seeded boxes, top and side grasps: every box that fits the hand is picked (both
+    fingers, lifted 10 cm) and placed 15 cm along the table (released within 1.5 cm of the
+    target, resting on the table), one miss of each allowed."""
+    picked = placed = fit = 0
+    for seed in range(20):
+        spec, size = _seeded_box_scene(seed)
+        if min(size[:2]) > MAX_GRASP_WIDTH:  # wider than the hand opens, either way
+            assert next(sample_grasps(size, np.random.default_rng(seed)), None) is None
+            continue
+        fit += 1
+        planner, run = build_scene(spec, with_robot=True), build_scene(spec, with_robot=True)
+        try:
+            ok_pick, ok_place = _pick_and_place(planner, run, size, seed)
+        finally:
+            planner.client.disconnect()
+            run.client.disconnect()
+        picked += ok_pick
+        placed += ok_place
+    assert picked >= fit - 1 and placed >= fit - 2, (fit, picked, placed)
+
+
+def _pick_and_place(
+    planner: BuiltScene, run: BuiltScene, size: tuple[float, float, float], seed: int
+) -> tuple[bool, bool]:
+    ex = SceneExecutor(run)
+    ex.settle(0.2)
+    robot, box = planner.robot, planner.boxes["object_0"]
+    assert robot is not None
+    rng = np.random.default_rng(seed)
+    start = ex.box_pose("object_0")
+    others = [planner.table, planner.microwave]
+    gc = None
+    for g in itertools.islice(sample_grasps(size, rng), 12):
+        gc = grasp_configs(robot, start, size, g, rng, [*others, box], 0.01, box_body=box)
+        if gc is not None:
+            break
+    if gc is None:
+        return False, False
+    cfg = MotionConfig(seed=seed)
+    to_pre = plan_motion(robot, ex.commanded, gc.q_pregrasp, [*others, box], cfg)
+    if not to_pre.solved:
+        return False, False
+    ex.follow(to_pre.path)
+    ex.follow(gc.approach)
+    att = gc.attachment(size=size)
+    lift = cartesian_path(
+        robot, gc.q_grasp, gc.grasp_pose[0] + [0, 0, 0.1], gc.grasp_pose[1], obstacles=others,
+        margin=0.01, attachment=att, exempt=[planner.table], exempt_distance=0.02,
+        exempt_near="start",
+    )  # fmt: skip
+    if not ex.grasp("object_0", width=gc.grasp.width).success or lift is None:
+        return False, False
+    ex.follow(lift)
+    if ex.box_pose("object_0")[2] - start[2] < 0.09:
+        return False, False
+    target = start.copy()
+    target[0] += -0.15 if start[0] > 0 else 0.15
+    target[2] += 0.005
+    pc = place_configs(robot, target, gc.grasp, att, rng, others, 0.01, support=planner.table)
+    if pc is None:
+        return True, False
+    carry = plan_motion(robot, ex.commanded, pc.q_preplace, others, attachment=att)
+    if not carry.solved:
+        return True, False
+    ex.follow(carry.path)
+    ex.follow(pc.approach)
+    rel = ex.release()
+    assert rel.pose is not None
+    near = float(np.linalg.norm(rel.pose[:2] - pc.box_pose[:2])) < 0.015
+    return True, bool(near and ex.on_table("object_0"))
