@@ -29,7 +29,9 @@ CONTACT_TOLERANCE = 0.001
 HOLDING_LINKS = frozenset({"panda_hand", "panda_leftfinger", "panda_rightfinger", EE_LINK})
 
 
-def _pose_matrix(pos: Sequence[float], quat: Sequence[float]) -> np.ndarray:
+def _pose_matrix(
+    pos: Sequence[float] | np.ndarray, quat: Sequence[float] | np.ndarray
+) -> np.ndarray:
     """4x4 from a position and an xyzw quaternion."""
     x, y, z, w = (float(v) for v in quat)
     n = x * x + y * y + z * z + w * w
@@ -256,7 +258,8 @@ class CollisionChecker:
         if self.attachment is None:
             raise ValueError("this checker holds no object")
         st = self.client.getLinkState(self.body, self._ee, computeForwardKinematics=True)
-        return _pose_matrix(st[4], st[5]) @ self.attachment.in_hand
+        held: np.ndarray = _pose_matrix(st[4], st[5]) @ self.attachment.in_hand
+        return held
 
     def set(self, q: Sequence[float] | np.ndarray) -> None:
         # One multi-joint reset is ~5x faster than eight resetJointState calls.
