@@ -141,7 +141,7 @@ class PushSampler:
                 raise ValueError("the service reads no door angles: give target_angles")
             target_angles = [float(t.angle) for t in target]  # type: ignore[arg-type]
         _check_rows(initial, seeds, target, target_angles)
-        use_mirror = cfg.mirror and self.mirror
+        use_mirror = cfg.mirror and self.mirror and _all_mirrored(initial, target)
         fields = []
         for r1, rT, s, a in zip(initial, target, seeds, target_angles, strict=True):
             f = _request(cfg, r1, s, use_mirror, rT)
@@ -173,7 +173,7 @@ class PushSampler:
         if goal not in self.info.classifiers:
             raise ValueError(f"unknown goal {goal!r}; the service has {self.info.classifiers}")
         _check_rows(initial, seeds)
-        use_mirror = cfg.mirror and self.mirror
+        use_mirror = cfg.mirror and self.mirror and _all_mirrored(initial)
         og = cfg.outcome_scale(goal) if self.has_outcome else 0.0
         fields = []
         for r1, s in zip(initial, seeds, strict=True):
@@ -202,6 +202,24 @@ class PushSampler:
             out.append(_ranked(s, r1, score, surf, None, mu, std, p))
         return out
 
+    def forward(self, initial: Sequence[Reading], seeds: Sequence[int]) -> list[PushCandidates]:
+        """Unconditioned candidates from each initial reading (the forward sampler p(q_1, z_2,
+        ..., q_T | z_1)), drawn with the guided decision's sampler settings and ranked by the
+        start test alone: what rejection sampling tests post hoc against a goal predicate."""
+        cfg = self.protocol.guided
+        _check_rows(initial, seeds)
+        use_mirror = cfg.mirror and self.mirror and _all_mirrored(initial)
+        fields = [_request(cfg, r1, s, use_mirror) for r1, s in zip(initial, seeds, strict=True)]
+        for f in fields:  # the forward request reads one view and no other ones
+            for k in [k for k in f if k.startswith(("frame_latents", "initial_views"))]:
+                del f[k]
+        samples = self.client.sample_many(Operation.DIFFPUSH_FORWARD, fields)
+        out = []
+        for r1, s in zip(initial, samples, strict=True):
+            mu, std = _outcomes(s)
+            out.append(_ranked(s, r1, None, None, None, mu, std))
+        return out
+
     # --- the start test's decoded surfaces ------------------------------------------------
 
     def _surfaces(self, initial: Sequence[Reading], wanted: bool) -> list[np.ndarray] | None:
@@ -224,6 +242,12 @@ def _resolve(select: str, has_outcome: bool, fallback: str) -> str:
     if select == "outcome" and not has_outcome:
         raise ValueError("select 'outcome' needs a service with a push-outcome model")
     return select
+
+
+def _all_mirrored(*groups: Sequence[Reading]) -> bool:
+    """Whether every reading carries its mirrored latents: a state the planner predicted
+    (a sampled z_T, not an observation) has none, and is sampled from as it is."""
+    return all(r.z_mirrored is not None for g in groups for r in g)
 
 
 def _check_rows(initial: Sequence[Reading], seeds: Sequence[int], *others: Sequence[Any]) -> None:

@@ -1,0 +1,96 @@
+"""Grasps as the domain uses them: a pre-grasp configuration with its straight approach and
+the straight lift of the held box (`planner_client.motion.grasp` does the geometry)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from planner_client.domains.microwave.world import Conf, KnownBox, PlanningScene
+from planner_client.motion import Attachment
+from planner_client.motion.grasp import (
+    Grasp,
+    cartesian_path,
+    grasp_configs,
+    object_in_hand,
+    sample_grasps,
+)
+from sim.robot.panda import EE_LINK
+
+LIFT = 0.04  # m the held box rises off its support before it is carried
+MARGIN = 0.005  # m, the hand's clearance from what it does not grasp
+STOW_YAW_SPREAD = 0.35  # rad either side of reaching straight in
+
+
+def grasps(size: np.ndarray, rng: np.random.Generator) -> Iterator[Grasp]:
+    return sample_grasps(size, rng)
+
+
+def stow_yaws(g: Grasp) -> tuple[float, float]:
+    """The yaws (world) a box held with `g` may be stowed at: a side grasp must reach into
+    the cavity away from the robot (+y), a top grasp may take any."""
+    if g.kind == "top":
+        return (-np.pi, np.pi)
+    a = np.asarray(g.approach)
+    yaw = np.pi / 2 - float(np.arctan2(a[1], a[0]))
+    return (yaw - STOW_YAW_SPREAD, yaw + STOW_YAW_SPREAD)
+
+
+def grasp_conf(
+    scene: PlanningScene,
+    b: KnownBox,
+    pose7: np.ndarray,
+    g: Grasp,
+    rng: np.random.Generator,
+    obstacles: list[int],
+) -> Conf | None:
+    """The pre-grasp configuration of `g` on box `b` at `pose7`, with its approach and the
+    lift from the grasp (None when IK or a straight segment fails)."""
+    panda = scene.panda
+    at_initial = np.allclose(pose7, b.pose)
+    gc = grasp_configs(
+        panda,
+        pose7,
+        b.size,
+        g,
+        rng,
+        obstacles,
+        MARGIN,
+        box_body=scene.boxes[b.name] if at_initial else None,
+    )
+    if gc is None:
+        return None
+    pos, quat = gc.grasp_pose
+    lift = cartesian_path(
+        panda,
+        gc.q_grasp,
+        np.asarray(pos) + np.array([0.0, 0.0, LIFT]),
+        quat,
+        obstacles=[o for o in obstacles if o != scene.table],
+        margin=0.0,
+        attachment=attachment(scene, b, g),
+        finger=gc.finger_closed,
+    )
+    if lift is None:
+        return None
+    return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, label=f"grasp {b.name}")
+
+
+def attachment(scene: PlanningScene, b: KnownBox, g: Grasp) -> Attachment:
+    del scene
+    return Attachment(
+        in_hand=object_in_hand(g), size=tuple(float(v) for v in b.size), finger=g.finger_closed
+    )
+
+
+def attach_kw(att: Attachment | None) -> dict[str, Any]:
+    return {} if att is None else {"attachment": att}
+
+
+def held_box(att: Attachment | None) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """(size, pose in the grasp-target frame, that link's name) for the learned check."""
+    if att is None or att.size is None:
+        return None
+    return np.asarray(att.size), np.asarray(att.in_hand), EE_LINK

@@ -1,0 +1,193 @@
+"""The learned PairwiseCollision as the planner uses it: the object at a latent state against
+boxes, one batched service call per question.
+
+Two kinds of question:
+- Unsafe(o, z): the object at each sampled state z_t of a push, or at the state a box is
+  placed in, against a known box.
+- The arm against a predicted state: each link of the Panda (and the push tool, and a held
+  box) approximated by its bounding box, at rows along a joint path, all against the state
+  in one call. The paper approximates the links the same way. The model takes upright boxes
+  (x, y, z, yaw, extents), so a link's box is its world-aligned bounding box (yaw 0), a held
+  box its own extents and yaw.
+
+A state drawn from the mirrored reading (`LatentState.plane`) is the mirror image of the
+object: the boxes are reflected through the plane before the query, which is exact.
+
+Broad phase: the model was trained on boxes near the object, and far from it its answers
+mean nothing (boxes half a metre away came out at p ~ 1). So a box is asked about only when
+it comes within `BROAD_PHASE` of the points standing for the object at that state (the
+observed cloud, or the surface decoded from the latent); farther ones are clear.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner_client.domains.microwave.world import KnownBox, LatentState
+from shared_schemas.client import SamplerClientBase
+from sim.robot.panda import Panda
+from sim.world import pose_to_matrix
+
+# links far from the object (the rail and the base) never reach it; the rest are checked
+CHECKED_LINKS = (
+    "panda_link3",
+    "panda_link4",
+    "panda_link5",
+    "panda_link6",
+    "panda_link7",
+    "panda_hand",
+    "panda_leftfinger",
+    "panda_rightfinger",
+)
+THRESHOLD = 0.5  # collision when the model's probability exceeds this
+BROAD_PHASE = 0.06  # m: boxes farther than this from the state's points are clear
+MAX_QUERIES = 4096  # the service's default limit of one collision request
+
+
+def upright(pose7: np.ndarray) -> np.ndarray:
+    """(x, y, z, yaw) of a box pose xyz + quat xyzw (assumed upright)."""
+    x, y, z, w = pose7[3:]
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array([pose7[0], pose7[1], pose7[2], yaw])
+
+
+def reflect(poses: np.ndarray, plane: float | None) -> np.ndarray:
+    """Box poses [B, 4] reflected through the plane x = `plane` (a box is symmetric under a
+    half turn, so its yaw becomes -yaw)."""
+    if plane is None:
+        return poses
+    out = np.array(poses, dtype=np.float64, copy=True)
+    out[:, 0] = 2 * plane - out[:, 0]
+    out[:, 3] = -out[:, 3]
+    return out
+
+
+def near(points: np.ndarray, pose: np.ndarray, size: np.ndarray, margin: float) -> bool:
+    """Whether any of `points` [N, 3] lies inside the upright box (x, y, z, yaw; extents)
+    grown by `margin`."""
+    d = np.asarray(points, dtype=np.float64) - pose[:3]
+    c, s = np.cos(pose[3]), np.sin(pose[3])
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+    return bool(np.any(np.all(np.abs(local) <= np.asarray(size) / 2 + margin, axis=1)))
+
+
+def probabilities(
+    client: SamplerClientBase,
+    states: Sequence[LatentState],
+    poses: np.ndarray,
+    sizes: np.ndarray,
+) -> np.ndarray:
+    """P(collision) [B] of states[i] against box i (pose [B, 4] world, size [B, 3]); boxes
+    outside the broad phase of a state with known points get 0 without a query."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+    sizes = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
+    if len(states) != len(poses) or len(poses) != len(sizes):
+        raise ValueError(f"{len(states)} states, {len(poses)} poses, {len(sizes)} sizes")
+    out = np.zeros(len(poses))
+    ask = [
+        i
+        for i, s in enumerate(states)
+        if _points(s) is None or near(_points(s), poses[i], sizes[i], BROAD_PHASE)
+    ]
+    if ask:
+        out[ask] = _query(client, [states[i] for i in ask], poses[ask], sizes[ask])
+    return out
+
+
+def _points(s: LatentState) -> np.ndarray | None:
+    return s.extent if s.extent is not None else s.surface
+
+
+def _query(
+    client: SamplerClientBase, states: Sequence[LatentState], poses: np.ndarray, sizes: np.ndarray
+) -> np.ndarray:
+    z = np.stack([s.z for s in states])
+    pose_q = np.concatenate(
+        [reflect(poses[i : i + 1], s.plane) for i, s in enumerate(states)], axis=0
+    )
+    out = []
+    for a in range(0, len(z), MAX_QUERIES):
+        r = client.collision(
+            z[a : a + MAX_QUERIES], pose_q[a : a + MAX_QUERIES], sizes[a : a + MAX_QUERIES]
+        )
+        out.append(np.asarray(r.probability, dtype=np.float64))
+    return np.concatenate(out)
+
+
+def states_hit_box(
+    client: SamplerClientBase, states: Sequence[LatentState], box: KnownBox, pose7: np.ndarray
+) -> np.ndarray:
+    """Per state: does the object at that state collide with `box` placed at `pose7`?"""
+    n = len(states)
+    pr = probabilities(
+        client, states, np.repeat(upright(pose7)[None], n, 0), np.repeat(box.size[None], n, 0)
+    )
+    return pr > THRESHOLD
+
+
+def arm_boxes(
+    panda: Panda,
+    path: np.ndarray,
+    rows: Sequence[int],
+    held: tuple[np.ndarray, np.ndarray, str] | None = None,
+    links: Sequence[str] = CHECKED_LINKS,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bounding boxes of the arm's links at path[rows]: (poses [B, 4], sizes [B, 3], row of
+    each box). `held` = (size, its pose as a 4x4 in the frame of link `name`, name) adds
+    the carried box.
+    The robot's joints are set; the caller restores them."""
+    c = panda.client
+    names = [n for n in links if n in panda.link]
+    for extra in ("push_tool", "push_tool_tip"):
+        if extra in panda.link and extra not in names:
+            names.append(extra)
+    poses, sizes, which = [], [], []
+    for r in rows:
+        q = path[r]
+        panda.set_config(float(q[0]), q[1:])
+        for n in names:
+            lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, panda.link[n]))
+            poses.append([*((lo + hi) / 2), 0.0])
+            sizes.append(np.maximum(hi - lo, 1e-3))
+            which.append(r)
+        if held is not None:
+            size, t_hand_box, frame = held
+            st = c.getLinkState(panda.body, panda.link[frame], computeForwardKinematics=True)
+            t_world_hand = pose_to_matrix(np.asarray(st[4]), np.asarray(st[5]))
+            t = t_world_hand @ t_hand_box
+            yaw = float(np.arctan2(t[1, 0], t[0, 0]))
+            poses.append([*t[:3, 3], yaw])
+            sizes.append(np.asarray(size))
+            which.append(r)
+    return np.asarray(poses), np.asarray(sizes), np.asarray(which)
+
+
+def path_hits_state(
+    client: SamplerClientBase,
+    panda: Panda,
+    path: np.ndarray,
+    state: LatentState,
+    step: float = 0.15,
+    held: tuple[np.ndarray, np.ndarray, str] | None = None,
+    skip_end: int = 0,
+) -> bool:
+    """Does the arm along `path` [n, 8] (rows about `step` apart in joint space; the last
+    `skip_end` rows, where a push's contact begins, are left out) collide with the object at
+    `state`? One service call."""
+    n = len(path) - skip_end
+    if n <= 0:
+        return False
+    rows = _rows(path[:n], step)
+    poses, sizes, _ = arm_boxes(panda, path, rows, held)
+    pr = probabilities(client, [state] * len(poses), poses, sizes)
+    return bool(np.any(pr > THRESHOLD))
+
+
+def _rows(path: np.ndarray, step: float) -> list[int]:
+    """Row indices about `step` apart (joint-space arc length), both ends included."""
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    marks = np.arange(0.0, d[-1] + 1e-9, step)
+    rows = sorted(set(np.searchsorted(d, marks).tolist()) | {0, len(path) - 1})
+    return [min(r, len(path) - 1) for r in rows]

@@ -1,0 +1,558 @@
+"""The microwave domain's streams: learned samplers and tests through the sampler service,
+grasps, placements, IK and motions through the planner's own PyBullet client.
+
+- diffpush-closed / diffpush-open (generators): classifier-guided DiffPush towards DoorClosed
+  / DoorOpen (conditional sampling, the c* rows), `PushSampler.toward_goal`; each candidate
+  is planned for the arm (IK of the tool tip along the waypoints) with its motions from the
+  rest configuration to the push and back.
+- diffpush-forward (generator): the forward sampler, `PushSampler.forward`; the door tests
+  decide post hoc (rejection sampling).
+- door-closed / door-open (tests): the served door classifiers on z (closed < 0.2 rad, open
+  > 1.4 rad).
+- sample-table-pose / sample-stow-pose (generators): table placements; cavity placements
+  (with the grasp that reaches in) from the observed cloud and the decoded surface
+  (`cavity.py`).
+- plan-pick-place (generator): a grasp, checked IK of its pre-grasp, straight approach and
+  lift at both ends, and RRTConnect motions (rest -> pick, carrying, place -> rest) around
+  the object at its state.
+- cfree-pose / cfree-traj (tests): true geometry against the known boxes.
+- cfree-push / cfree-place (tests): Unsafe(o, z), the learned PairwiseCollision of the
+  push's states / of the object at a state against a box.
+
+Every motion is planned around the object as the planner knows it at that state: the
+observed cloud for the initial state; for a predicted state the decoded surface guides
+RRTConnect and the learned PairwiseCollision on the links' boxes certifies the path
+(`learned_collision.py`). Push candidates come best first by the protocol's choice rule
+(`PushSampler`), `push_fallbacks` of them per sampler call.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planner_client.domains.microwave import grasping
+from planner_client.domains.microwave.cavity import sample_stow_poses
+from planner_client.domains.microwave.learned_collision import (
+    THRESHOLD,
+    path_hits_state,
+    states_hit_box,
+    upright,
+)
+from planner_client.domains.microwave.world import (
+    BoxPose,
+    KnownBox,
+    LatentState,
+    Motion,
+    PlanningScene,
+    PushTraj,
+)
+from planner_client.motion import (
+    MotionConfig,
+    path_is_valid,
+    plan_motion,
+    preserved_configuration,
+)
+from planner_client.motion.push import PushMotionConfig, plan_arm_push
+from planner_client.samplers import PushSampler, Reading
+from planner_client.tamp import Stream, StreamInfo, stream
+from sim.scene import TABLE_CENTER_XY, TABLE_SIZE, TABLE_TOP_Z
+
+SURFACE_POINTS = 4096  # decoded points standing for a predicted state
+SURFACE_SEED = 0xD5C0
+TABLE_EDGE = 0.08  # m, table placements keep this far from the table's edge
+OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the object's points
+CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """How the streams sample. `sampling`: "conditional" (classifier-guided pushes, the
+    paper's c* rows) or "rejection" (forward pushes tested post hoc)."""
+
+    sampling: str = "conditional"
+    seed: int = 0
+    motion_time_s: float = 1.5
+    motion_margin: float = 0.004  # m, arm clearance from the object's points and the boxes
+    push_fallbacks: int = 4  # candidates of one sampler call planned for the arm
+    check_step: float = 0.2  # joint-space distance between rows the learned check reads
+
+    def __post_init__(self) -> None:
+        if self.sampling not in ("conditional", "rejection"):
+            raise ValueError(
+                f"sampling must be 'conditional' or 'rejection', got {self.sampling!r}"
+            )
+
+
+class MicrowaveStreams:
+    """The streams of one problem, sharing the planner's scene and sampler client."""
+
+    def __init__(
+        self,
+        scene: PlanningScene,
+        sampler: PushSampler,
+        initial: tuple[LatentState, Reading],
+        cfg: StreamConfig,
+    ) -> None:
+        self.scene = scene
+        self.sampler = sampler
+        self.client = sampler.client
+        self.cfg = cfg
+        self.z0, self.reading0 = initial
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x57EA]))
+        self._push_seed = itertools.count(1)
+        self._motion_seed = itertools.count(1)
+        # the points the initial state shows or implies: where placements keep away from
+        decoded = self.client.decode(self.z0.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
+        self.object_points = np.concatenate(
+            [self.reading0.cloud, np.asarray(decoded.points, dtype=np.float64)[0]], 0
+        )
+        self.z0.extent = self.object_points
+
+    # --- latent states ----------------------------------------------------------------------
+
+    def surface(self, state: LatentState) -> np.ndarray:
+        """The world-frame points standing for the object at `state` (decoded once)."""
+        if state.surface is None:
+            d = self.client.decode(state.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
+            pts = np.asarray(d.points, dtype=np.float64)[0]
+            if state.plane is not None:
+                pts[:, 0] = 2 * state.plane - pts[:, 0]
+            state.surface = pts
+        return state.surface
+
+    def reading_of(self, state: LatentState) -> Reading:
+        """A reading to sample from: the observation's own for the observed state; else the
+        predicted latent with its decoded surface, in the latent's own (possibly mirrored)
+        space."""
+        if state is self.z0:
+            return self.reading0
+        pts = np.array(self.surface(state), dtype=np.float32, copy=True)
+        if state.plane is not None:
+            pts[:, 0] = 2 * state.plane - pts[:, 0]
+        return Reading(clouds=(pts,), z=state.z[None])
+
+    def surfaces(self, states: list[LatentState]) -> None:
+        """Decode every state's surface that is not known yet, in one request."""
+        todo = [s for s in states if s.surface is None]
+        if not todo:
+            return
+        d = self.client.decode(np.stack([s.z for s in todo]), SURFACE_POINTS, seed=SURFACE_SEED)
+        for s, pts in zip(todo, np.asarray(d.points, dtype=np.float64), strict=True):
+            if s.plane is not None:
+                pts[:, 0] = 2 * s.plane - pts[:, 0]
+            s.surface = pts
+
+    def push_states(self, tr: PushTraj) -> list[LatentState]:
+        """The push's sampled states z_2..z_T with their decoded surfaces (made once)."""
+        if tr.states is None:
+            tr.states = [LatentState(z, plane=tr.plane) for z in tr.z[1:]]
+            self.surfaces(tr.states)
+        return tr.states
+
+    def state_obstacles(self, state: LatentState, exclude: tuple[str, ...] = ()) -> list[int]:
+        if state.surface is None:
+            self.surface(state)
+        return [*self.scene.static_obstacles(exclude), self.scene.state_obstacle(state)]
+
+    # --- pushes -------------------------------------------------------------------------------
+
+    def push_gen(self, goal: str | None):  # type: ignore[no-untyped-def]
+        """Generator function of a DiffPush stream towards `goal` (None: forward)."""
+
+        def gen(o: str, z1: LatentState) -> Iterator[tuple[Any, ...] | None]:
+            del o
+            reading = self.reading_of(z1)
+            while True:
+                seed = self.cfg.seed * 100_003 + next(self._push_seed) * 7919
+                if goal is None:
+                    cands = self.sampler.forward([reading], [seed])[0]
+                else:
+                    cands = self.sampler.toward_goal([reading], goal, [seed])[0]
+                found = False
+                for i in cands.preferred(self.cfg.push_fallbacks):
+                    out = self._arm_push(z1, cands, int(i), goal)
+                    if out is not None:
+                        found = True
+                        yield out
+                if not found:
+                    yield None
+
+        return gen
+
+    def _arm_push(self, z1: LatentState, cands: Any, i: int, goal: str | None):  # type: ignore[no-untyped-def]
+        """Candidate i as the arm executes it: rest -> push start around z1, the push, push
+        end -> rest around z2; None when any part cannot be planned."""
+        q = np.array(cands.q[i], dtype=np.float64, copy=True)
+        plane = cands.plane_of(i) if z1.plane is None else z1.plane
+        if z1.plane is not None:  # sampled in the mirrored space of z1: back to the world
+            q[:, 0] = 2 * z1.plane - q[:, 0]
+        panda = self.scene.panda
+        with preserved_configuration(panda):
+            plan = plan_arm_push(
+                panda,
+                q,
+                self.state_obstacles(z1),  # the first waypoint clears them all
+                PushMotionConfig(seed=self.cfg.seed, approach=False),
+            )
+        if not plan.ok:
+            return None
+        mu = None if cands.predicted_angle is None else float(cands.predicted_angle[i])
+        z2 = LatentState(np.asarray(cands.z[i][-1]), plane=plane, predicted_angle=mu)
+        home = self.scene.problem.home
+        to_start = self._rrt(home, plan.path[0], z1, None, contact=(False, True))
+        if to_start is None:
+            return None
+        to_rest = self._rrt(plan.path[-1], home, z2, None, contact=(True, False))
+        if to_rest is None:
+            return None
+        p_goal = None if cands.p_goal is None else float(cands.p_goal[i])
+        tr = PushTraj(
+            q,
+            plan.path,
+            plan.times,
+            np.asarray(cands.z[i]),
+            plane,
+            goal,
+            p_goal,
+            mu,
+            to_start=to_start,
+            to_rest=to_rest,
+        )
+        return (tr, z2)
+
+    def door_test(self, name: str):  # type: ignore[no-untyped-def]
+        def test(o: str, z: LatentState) -> bool:
+            del o
+            p = self.client.classify(z.z[None], [name]).probabilities[name][0]
+            return bool(p > 0.5)
+
+        return test
+
+    def cfree_push(self, tr: PushTraj, b2: KnownBox, p2: BoxPose) -> bool:
+        """Every sampled state z_t of the push clear of box b2 at p2 (the learned
+        PairwiseCollision, one call), and the arm's paths clear of it (true geometry)."""
+        # z_1 is the state the push starts from, already clear where the plan reached it
+        states = self.push_states(tr)
+        if np.any(states_hit_box(self.client, states, b2, p2.pose)):
+            return False
+        return not any(self._path_hits_box(path, b2, p2, None) for path in tr.paths())
+
+    def cfree_place(self, b: KnownBox, p: BoxPose, o: str, z: LatentState) -> bool:
+        del o
+        if p.kind == "initial":
+            return True
+        return not bool(states_hit_box(self.client, [z], b, p.pose)[0])
+
+    # --- boxes ---------------------------------------------------------------------------------
+
+    def table_pose_gen(self, b: KnownBox) -> Iterator[tuple[BoxPose] | None]:
+        x0 = TABLE_CENTER_XY[0] - TABLE_SIZE[0] / 2 + TABLE_EDGE
+        x1 = TABLE_CENTER_XY[0] + TABLE_SIZE[0] / 2 - TABLE_EDGE
+        y0 = TABLE_CENTER_XY[1] - TABLE_SIZE[1] / 2 + TABLE_EDGE
+        y1 = TABLE_CENTER_XY[1] + TABLE_SIZE[1] / 2 - TABLE_EDGE
+        obj = self.object_points[:, :2]
+        reach = OBJECT_CLEARANCE + float(np.linalg.norm(b.size[:2])) / 2
+        while True:
+            out = None
+            for _ in range(200):
+                xy = self.rng.uniform([x0, y0], [x1, y1])
+                if np.min(np.linalg.norm(obj - xy, axis=1)) < reach:
+                    continue
+                yaw = float(self.rng.uniform(-np.pi, np.pi))
+                z = TABLE_TOP_Z + b.size[2] / 2 + 1e-3
+                pose = np.array([xy[0], xy[1], z, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
+                out = (BoxPose(b.name, pose, "table"),)
+                break
+            yield out
+
+    def stow_pose_gen(self, b: KnownBox, o: str) -> Iterator[tuple[BoxPose] | None]:
+        """Cavity placements, each with the grasp that reaches in (a side grasp faces into
+        the cavity, away from the robot)."""
+        del o
+        grasps = grasping.grasps(b.size, self.rng)
+        while True:
+            g = next(grasps, None)
+            if g is None:
+                return
+            inner = sample_stow_poses(
+                self.object_points,
+                b.size,
+                self.rng,
+                floor_min=TABLE_TOP_Z + 0.004,
+                yaws=grasping.stow_yaws(g),
+            )
+            pose = next(inner)
+            yield None if pose is None else (BoxPose(b.name, pose, "stow", grasp=g),)
+
+    def cfree_pose(self, b: KnownBox, p: BoxPose, b2: KnownBox, p2: BoxPose) -> bool:
+        if b.name == b2.name:
+            return True
+        c = self.scene.client
+        a, d = self.scene.box_probe(b.size), self.scene.box_probe(b2.size, second=True)
+        c.resetBasePositionAndOrientation(a, p.pose[:3].tolist(), p.pose[3:].tolist())
+        c.resetBasePositionAndOrientation(d, p2.pose[:3].tolist(), p2.pose[3:].tolist())
+        return not c.getClosestPoints(a, d, 0.005)
+
+    def pick_place_gen(  # type: ignore[no-untyped-def]
+        self, b: KnownBox, p1: BoxPose, p2: BoxPose, o: str, z: LatentState
+    ):
+        """Pick b at p1 and place it at p2 with the object at z: each call tries one grasp
+        (the stow pose's own, or a fresh one) end to end."""
+        del o
+        grasps = grasping.grasps(b.size, self.rng)
+        home = self.scene.problem.home
+        while True:
+            g = p2.grasp if p2.grasp is not None else next(grasps, None)
+            if g is None:
+                return
+            yield self._pick_place(b, p1, p2, g, z, home)
+
+    def _pick_place(self, b, p1, p2, g, z, home):  # type: ignore[no-untyped-def]
+        near_object = [self.scene.state_obstacle(z)] if z.observed else []
+        static = self.scene.static_obstacles(exclude=(b.name,))
+        with preserved_configuration(self.scene.panda):
+            pick = grasping.grasp_conf(
+                self.scene,
+                b,
+                p1.pose,
+                g,
+                self.rng,
+                [*static, *(near_object if p1.kind != "stow" else [])],
+            )
+            if pick is None:
+                return None
+            place = grasping.grasp_conf(
+                self.scene,
+                b,
+                p2.pose,
+                g,
+                self.rng,
+                [*static, *(near_object if p2.kind != "stow" else [])],
+            )
+            if place is None:
+                return None
+        held = grasping.attachment(self.scene, b, g)
+        to_pick = self._rrt(home, pick.q, z, None)
+        if to_pick is None:
+            return None
+        carry = self._rrt(pick.lift[-1], place.lift[-1], z, held, exclude=(b.name,))
+        if carry is None:
+            return None
+        lower, retreat = place.lift[::-1], place.approach[::-1]
+        if p2.kind == "stow" and not self._segments_clear(z, [(lower, held), (retreat, None)]):
+            return None
+        to_rest = self._rrt(place.q, home, z, None)
+        if to_rest is None:
+            return None
+        segments = [
+            ("to_pick", to_pick, None),
+            ("approach", pick.approach, None),
+            ("lift", pick.lift, b.name),
+            ("carry", carry, b.name),
+            ("lower", lower, b.name),
+            ("retreat", retreat, None),
+            ("to_rest", to_rest, None),
+        ]
+        return (Motion(carry, held=(b.name, g), segments=segments),)
+
+    # --- motions ------------------------------------------------------------------------------
+
+    def _rrt(self, qa, qb, z, att, exclude=(), contact=(False, False)):  # type: ignore[no-untyped-def]
+        """A collision-free path qa -> qb around the object at z (and the table and boxes),
+        certified against a predicted z by the learned check, or None. `contact`: whether
+        the path starts / ends where a push touches the object (those rows are not read by
+        the learned check)."""
+        obstacles = self.state_obstacles(z, exclude=exclude)
+        cfg = MotionConfig(
+            time_limit_s=self.cfg.motion_time_s,
+            seed=self.cfg.seed * 1000 + next(self._motion_seed),
+            margin=self.cfg.motion_margin,
+        )
+        with preserved_configuration(self.scene.panda):
+            plan = plan_motion(self.scene.panda, qa, qb, obstacles, cfg, **grasping.attach_kw(att))
+            if not plan.solved:
+                return None
+            if not z.observed and self._learned_hits(plan.path, z, att, contact):
+                return None
+        return plan.path
+
+    def _learned_hits(self, path, z, att, contact) -> bool:  # type: ignore[no-untyped-def]
+        """The learned check of a path against a predicted state, leaving out the rows next
+        to a push's start or end (where the tool meets the door on purpose)."""
+        keep = np.ones(len(path), dtype=bool)
+        for touches, end in zip(contact, (0, -1), strict=True):
+            if touches:
+                keep &= np.linalg.norm(path - path[end], axis=1) > CONTACT_ROWS
+        if not np.any(keep):
+            return False
+        held = grasping.held_box(att)
+        return path_hits_state(
+            self.client, self.scene.panda, path[keep], z, self.cfg.check_step, held
+        )
+
+    def _segments_clear(self, z: LatentState, segments) -> bool:  # type: ignore[no-untyped-def]
+        """Straight segments at the placing end (lowering with the box, retreating without)
+        clear of the object at z: its points, and the learned check for a predicted z."""
+        obstacles = [self.scene.state_obstacle(z)]
+        with preserved_configuration(self.scene.panda):
+            for path, att in segments:
+                rows = path[:-1] if att is not None else path[1:]
+                if not len(rows):
+                    continue
+                kw = grasping.attach_kw(att)
+                if not path_is_valid(self.scene.panda, rows, obstacles, margin=0.0, **kw):
+                    return False
+                held = grasping.held_box(att)
+                if not z.observed and path_hits_state(
+                    self.client, self.scene.panda, rows, z, 0.05, held
+                ):
+                    return False
+        return True
+
+    def cfree_traj(self, t: Motion, b2: KnownBox, p2: BoxPose) -> bool:
+        """The motion (every segment, with the box it carries) clear of box b2 at p2."""
+        if t.held is not None and t.held[0] == b2.name:
+            return True
+        for _, path, held_name in t.segments or [("path", t.path, None)]:
+            att = None
+            if held_name is not None and t.held is not None:
+                box = self.scene.problem.boxes[held_name]
+                att = grasping.attachment(self.scene, box, t.held[1])
+            if self._path_hits_box(path, b2, p2, att):
+                return False
+        return True
+
+    def _path_hits_box(self, path: np.ndarray, b2: KnownBox, p2: BoxPose, att: Any) -> bool:
+        """Does the arm (with the box `att` holds) along `path` touch box b2 at p2?"""
+        if path is None or not len(path):
+            return False
+        probe = self.scene.box_probe(b2.size)
+        self.scene.client.resetBasePositionAndOrientation(
+            probe, p2.pose[:3].tolist(), p2.pose[3:].tolist()
+        )
+        rows = path[:: max(1, len(path) // 40)]
+        with preserved_configuration(self.scene.panda):
+            return not path_is_valid(
+                self.scene.panda, rows, [probe], margin=0.0, **grasping.attach_kw(att)
+            )
+
+    # --- the stream list ------------------------------------------------------------------------
+
+    def streams(self) -> list[Stream]:
+        cheap = StreamInfo(p_success=0.95, overhead=0.05, eager=True)
+        learned_test = StreamInfo(p_success=0.8, overhead=0.3)
+        push_specs = (
+            [("diffpush-closed", "fully_closed"), ("diffpush-open", "fully_open")]
+            if self.cfg.sampling == "conditional"
+            else [("diffpush-forward", None)]
+        )
+        out = [
+            stream(
+                name,
+                ["?o", "?z1"],
+                ["(articulated ?o)", "(latent ?o ?z1)"],
+                ["?tr", "?z2"],
+                ["(latent ?o ?z2)", "(pushtraj ?tr)", "(diffpush ?o ?z1 ?tr ?z2)"],
+                self.push_gen(goal),
+                info=StreamInfo(p_success=0.5, overhead=2.0),
+            )
+            for name, goal in push_specs
+        ]
+        out += [
+            stream(
+                "door-closed",
+                ["?o", "?z"],
+                ["(latent ?o ?z)"],
+                [],
+                ["(doorclosed ?o ?z)"],
+                self.door_test("fully_closed"),
+                kind="test",
+                info=learned_test,
+            ),
+            stream(
+                "door-open",
+                ["?o", "?z"],
+                ["(latent ?o ?z)"],
+                [],
+                ["(dooropen ?o ?z)"],
+                self.door_test("fully_open"),
+                kind="test",
+                info=learned_test,
+            ),
+            stream(
+                "sample-table-pose",
+                ["?b"],
+                ["(box ?b)"],
+                ["?p"],
+                ["(pose ?b ?p)", "(tablepose ?b ?p)"],
+                self.table_pose_gen,
+                info=StreamInfo(p_success=0.9, overhead=0.1),
+            ),
+            stream(
+                "sample-stow-pose",
+                ["?b", "?o"],
+                ["(box ?b)", "(articulated ?o)"],
+                ["?p"],
+                ["(pose ?b ?p)", "(stowpose ?b ?p)"],
+                self.stow_pose_gen,
+                info=StreamInfo(p_success=0.7, overhead=0.3),
+            ),
+            stream(
+                "plan-pick-place",
+                ["?b", "?p1", "?p2", "?o", "?z"],
+                ["(pose ?b ?p1)", "(pose ?b ?p2)", "(latent ?o ?z)"],
+                ["?t"],
+                ["(traj ?t)", "(pickplace ?b ?p1 ?p2 ?t ?o ?z)"],
+                self.pick_place_gen,
+                info=StreamInfo(p_success=0.5, overhead=2.0),
+            ),
+            stream(
+                "cfree-pose",
+                ["?b", "?p", "?b2", "?p2"],
+                ["(pose ?b ?p)", "(pose ?b2 ?p2)"],
+                [],
+                ["(cfreepose ?b ?p ?b2 ?p2)"],
+                self.cfree_pose,
+                kind="test",
+                info=cheap,
+            ),
+            stream(
+                "cfree-traj",
+                ["?t", "?b2", "?p2"],
+                ["(traj ?t)", "(pose ?b2 ?p2)"],
+                [],
+                ["(cfreetraj ?t ?b2 ?p2)"],
+                self.cfree_traj,
+                kind="test",
+                info=cheap,
+            ),
+            stream(
+                "cfree-push",
+                ["?tr", "?b2", "?p2"],
+                ["(pushtraj ?tr)", "(pose ?b2 ?p2)"],
+                [],
+                ["(cfreepush ?tr ?b2 ?p2)"],
+                self.cfree_push,
+                kind="test",
+                info=learned_test,
+            ),
+            stream(
+                "cfree-place",
+                ["?b", "?p", "?o", "?z"],
+                ["(pose ?b ?p)", "(latent ?o ?z)"],
+                [],
+                ["(cfreeplace ?b ?p ?o ?z)"],
+                self.cfree_place,
+                kind="test",
+                info=learned_test,
+            ),
+        ]
+        return out
+
+
+__all__ = ["THRESHOLD", "MicrowaveStreams", "StreamConfig", "upright"]
