@@ -14,10 +14,6 @@ Nothing here is scripted by ground truth: the waypoints come from the learned sa
 from __future__ import annotations
 
 import json
-import os
-import socket
-import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.local_service import local_service
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient
 from planner_client.samplers import PushSampler, get_protocol
 from sim.dataset.labels import door_classes
@@ -85,34 +82,6 @@ class DemoResult:
         }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def start_service(
-    cfg: DemoConfig, http_port: int, zenoh_port: int, log_path: Path
-) -> subprocess.Popen[bytes]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "dimsam_cli.main",
-        "serve",
-        "--port",
-        str(http_port),
-        "--zenoh-listen",
-        f"tcp/127.0.0.1:{zenoh_port}",
-        "--log-level",
-        "warning",
-    ]
-    if cfg.checkpoints is not None:
-        cmd += ["--checkpoints", str(cfg.checkpoints)]
-    log = log_path.open("wb")
-    env = {k: v for k, v in os.environ.items() if k != "DIMSAM_API_TOKEN"}
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-
-
 def _execute(asset: Any, pose: np.ndarray, theta0: float, q: np.ndarray) -> float:
     # q_1..q_{T-1} drive the state from z_1 to z_T (docs/CONVENTIONS.md).
     return float(execute_waypoints(asset, pose, theta0, q[:-1]).final_angle)
@@ -120,32 +89,17 @@ def _execute(asset: Any, pose: np.ndarray, theta0: float, q: np.ndarray) -> floa
 
 def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
     cfg.out.mkdir(parents=True, exist_ok=True)
-    http_port, zenoh_port = _free_port(), _free_port()
     log_path = cfg.out / "service.log"
-    proc = start_service(cfg, http_port, zenoh_port, log_path)
     result = DemoResult(service_log=str(log_path))
     rng = np.random.default_rng(cfg.seed)
     assets = get_assets("heldout")
-    try:
-        http = HttpSamplerClient(f"http://127.0.0.1:{http_port}", timeout=300.0)
-        deadline = time.monotonic() + cfg.startup_timeout_s
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                http.wait_ready(timeout=2.0)
-                break
-            except Exception:  # noqa: BLE001 - not up yet; the loop bounds the wait
-                continue
-        if proc.poll() is not None:
-            raise RuntimeError(
-                f"sampler service exited with {proc.returncode}; see {log_path}:\n"
-                + log_path.read_text()[-2000:]
-            )
-        http.wait_ready(timeout=5.0)
+    with local_service(cfg.checkpoints, log_path, cfg.startup_timeout_s) as service:
+        http = HttpSamplerClient(service.http, timeout=300.0)
         sampler = PushSampler(http, get_protocol(cfg.protocol))
         info = sampler.info
         result.transport_check["protocol"] = cfg.protocol
         result.transport_check["mirror_plane_x"] = info.mirror_plane_x if sampler.mirror else None
-        zc = ZenohSamplerClient(f"tcp/127.0.0.1:{zenoh_port}", timeout=300.0)
+        zc = ZenohSamplerClient(service.zenoh.removeprefix("zenoh/"), timeout=300.0)
         try:
             for ep in range(cfg.episodes):
                 if progress is not None:
@@ -215,11 +169,5 @@ def run_demo(cfg: DemoConfig, progress: Any = None) -> DemoResult:
         finally:
             zc.close()
             http.close()
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
     (cfg.out / "summary.json").write_text(json.dumps(result.summary(), indent=2))
     return result

@@ -114,6 +114,16 @@ def _check_mirror(client: Any, mirror: bool | None) -> None:
         )
 
 
+# Table III's rows (experiments.table3_tamp.ROWS)
+TAMP_ROWS = (
+    "Close",
+    "Close c*",
+    "Stow-Close",
+    "Stow-Close c*",
+    "Stow-Close-B c*",
+    "Stow-Close-B",
+)
+
 # how long a --service may take to report ready (it may still be loading its models)
 READY_TIMEOUT_S = 30.0
 
@@ -515,3 +525,37 @@ def collision(
     except (ValueError, FileNotFoundError) as e:
         raise typer.BadParameter(str(e)) from e
     _dump(res, out, as_json, ce.format_table(res))
+
+
+@app.command("tamp")
+def tamp(
+    runs: int = typer.Option(15, min=1, help="seeded runs per row"),
+    seed: int = typer.Option(0, min=0, help="run k uses task seed SEED + k"),
+    rows: list[str] = typer.Option(
+        None, "--row", help="rows to run (repeat; default all): " + ", ".join(TAMP_ROWS)
+    ),
+    max_time: float = typer.Option(120.0, help="planning limit per run, s"),
+    service: str | None = SERVICE,
+    out: Path | None = typer.Option(None, help="folder for the GIFs and per-run JSON"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Table III: plan and execute the microwave tasks (Close, Stow-Close, Stow-Close-B; with
+    conditional and rejection sampling) over seeded runs, against a sampler service (the one
+    given, else a local one started for the run)."""
+    from rich.progress import Progress
+
+    from dimsam_cli.commands.tamp import clear_errors, dump, service_client
+    from experiments.table3_tamp import Table3Config, markdown, run
+
+    with clear_errors():
+        cfg = Table3Config(runs=runs, seed=seed, rows=tuple(rows or TAMP_ROWS),
+                           max_time=max_time, out=out)  # fmt: skip
+    with service_client(service) as client, clear_errors(), Progress(transient=True) as bar:
+        task = bar.add_task("table III", total=runs * len(cfg.rows))
+
+        def tick(name: str, k: int, n: int) -> None:
+            bar.update(task, advance=1 if k or name != cfg.rows[0] else 0,
+                       description=f"{name} run {k + 1}/{n}")  # fmt: skip
+
+        res = run(client, cfg, tick)
+    dump(res, as_json, markdown(res), None if out is None else out / "table3.json")

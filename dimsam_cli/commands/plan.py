@@ -28,20 +28,46 @@ def _jsonable(v: Any) -> Any:
 
 @app.callback()
 def plan(
-    domain: str = typer.Option("2d", "--domain", help="Domain name (only '2d' so far)."),
+    domain: str = typer.Option("2d", "--domain", help="2d, or microwave (implied by --task)."),
+    task: str | None = typer.Option(
+        None, "--task", help="Microwave task: close | stow-close | stow-close-b."
+    ),
+    sampling: str = typer.Option(
+        "conditional", "--sampling", help="Microwave: conditional (c*) | rejection."
+    ),
+    service: str | None = typer.Option(
+        None,
+        "--service",
+        help="Microwave: http://HOST:PORT or zenoh/tcp/HOST:PORT (default: a local service "
+        "process, started and stopped here).",
+    ),
+    asset: str | None = typer.Option(None, "--asset", help="Microwave: any door URDF."),
+    gif: str | None = typer.Option(None, "--gif", help="Microwave: GIF of the execution."),
     problem: str = typer.Option("obstacle", "--problem", help="Named problem or path to a .json."),
     seed: int = typer.Option(0, "--seed", help="Seed for the samplers."),
     planner: str = typer.Option("pyperplan", "--planner", help="pyperplan | fast_downward"),
-    max_time: float = typer.Option(60.0, "--max-time", help="Wall-clock limit in seconds."),
+    max_time: float | None = typer.Option(
+        None, "--max-time", help="Wall-clock limit in seconds (default 60; microwave 120)."
+    ),
     ratio: float = typer.Option(1.0 / 15.0, "--search-sample-ratio", help="PDDLStream ratio."),
     weight: float = typer.Option(2.0, "--weight", help="Weighted A* weight."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
     png: str | None = typer.Option(None, "--png", help="Write a PNG of the plan here."),
     list_problems: bool = typer.Option(False, "--list", help="List named problems and exit."),
 ) -> None:
-    """Plan, print the plan and stream/search statistics, optionally draw it."""
+    """Plan, print the plan and stream/search statistics, optionally draw it. With --task,
+    plan the microwave task against the sampler service and execute the plan in PyBullet."""
+    if task is not None or domain.lower() == "microwave":
+        if task is None:
+            raise typer.BadParameter("the microwave domain needs --task", param_hint="--task")
+        from experiments.tamp import TampConfig
+
+        limit = TampConfig().max_time if max_time is None else max_time
+        _plan_microwave(task, seed, sampling, service, asset, gif, limit, as_json)
+        return
+    max_time = 60.0 if max_time is None else max_time
     if domain.lower() not in ("2d", "two_d"):
-        raise typer.BadParameter(f"unknown domain {domain!r}; available: 2d")
+        raise typer.BadParameter(f"unknown domain {domain!r}; available: 2d, microwave")
     from planner_client.domains import two_d
     from planner_client.domains.two_d.check import simulate
     from planner_client.tamp import AdaptiveConfig, solve
@@ -93,3 +119,37 @@ def plan(
             typer.echo(f"wrote {png_path}")
     if sol.status != "solved":
         raise typer.Exit(code=0 if sol.status == "unsolvable" else 1)
+
+
+def _plan_microwave(
+    task: str,
+    seed: int,
+    sampling: str,
+    service: str | None,
+    asset: str | None,
+    gif: str | None,
+    max_time: float,
+    as_json: bool,
+) -> None:
+    from dimsam_cli.commands.tamp import (
+        check_inputs,
+        clear_errors,
+        dump,
+        plan_report,
+        service_client,
+    )
+    from experiments.tamp import TampConfig, run_episode
+
+    check_inputs(task, sampling, asset)
+    cfg = TampConfig(task=task, seed=seed, sampling=sampling, max_time=max_time, asset=asset,
+                     gif=gif)  # fmt: skip
+    with service_client(service) as client, clear_errors():
+        row = run_episode(client, cfg)
+    dump(row, as_json, plan_report(row))
+    if not row["planned"]:
+        typer.echo(
+            f"error: no plan within the {max_time:.0f} s limit ({row['plan']['status']})", err=True
+        )
+        raise typer.Exit(1)
+    if not row.get("executed", True):
+        raise typer.Exit(3)  # planned, but the execution missed the goal
