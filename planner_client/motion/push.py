@@ -8,7 +8,14 @@ does not reconfigure mid-push. The push segment is then interpolated finely in j
 and its tip deviation from the straight Cartesian segments is measured (segments are
 bisected with an extra IK point while it is too large). Finally, unless
 `PushMotionConfig(approach=False)`, an approach from the robot's current configuration to
-the first waypoint's configuration is planned with `plan_motion` around the given obstacles.
+the first waypoint's configuration is planned around the given obstacles. It ends
+straight: the tip descends vertically from above the obstacles to `insertion` behind the
+first waypoint, then slides along the tool's own axis into it (only the space the shaft
+occupies at the first waypoint), and `plan_motion` plans the rest with `approach_clearance`
+(an observed cloud misses parts of the object). Where the descent cannot be had the
+approach ends with the insertion alone, and where that cannot be had either it is planned
+straight to the first waypoint with `approach_margin`. At the first waypoint the arm up to
+the wrist must keep `arm_clearance` from the obstacles (other IK answers are tried).
 
 Orientations are named "AXIS/FINGERS": where the tool points (from the hand to the tip) and
 where the fingers point (the hand's z), both relative to u, the waypoints' main horizontal
@@ -36,7 +43,7 @@ from planner_client.motion.ik import solve_ik
 from planner_client.motion.planner import MotionConfig, plan_motion
 from sim.push.arm import ArmExecConfig, path_times
 from sim.push.execute import ExecConfig
-from sim.robot.panda import TOOL_TIP_LINK, Panda
+from sim.robot.panda import TOOL_LINKS, TOOL_TIP_LINK, Panda
 
 _UP = np.array([0.0, 0.0, 1.0])
 _AXIS_DIRECTION = {"push": "push", "side+": "left", "side-": "right", "down": "down"}
@@ -48,7 +55,26 @@ _FINGERS = {
     "down": ("push", "back", "left", "right"),
 }
 ORIENTATIONS = tuple(f"{a}/{f}" for a, fs in _FINGERS.items() for f in fs)
-AUTO_ORDER = ORIENTATIONS
+# head-on with the wrist above the hand first, then along a gap (the hand outside it), the
+# hand lying flat, the tool pointing down, and the wrist below the hand last
+AUTO_ORDER = (
+    "push/down",
+    "side+/down",
+    "side-/down",
+    "push/left",
+    "push/right",
+    "side+/push",
+    "side-/push",
+    "side+/back",
+    "side-/back",
+    "down/push",
+    "down/back",
+    "down/left",
+    "down/right",
+    "push/up",
+    "side+/up",
+    "side-/up",
+)
 
 
 @dataclass(frozen=True)
@@ -66,6 +92,29 @@ class PushMotionConfig:
     max_joint_jump: float = 1.0  # rad: consecutive waypoint solutions further apart = flip
     approach_margin: float = 0.003  # m, clearance of the approach (and its goal) to obstacles
     approach_time_s: float = 2.0
+    # largest joint step of the approach's collision checks (rad / m): the 1 cm tool swept
+    # by 0.05 rad steps (MotionConfig's default) at ~0.8 m tunnels through a thin door
+    approach_resolution: float = 0.02
+    # The approach ends by sliding the tip `insertion` m along the tool's own axis into the
+    # first waypoint: that sweeps the tip only where the shaft lies at the first waypoint,
+    # so a tool threaded into a gap gets there without crossing the door. The planned part
+    # before it keeps `approach_clearance` from the obstacles: an observed cloud misses
+    # parts of the object (its unseen side, sparse points), which 3 mm does not cover.
+    # insertion 0: plan straight to the first waypoint. When the insertion or the planned
+    # part with that clearance fails, the approach is planned straight to the first waypoint
+    # with approach_margin.
+    insertion: float = 0.08
+    approach_clearance: float = 0.02
+    # Before the insertion the tip descends vertically from this far above the obstacles'
+    # top (their bounding boxes): the planned part stays above the object, where a camera
+    # looking at it has seen what there is, and the descent sweeps only the space above
+    # the insertion's start. None: no descent.
+    descent_clearance: float | None = 0.05
+    # The arm up to the wrist keeps this from the obstacles at the first waypoint (an
+    # observed cloud misses parts of the object; the tool and hand must come close), trying
+    # up to arm_retries other IK answers. 0: not checked.
+    arm_clearance: float = 0.04
+    arm_retries: int = 4
     seed: int = 0
     # Push timing, the floating tool's (sim.push.execute.ExecConfig): a stiff arm does not
     # give way like the force-limited tool, so the tip must stop at rest at each waypoint or
@@ -80,10 +129,29 @@ class PushMotionConfig:
             raise ValueError(
                 f"orientation must be one of {(*ORIENTATIONS, 'auto')}, got {self.orientation!r}"
             )
-        for name in ("pos_tol", "orn_tol", "push_resolution", "max_deviation", "max_joint_jump"):
+        for name in (
+            "pos_tol",
+            "orn_tol",
+            "push_resolution",
+            "max_deviation",
+            "max_joint_jump",
+            "approach_resolution",
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("insertion", "approach_clearance", "arm_clearance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.descent_clearance is not None and not (
+            np.isfinite(self.descent_clearance) and self.descent_clearance >= 0
+        ):
+            raise ValueError(
+                f"descent_clearance must be >= 0 or None, got {self.descent_clearance!r}"
+            )
+        if self.arm_retries < 0:
+            raise ValueError(f"arm_retries must be >= 0, got {self.arm_retries!r}")
         if self.ik_restarts < 1 or self.max_bisections < 0:
             raise ValueError("ik_restarts must be >= 1 and max_bisections >= 0")
 
@@ -108,6 +176,11 @@ class ArmPushPlan:
     approach_time_s: float
     total_time_s: float
     tried: dict[str, str] = field(default_factory=dict)  # orientation -> outcome
+    # how the approach ended: "descent" (from above the obstacles, then the insertion),
+    # "insertion" (along the tool axis), "direct" (planned to the first waypoint), "none"
+    # (approach=False, or not planned)
+    approach: str = "none"
+    straight_start: int = -1  # row where the straight end of the approach begins
 
 
 def _check_waypoints(waypoints: Any) -> np.ndarray:
@@ -227,6 +300,28 @@ class _Fail(Exception):
         self.kind, self.reason, self.index = kind, reason, index
 
 
+_ARM_SIDE_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger", *TOOL_LINKS)
+
+
+def _arm_clear(
+    panda: Panda,
+    checker: CollisionChecker,
+    q: np.ndarray,
+    obstacles: tuple[int, ...],
+    clearance: float,
+) -> bool:
+    """Whether every link up to the wrist (all but the hand, fingers and tool) keeps
+    `clearance` from `obstacles` at `q`."""
+    checker.set(q)
+    near = {panda.link[n] for n in _ARM_SIDE_LINKS}
+    c = panda.client
+    for o in obstacles:
+        for pt in c.getClosestPoints(panda.body, o, clearance):
+            if pt[3] not in near and pt[8] < clearance:
+                return False
+    return True
+
+
 def _push_chain(
     panda: Panda,
     checker: CollisionChecker,
@@ -263,6 +358,22 @@ def _push_chain(
         q = ik(wp, prev, obs, margin)
         if q is None:
             raise _Fail("ik", f"IK failed at waypoint {i} ({np.round(wp, 3).tolist()})", i)
+        if i == 0 and cfg.arm_clearance > 0:
+            # the arm behind the hand keeps off what the obstacles may hide; other arm
+            # configurations reaching the same pose are tried from random seeds
+            for _ in range(cfg.arm_retries):
+                if _arm_clear(panda, checker, q, first_obstacles, cfg.arm_clearance):
+                    break
+                q = ik(wp, rng.uniform(checker.lower, checker.upper), obs, margin)
+                if q is None:
+                    break
+            if q is None or not _arm_clear(panda, checker, q, first_obstacles, cfg.arm_clearance):
+                raise _Fail(
+                    "ik",
+                    f"no IK answer at waypoint 0 keeps the arm {cfg.arm_clearance * 100:.0f} cm "
+                    "from the obstacles",
+                    0,
+                )
         jump = float(np.max(np.abs(q[1:] - prev[1:])))  # arm joints; the rail may slide
         if i > 0 and jump > cfg.max_joint_jump:
             raise _Fail(
@@ -307,6 +418,96 @@ def _push_chain(
     return path, wp_rows, max_dev
 
 
+def _straight_leg(
+    panda: Panda,
+    start_pt: np.ndarray,
+    end_pt: np.ndarray,
+    quat: np.ndarray,
+    q_end: np.ndarray,
+    cfg: PushMotionConfig,
+    rng: np.random.Generator,
+    checker: CollisionChecker,
+) -> np.ndarray | None:
+    """Rows [m, 8] moving the tip in a straight line from `start_pt` to `end_pt` at the
+    fixed orientation `quat`, ending exactly at `q_end` (whose tip is at `end_pt`): IK every
+    2 cm, chained backwards from `q_end`, interpolated at `push_resolution`; every row must
+    pass `checker` and stay within `max_deviation` of the line. None when any of it fails."""
+    length = float(np.linalg.norm(end_pt - start_pt))
+    n = max(1, int(np.ceil(length / 0.02)))
+    qs = [q_end]
+    for k in range(n - 1, -1, -1):  # backwards from the end, each seeded by the last
+        checker.set(qs[-1])
+        q = solve_ik(
+            panda,
+            start_pt + (end_pt - start_pt) * (k / n),
+            quat,
+            rng=rng,
+            restarts=cfg.ik_restarts,
+            pos_tol=cfg.pos_tol,
+            orn_tol=cfg.orn_tol,
+            link=TOOL_TIP_LINK,
+        )
+        if q is None or float(np.max(np.abs(q[1:] - qs[-1][1:]))) > cfg.max_joint_jump:
+            return None
+        qs.append(q)
+    qs.reverse()
+    rows = [qs[0]]
+    for qa, qb in zip(qs[:-1], qs[1:], strict=True):
+        m = max(1, int(np.ceil(float(np.max(np.abs(qb - qa))) / cfg.push_resolution)))
+        rows.extend(qa + (qb - qa) * (k / m) for k in range(1, m))
+        rows.append(qb)  # exactly: the leg ends where the next part starts
+    for q in rows:
+        if _seg_distance(_ee(panda, checker, q), start_pt, end_pt) > cfg.max_deviation:
+            return None
+        if not checker.is_valid(q):
+            return None
+    return np.asarray(rows)
+
+
+def _approach_tail(
+    panda: Panda,
+    wp: np.ndarray,
+    quat: np.ndarray,
+    q_first: np.ndarray,
+    cfg: PushMotionConfig,
+    rng: np.random.Generator,
+    obstacles: tuple[int, ...],
+    top: float | None,
+) -> tuple[np.ndarray, str] | None:
+    """The approach's straight end [m, 8] (last row `q_first`): a descent of the tip from
+    `top` (when given and above) at the fixed orientation, then the insertion along the tool
+    axis into `wp`; its first row `approach_clearance` clear of the obstacles, every row
+    `approach_margin` clear, and "descent" or "insertion" (when the descent could not be
+    had). None when neither can be had."""
+    axis = np.asarray(panda.client.getMatrixFromQuaternion(quat.tolist())).reshape(3, 3)[:, 2]
+    pre = wp - axis * cfg.insertion
+    near = CollisionChecker(panda, obstacles, cfg.approach_margin)
+    far = CollisionChecker(panda, obstacles, cfg.approach_clearance)
+    with preserved_configuration(panda):
+        tail = _straight_leg(panda, pre, wp, quat, q_first, cfg, rng, near)
+        if tail is None:
+            return None
+        if top is not None and top > pre[2] + 0.02:
+            above = np.array([pre[0], pre[1], top])
+            down = _straight_leg(panda, above, pre, quat, tail[0], cfg, rng, near)
+            if down is not None and far.is_valid(down[0]):
+                return np.concatenate([down, tail[1:]]), "descent"
+        if not far.is_valid(tail[0]):
+            return None
+    return tail, "insertion"
+
+
+def _approach_config(cfg: PushMotionConfig, clear: bool) -> MotionConfig:
+    """The approach's planner settings: `approach_clearance` to the start of an insertion,
+    `approach_margin` straight to the first waypoint."""
+    return MotionConfig(
+        time_limit_s=cfg.approach_time_s,
+        seed=cfg.seed,
+        resolution=cfg.approach_resolution,
+        margin=cfg.approach_clearance if clear else cfg.approach_margin,
+    )
+
+
 def plan_arm_push(
     panda: Panda,
     waypoints: Sequence[Sequence[float]] | np.ndarray,
@@ -333,6 +534,9 @@ def plan_arm_push(
         raise ValueError(f"start must be {DOF} finite numbers, got {q0!r}")
     names = AUTO_ORDER if cfg.orientation == "auto" else (cfg.orientation,)
     u = push_direction(wps)
+    top = None
+    if cfg.descent_clearance is not None and obs:
+        top = max(panda.client.getAABB(o)[1][2] for o in obs) + cfg.descent_clearance
     t_start = time.perf_counter()
     ik_time = approach_time = 0.0
     tried: dict[str, str] = {}
@@ -350,23 +554,27 @@ def plan_arm_push(
             fails[name] = err
             continue
         ik_time += time.perf_counter() - t0
-        path_in = push[:1]
+        path_in, kind, straight = push[:1], "none", 0
         if with_approach:
-            plan = plan_motion(
-                panda,
-                q0,
-                push[0],
-                obs,
-                MotionConfig(
-                    time_limit_s=cfg.approach_time_s, seed=cfg.seed, margin=cfg.approach_margin
-                ),
-            )
-            approach_time += plan.planning_time_s
+            t1 = time.perf_counter()
+            kind = "direct"
+            tail = None
+            if cfg.insertion > 0:
+                tail = _approach_tail(panda, wps[0], quat, push[0], cfg, rng, obs, top)
+            plan = None
+            if tail is not None:
+                plan = plan_motion(panda, q0, tail[0][0], obs, _approach_config(cfg, True))
+                if plan.solved:
+                    path_in, kind = np.concatenate([plan.path, tail[0][1:]]), tail[1]
+                    straight = len(plan.path) - 1
+            if plan is None or not plan.solved:
+                plan = plan_motion(panda, q0, push[0], obs, _approach_config(cfg, False))
+                path_in, straight = plan.path, len(plan.path) - 1
+            approach_time += time.perf_counter() - t1
             if not plan.solved:
                 fails[name] = _Fail("approach", f"approach: {plan.reason}")
                 tried[name] = fails[name].reason
                 continue
-            path_in = plan.path
         tried[name] = "ok"
         off = len(path_in) - 1
         push, wp_rows, t_push = _time_push(push, wp_rows, wps, cfg)
@@ -387,6 +595,8 @@ def plan_arm_push(
             approach_time_s=approach_time,
             total_time_s=time.perf_counter() - t_start,
             tried=tried,
+            approach=kind,
+            straight_start=straight,
         )
     # report the failure that got furthest: the first approach failure, else the first one
     name = next((n for n, e in fails.items() if e.kind == "approach"), next(iter(fails)))

@@ -22,7 +22,7 @@ from planner_client.motion.push import (
     tool_quaternion,
 )
 from sim.push.arm import path_times, place_arm
-from sim.robot.panda import HOME, TOOL_TIP_LINK
+from sim.robot.panda import HOME, TOOL_LINKS, TOOL_TIP_LINK
 from sim.world import World
 from tests.push_scenes import closing_push
 
@@ -101,6 +101,9 @@ def test_bad_waypoints_raise(scene: dict[str, Any], home: np.ndarray) -> None:
         PushMotionConfig(orientation="sideways")
     with pytest.raises(ValueError, match="orientation"):
         PushMotionConfig(orientation="push/push")  # the fingers cannot point along the tool
+    for field in ("insertion", "approach_clearance", "arm_clearance", "approach_resolution"):
+        with pytest.raises(ValueError, match=field):
+            PushMotionConfig(**{field: -0.01})
     with pytest.raises(ValueError, match="orientation"):
         tool_quaternion("sideways", np.array([0.0, 1.0, 0.0]))
 
@@ -152,3 +155,45 @@ def test_tool_orientations() -> None:
     # the main motion leaves out the pre-contact first and the retreat last waypoints
     wps = np.array([[0, 0, 0.5], [0, 0.1, 0.5], [0.1, 0.1, 0.5], [0.2, 0.1, 0.5], [0, 0, 0.5]])
     np.testing.assert_allclose(push_direction(wps), [1.0, 0.0, 0.0])
+
+
+def test_approach_ends_straight_along_the_tool(scene: dict[str, Any], home: np.ndarray) -> None:
+    """The approach's planned part keeps approach_clearance; its straight end descends from
+    above the object (when it can) and slides the tip along the tool axis into the first
+    waypoint at the push's orientation; the arm behind the wrist keeps arm_clearance."""
+    panda, wps, la = scene["panda"], scene["wps"], scene["la"]
+    plan = plan_arm_push(panda, wps, [la.body], CFG)
+    assert plan.ok and plan.approach in ("descent", "insertion"), plan.tried
+    assert 0 < plan.straight_start < plan.push_start
+    assert path_is_valid(
+        panda, plan.path[: plan.straight_start + 1], [la.body], margin=CFG.approach_clearance
+    )
+    axis = np.array(p.getMatrixFromQuaternion(plan.quaternion.tolist())).reshape(3, 3)[:, 2]
+    pre = wps[0] - CFG.insertion * axis
+    tips = []
+    for q in plan.path[plan.straight_start : plan.push_start + 1]:
+        panda.set_config(q[0], q[1:])
+        tip, orn = panda.ee_pose(TOOL_TIP_LINK)
+        assert np.dot(orn, plan.quaternion) ** 2 > 0.99  # the push's orientation throughout
+        tips.append(tip)
+    tips_a = np.asarray(tips)
+    # the insertion: along the tool axis, within max_deviation of the line into the waypoint
+    k0 = int(np.argmin(np.linalg.norm(tips_a - pre, axis=1)))  # where the descent ends
+    assert np.linalg.norm(tips_a[k0] - pre) <= CFG.pos_tol + 1e-9
+    ins = tips_a[k0:]
+    assert len(ins) >= 2
+    seg = wps[0] - pre
+    t = np.clip((ins - pre) @ seg / (seg @ seg), 0.0, 1.0)
+    off = np.linalg.norm(ins - (pre + t[:, None] * seg), axis=1)
+    assert np.max(off) <= CFG.max_deviation + 1e-9
+    if plan.approach == "descent":  # straight down onto the insertion's start
+        assert CFG.descent_clearance is not None
+        top = panda.client.getAABB(la.body)[1][2] + CFG.descent_clearance
+        assert abs(tips_a[0][2] - top) < 0.01 and top > pre[2]
+        np.testing.assert_allclose(tips_a[0][:2], pre[:2], atol=0.006)
+    panda.set_config(plan.path[plan.push_start][0], plan.path[plan.push_start][1:])
+    hand_side = {panda.link[n] for n in ("panda_hand", "panda_leftfinger", "panda_rightfinger")}
+    hand_side |= {panda.link[n] for n in TOOL_LINKS}
+    close = panda.client.getClosestPoints(panda.body, la.body, CFG.arm_clearance)
+    assert all(pt[3] in hand_side for pt in close if pt[8] < CFG.arm_clearance)
+    panda.set_config(home[0], home[1:])
