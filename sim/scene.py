@@ -25,6 +25,11 @@ TABLE_SIZE = (1.6, 0.8)
 MICROWAVE_XY = (0.0, 0.9)
 FACING_YAW = -math.pi / 2  # front normal towards -y (the robot)
 POS_JITTER = 0.1
+# The task scene's rail runs 0.15 m in front of the push tables' (y = 0): from y = 0 the Panda
+# reaches no further than y ~ 0.8 at the table's height, short of the cavity's back half and
+# the table's far half; from here it reaches y ~ 0.95. (Nearer still, a wide door swung open
+# reaches the robot's base.)
+RAIL_Y = 0.15
 YAW_JITTER = math.radians(20.0)
 
 
@@ -269,7 +274,7 @@ def build_scene(
     if with_robot:
         from sim.robot.panda import RAIL_JOINT, Panda
 
-        robot = Panda(c)
+        robot = Panda(c, base_y=RAIL_Y)
         robot.set_joint(RAIL_JOINT, rail_x)
     return BuiltScene(client=c, spec=spec, microwave=mw, table=table, boxes=boxes, robot=robot)
 

@@ -30,6 +30,7 @@ from sim.scene import (
     TABLE_TOP_Z,
     SceneBox,
     SceneSpec,
+    build_scene,
     sample_object_pose,
 )
 from sim.world import World, get_world, quat_to_matrix, yaw_quat
@@ -53,9 +54,11 @@ class TaskRanges:
 
 RANGES: dict[str, TaskRanges] = {
     "close": TaskRanges((1.0, 1.45), (0.05, 0.05, 0.10), (0.065, 0.065, 0.16), "obstacle"),
-    "stow-close": TaskRanges((1.3, 1.5), (0.035, 0.035, 0.05), (0.05, 0.05, 0.07), "object"),
+    # objects to stow stand 7-10 cm tall: the hand reaches into the cavity sideways, and a
+    # side grasp of a lower box puts the palm and wrist into the table
+    "stow-close": TaskRanges((1.3, 1.5), (0.035, 0.035, 0.07), (0.05, 0.05, 0.10), "object"),
     # long (10-13 cm) across a door ajar at 0.5-0.8 rad: it passes a wide-open door only
-    "stow-close-b": TaskRanges((0.5, 0.8), (0.045, 0.10, 0.05), (0.055, 0.13, 0.07), "blocking"),
+    "stow-close-b": TaskRanges((0.5, 0.8), (0.045, 0.10, 0.07), (0.055, 0.13, 0.10), "blocking"),
 }
 
 
@@ -156,9 +159,31 @@ def sample_task(task: str, seed: int, asset: ArticulatedAsset | None = None) -> 
         seed=int(seed),
         scene=spec,
         viewpoint_seed=int(rng.integers(2**31)),
-        rail_x=float(np.clip(pose[0], -0.6, 0.6)),
+        rail_x=clear_rail_x(spec),
         goal_stowed=[] if task == "close" else [name],
     )
+
+
+START_CLEARANCE = 0.08  # m between the robot at its start and the object as it stands
+
+
+def clear_rail_x(spec: SceneSpec) -> float:
+    """The robot's start on its rail: the carriage position nearest the object's x at which
+    the Panda at HOME keeps START_CLEARANCE from the object (a door swung open towards the
+    robot can stand where the arm would be)."""
+    from sim.robot.panda import RAIL_JOINT
+
+    built = build_scene(spec, with_robot=True)
+    try:
+        c, robot = built.client, built.robot
+        x0 = float(spec.object_pose[0])
+        for x in sorted(np.arange(-0.6, 0.601, 0.05), key=lambda v: (abs(v - x0), v)):
+            robot.set_joint(RAIL_JOINT, float(x))  # type: ignore[attr-defined]
+            if not c.getClosestPoints(robot.body, built.microwave, START_CLEARANCE):  # type: ignore[attr-defined]
+                return float(round(x, 3))
+        raise ValueError("no rail position keeps the robot clear of the object")
+    finally:
+        built.client.disconnect()
 
 
 def _sample_box(
@@ -179,8 +204,9 @@ def _sample_box(
         else:
             center, front = world.center_and_front(la)
             side = np.array([-front[1], front[0]])
-            xy = center[:2] + rng.uniform(0.35, 0.55) * rng.choice([-1, 1]) * side
-            xy = xy + rng.uniform(-0.05, 0.15) * front[:2]
+            # beside the object, towards the robot: within the arm's reach
+            xy = center[:2] + rng.uniform(0.3, 0.5) * rng.choice([-1, 1]) * side
+            xy = xy + rng.uniform(0.1, 0.3) * front[:2]
         center3 = np.array([xy[0], xy[1], TABLE_TOP_Z + size[2] / 2 + 1e-3])
         if not _on_table(center3, size, yaw) or _hits(world, la, center3, yaw, size, theta):
             continue

@@ -24,13 +24,37 @@ MARGIN = 0.005  # m, the hand's clearance from what it does not grasp
 STOW_YAW_SPREAD = 0.35  # rad either side of reaching straight in
 
 
-def grasps(size: np.ndarray, rng: np.random.Generator) -> Iterator[Grasp]:
-    return sample_grasps(size, rng)
+def grasps(
+    size: np.ndarray, rng: np.random.Generator, kinds: tuple[str, ...] = ("top", "side")
+) -> Iterator[Grasp]:
+    return sample_grasps(size, rng, kinds)
+
+
+# Into a cavity the hand reaches sideways: from above, the forearm would have to pass
+# through the object's top wall.
+STOW_GRASPS = ("side",)
+# IK restarts for a pose inside the cavity: few arm configurations keep the forearm off the
+# object's front edges and door (3 in 16 poses found one with 60 restarts, in one scene)
+STOW_RESTARTS = 60
+
+
+REACH_CONE = np.radians(50.0)  # a side grasp reaches in within this of straight ahead (+y)
+
+
+def reaches_ahead(g: Grasp, yaw: float) -> bool:
+    """Whether side grasp `g` of a box at `yaw` comes in from the robot's side: its approach
+    within REACH_CONE of +y (the way the arm faces the table). Top grasps always do."""
+    if g.kind == "top":
+        return True
+    a = np.asarray(g.approach)
+    c, s = np.cos(yaw), np.sin(yaw)
+    world = np.array([c * a[0] - s * a[1], s * a[0] + c * a[1]])
+    return bool(np.arccos(np.clip(world[1] / (np.linalg.norm(world) + 1e-12), -1, 1)) < REACH_CONE)
 
 
 def stow_yaws(g: Grasp) -> tuple[float, float]:
-    """The yaws (world) a box held with `g` may be stowed at: a side grasp must reach into
-    the cavity away from the robot (+y), a top grasp may take any."""
+    """The yaws (world) a box held with `g` may be stowed at: a side grasp reaches into the
+    cavity away from the robot (+y)."""
     if g.kind == "top":
         return (-np.pi, np.pi)
     a = np.asarray(g.approach)
@@ -45,6 +69,7 @@ def grasp_conf(
     g: Grasp,
     rng: np.random.Generator,
     obstacles: list[int],
+    restarts: int = 20,
 ) -> Conf | None:
     """The pre-grasp configuration of `g` on box `b` at `pose7`, with its approach and the
     lift from the grasp (None when IK or a straight segment fails)."""
@@ -59,6 +84,7 @@ def grasp_conf(
         obstacles,
         MARGIN,
         box_body=scene.boxes[b.name] if at_initial else None,
+        restarts=restarts,
     )
     if gc is None:
         return None

@@ -23,7 +23,8 @@ from planner_client.domains.microwave.world import (
     MicrowaveProblem,
     PlanningScene,
 )
-from planner_client.samplers import PushSampler, get_protocol
+from planner_client.samplers import PushSampler, get_protocol, overridden
+from planner_client.samplers.protocols import Protocol
 from planner_client.tamp import AdaptiveConfig, solve
 from shared_schemas.client import SamplerClientBase
 
@@ -44,12 +45,21 @@ class PlannerConfig:
     weight: float = 2.0
     motion_time_s: float = 1.5
     push_fallbacks: int = 4
+    # the protocol's guided decision (which the forward sampler shares), overridden
+    push_candidates: int | None = None
+    push_steps: int | None = None
 
     def __post_init__(self) -> None:
-        get_protocol(self.protocol)
+        self.sampling_protocol()  # a bad name or override fails here, naming it
         StreamConfig(sampling=self.sampling)
         if not self.max_time > 0:
             raise ValueError(f"max_time must be > 0, got {self.max_time!r}")
+
+    def sampling_protocol(self) -> Protocol:
+        """The named protocol with the push overrides applied."""
+        base = get_protocol(self.protocol)
+        guided = overridden(base.guided, candidates=self.push_candidates, steps=self.push_steps)
+        return base.model_copy(update={"guided": guided})
 
     def stream_config(self) -> StreamConfig:
         return StreamConfig(
@@ -130,7 +140,7 @@ def plan_task(
     """Plan `problem` with the samplers behind `client`; never touches ground truth."""
     cfg = cfg or PlannerConfig()
     metered = MeteredClient(client)
-    sampler = PushSampler(metered, get_protocol(cfg.protocol))
+    sampler = PushSampler(metered, cfg.sampling_protocol())
     t0 = time.perf_counter()
     scene = PlanningScene(problem)
     try:

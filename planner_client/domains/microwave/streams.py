@@ -263,7 +263,8 @@ class MicrowaveStreams:
                 xy = self.rng.uniform([x0, y0], [x1, y1])
                 if np.min(np.linalg.norm(obj - xy, axis=1)) < reach:
                     continue
-                yaw = float(self.rng.uniform(-np.pi, np.pi))
+                # the box keeps about its yaw, so the grasps it was reachable with still are
+                yaw = float(upright(b.pose)[3] + self.rng.uniform(-0.3, 0.3))
                 z = TABLE_TOP_Z + b.size[2] / 2 + 1e-3
                 pose = np.array([xy[0], xy[1], z, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
                 out = (BoxPose(b.name, pose, "table"),)
@@ -274,11 +275,14 @@ class MicrowaveStreams:
         """Cavity placements, each with the grasp that reaches in (a side grasp faces into
         the cavity, away from the robot)."""
         del o
-        grasps = grasping.grasps(b.size, self.rng)
+        grasps = grasping.grasps(b.size, self.rng, grasping.STOW_GRASPS)
+        yaw0 = float(upright(b.pose)[3])
         while True:
             g = next(grasps, None)
             if g is None:
                 return
+            if not grasping.reaches_ahead(g, yaw0):  # the same grasp must pick it up first
+                continue
             inner = sample_stow_poses(
                 self.object_points,
                 b.size,
@@ -306,34 +310,26 @@ class MicrowaveStreams:
         del o
         grasps = grasping.grasps(b.size, self.rng)
         home = self.scene.problem.home
+        yaw1, yaw2 = float(upright(p1.pose)[3]), float(upright(p2.pose)[3])
         while True:
             g = p2.grasp if p2.grasp is not None else next(grasps, None)
             if g is None:
                 return
+            if not (grasping.reaches_ahead(g, yaw1) and grasping.reaches_ahead(g, yaw2)):
+                yield None
+                continue
             yield self._pick_place(b, p1, p2, g, z, home)
 
     def _pick_place(self, b, p1, p2, g, z, home):  # type: ignore[no-untyped-def]
-        near_object = [self.scene.state_obstacle(z)] if z.observed else []
-        static = self.scene.static_obstacles(exclude=(b.name,))
+        # both ends' configurations clear the object as it stands at z (a stow pose's too:
+        # the arm reaches in past the door as the state has it)
+        obstacles = self.state_obstacles(z, exclude=(b.name,))
         with preserved_configuration(self.scene.panda):
-            pick = grasping.grasp_conf(
-                self.scene,
-                b,
-                p1.pose,
-                g,
-                self.rng,
-                [*static, *(near_object if p1.kind != "stow" else [])],
-            )
+            pick = grasping.grasp_conf(self.scene, b, p1.pose, g, self.rng, obstacles)
             if pick is None:
                 return None
-            place = grasping.grasp_conf(
-                self.scene,
-                b,
-                p2.pose,
-                g,
-                self.rng,
-                [*static, *(near_object if p2.kind != "stow" else [])],
-            )
+            restarts = grasping.STOW_RESTARTS if p2.kind == "stow" else 20
+            place = grasping.grasp_conf(self.scene, b, p2.pose, g, self.rng, obstacles, restarts)
             if place is None:
                 return None
         held = grasping.attachment(self.scene, b, g)

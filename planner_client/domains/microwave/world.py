@@ -18,7 +18,7 @@ import pybullet as p
 from planner_client.motion.cloud_obstacle import cloud_obstacle
 from sim.client import direct_client
 from sim.robot.panda import HOME, Panda
-from sim.scene import TABLE_CENTER_XY, TABLE_SIZE, TABLE_TOP_Z
+from sim.scene import RAIL_Y, TABLE_CENTER_XY, TABLE_SIZE, TABLE_TOP_Z
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ class PlanningScene:
             self.boxes[name] = c.createMultiBody(
                 0, col, basePosition=b.pose[:3].tolist(), baseOrientation=b.pose[3:].tolist()
             )
-        self.panda = Panda(c)
+        self.panda = Panda(c, base_y=RAIL_Y)
         self.panda.set_config(problem.rail_x, HOME, 0.04)
         self._surfaces: dict[int, int] = {}  # id(LatentState) -> cloud obstacle body
         self._probe: dict[tuple[float, ...], int] = {}

@@ -1,0 +1,87 @@
+"""The learned collision check as the planner asks it: mirror reflection, the broad phase,
+and one request per question."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner_client.domains.microwave.learned_collision import (
+    BROAD_PHASE,
+    near,
+    probabilities,
+    reflect,
+    upright,
+)
+from planner_client.domains.microwave.metered import MeteredClient
+from planner_client.domains.microwave.world import LatentState
+
+
+def test_reflection_is_exact_and_an_involution() -> None:
+    poses = np.array([[0.3, 0.8, 0.5, 0.4], [-0.1, 0.7, 0.6, -1.2]])
+    r = reflect(poses, 0.05)
+    assert np.allclose(r[:, 0], 0.1 - poses[:, 0]) and np.allclose(r[:, 3], -poses[:, 3])
+    assert np.allclose(reflect(r, 0.05), poses)
+    assert reflect(poses, None) is poses
+
+
+def test_upright_reads_the_yaw_of_a_quaternion() -> None:
+    yaw = 0.7
+    pose = np.array([1, 2, 3, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    assert np.allclose(upright(pose), [1, 2, 3, yaw])
+
+
+def test_near_is_the_grown_box() -> None:
+    pts = np.array([[0.0, 0.0, 0.0]])
+    size = np.array([0.1, 0.2, 0.1])
+    assert near(pts, np.array([0.04, 0.0, 0.0, 0.0]), size, 0.0)
+    assert not near(pts, np.array([0.06, 0.0, 0.0, 0.0]), size, 0.0)
+    assert near(pts, np.array([0.06, 0.0, 0.0, 0.0]), size, 0.02)
+    # turned a quarter, the long side lies along x
+    assert near(pts, np.array([0.09, 0.0, 0.0, np.pi / 2]), size, 0.0)
+
+
+class _Fake:
+    """Counts collision requests; every box collides."""
+
+    object_type = "microwave"
+    max_in_flight = 1
+
+    def __init__(self) -> None:
+        self.rows: list[int] = []
+
+    def collision(self, z, pose, size):  # noqa: ANN001, ANN202
+        self.rows.append(len(z))
+
+        class R:
+            probability = [1.0] * len(z)
+
+        return R()
+
+
+def test_far_boxes_are_clear_without_a_query_and_near_ones_share_one() -> None:
+    fake = _Fake()
+    pts = np.random.default_rng(0).uniform([-0.2, 0.7, 0.45], [0.2, 1.0, 0.75], (500, 3))
+    state = LatentState(np.zeros(8), surface=pts)
+    far = [0.9, 0.5, 0.5, 0.0]
+    close = [0.0, 0.85, 0.6, 0.0]
+    poses = np.array([far, close, close])
+    p = probabilities(fake, [state] * 3, poses, np.full((3, 3), 0.05))  # type: ignore[arg-type]
+    assert p.tolist() == [0.0, 1.0, 1.0] and fake.rows == [2]
+    assert BROAD_PHASE > 0
+
+
+def test_the_metered_client_counts_requests_and_time() -> None:
+    pytest.importorskip("torch")
+    from services.engine.engine import SamplerEngine
+    from services.inprocess import InProcessSamplerClient
+    from services.models.bundle import ModelBundle
+    from shared_schemas import ModelDims
+
+    engine = SamplerEngine({"microwave": ModelBundle.random_init(ModelDims(d_z=16, n_points=64))})
+    m = MeteredClient(InProcessSamplerClient(engine))
+    m.encode(np.zeros((2, 64, 3), dtype=np.float32))
+    m.classify(np.zeros((3, 16)), ["fully_closed"])
+    s = m.summary()
+    assert s["requests"] == 2 and set(s["by_operation"]) == {"encode", "classify"}
+    assert s["seconds"] >= 0
