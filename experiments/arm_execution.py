@@ -1,14 +1,17 @@
 """Executing a sampled push with the Panda instead of the floating tool (the paper's Table III
-execution): `plan_arm_push` (checked IK over q_1..q_{T-1}, an RRTConnect approach from the
-robot's home configuration around the object) then `execute_arm_path` under physics.
+execution): `plan_arm_push` (checked IK of the push tool's tip over q_1..q_{T-1}, an approach
+from the robot's home configuration around the object, ending in a descent and an insertion
+along the tool) then `execute_arm_path` under physics. The waypoints are targets of the tip
+of the thin tool on the hand (sim.robot.panda.TOOL_TIP_LINK), a sphere as large as the
+floating tool's.
 
 The tables plan around the *observed* partial cloud of the initial state, as the paper does
 (planner_client.motion.cloud_obstacle); what the cloud does not show is free space to the
 planner, and executing under physics is what tells. They hand over their candidates in
 order of preference (the protocol's `fallbacks`, 8: each one it cannot plan costs IK over
-every grasp orientation, ~0.3-1 s, and up to 2 s of RRT per orientation whose approach
-fails), and the arm executes the first it can plan: a
-sampler's best push is no use to an arm whose hand does not fit where it starts. When none
+every one of the 16 tool orientations, and up to 2 s of RRT per approach plan that fails),
+and the arm executes the first it can plan: a sampler's best push is no use to an arm that
+cannot get its tool where it starts. When none
 can be planned nothing is executed: the door stays where it was, and the start counts as
 unreachable. The scripted pusher's reference pushes are planned around the true body.
 """
@@ -106,8 +109,8 @@ def execute_with_arm(
 ) -> dict[str, Any]:
     """The keys of experiments.common.execute, plus the arm's: `arm_failure` (None, "ik",
     "deviation" or "approach"; the first candidate's when none could be planned),
-    `arm_orientation`, `arm_unexpected_links` (links other than the fingers and hand that
-    touched the object), `arm_choice` (the executed candidate, None) and `arm_tried`. `q`
+    `arm_orientation`, `arm_unexpected_links` (links other than the push tool, fingers and
+    hand that touched the object), `arm_choice` (the executed candidate, None) and `arm_tried`. `q`
     and `cloud`: see plan_and_execute."""
     run = plan_and_execute(asset, pose, theta, q, PushMotionConfig(seed=seed), cloud)
     res = run.result

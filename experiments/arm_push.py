@@ -5,14 +5,14 @@ door angles drawn as the dataset draws them (`sample_angles`: opening and closin
 pushes on handled doors), and the scripted push from the true door state (`plan_push`), of
 which q_1..q_{T-1} are executed
   (a) by the floating tool (`sim.push.execute.execute_waypoints`), and
-  (b) by the Panda: `planner_client.motion.push.plan_arm_push` (IK chain + RRTConnect
-      approach around the microwave at its true state) then `sim.push.arm.execute_arm_path`.
+  (b) by the Panda's push tool: `planner_client.motion.push.plan_arm_push` (IK chain of
+      the tool tip + an approach around the microwave at its true state) then
+      `sim.push.arm.execute_arm_path`.
 Success: final door angle within `--tol` of the scripted target. The Panda waits at its
 home configuration on the rail (y = 0, as in sim.scene) at the object's x.
 
-The default orientation "auto" was chosen on `--seed 1` (100 episodes, Panda success: auto
-92 %, without the "~" variants 87 %; "push" alone 74 %, "side+" 38 %, "down" 36 %), so
-report figures from other seeds.
+The order "auto" tries the tool orientations in (AUTO_ORDER) was checked on `--seed 1`
+(100 episodes, Panda success 93 %), so report figures from other seeds.
 
     python -m experiments.arm_push --episodes 100 --seed 0
 """
@@ -28,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from experiments.arm_execution import plan_and_execute
-from planner_client.motion.push import PushMotionConfig
+from planner_client.motion.push import AUTO_ORDER, TOOL_AXES, PushMotionConfig
 from sim.objects.assets import get_assets
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.push.arm import unload_arm
@@ -107,6 +107,14 @@ def run_episode(
     )
 
 
+def orientation_name(name: str) -> str:
+    """`name` as PushMotionConfig takes it: a bare tool axis (the names from before the tool)
+    becomes the first orientation of AUTO_ORDER with that axis."""
+    if name in TOOL_AXES:
+        return next(o for o in AUTO_ORDER if o.split("/")[0] == name)
+    return name
+
+
 def _rate(flags: list[bool]) -> str:
     return f"{sum(flags)}/{len(flags)} ({100.0 * sum(flags) / max(len(flags), 1):.0f} %)"
 
@@ -155,7 +163,7 @@ def summarize(rows: list[Row]) -> str:
         )
         other = Counter(n for r in planned for n in r.unexpected_links)
         lines.append(
-            f"executed pushes touching with links other than fingers/hand: "
+            f"executed pushes touching with links other than the tool, fingers and hand: "
             f"{sum(bool(r.unexpected_links) for r in planned)}/{len(planned)} {dict(other)}; "
             f"first contact during the approach: {sum(r.approach_contact for r in planned)}"
         )
@@ -168,10 +176,16 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--orientation", default="auto", help="auto, push, side+, side-, down")
+    ap.add_argument(
+        "--orientation",
+        default="auto",
+        help="auto, AXIS/FINGERS (planner_client.motion.push.ORIENTATIONS), or a bare AXIS "
+        "(push, side+, side-, down): the first of AUTO_ORDER with that tool axis",
+    )
     ap.add_argument("--margin", type=float, default=PushMotionConfig().approach_margin)
     ap.add_argument("--tol", type=float, default=0.1, help="success tolerance (rad)")
     args = ap.parse_args(argv)
+    args.orientation = orientation_name(args.orientation)
     assets = get_assets("heldout")
     rows = []
     try:

@@ -54,6 +54,7 @@ _FINGERS = {
     "side-": ("down", "up", "push", "back"),
     "down": ("push", "back", "left", "right"),
 }
+TOOL_AXES = tuple(_FINGERS)
 ORIENTATIONS = tuple(f"{a}/{f}" for a, fs in _FINGERS.items() for f in fs)
 # head-on with the wrist above the hand first, then along a gap (the hand outside it), the
 # hand lying flat, the tool pointing down, and the wrist below the hand last

@@ -13,6 +13,7 @@ from experiments.arm_execution import (
     execute_with_arm,
     release_arm,
 )
+from planner_client.motion.push import ORIENTATIONS
 from sim.perception.observe import observe
 from sim.push.arm import _ARMS
 from sim.world import get_world
@@ -36,6 +37,9 @@ def test_push_executed_or_left_with_the_arm_parked() -> None:
         done = execute_with_arm(asset, pose, 1.0, wps)
         assert done["arm_failure"] is None and done["start_reachable"] and done["contact"]
         assert done["final_angle"] < 0.7 and _parked(world)
+        # the push tool (and the hand it is on) pushed: no other link touched the door
+        assert done["arm_unexpected_links"] == []
+        assert done["arm_orientation"] in ORIENTATIONS
         # 2 m above the object: no IK; the door stays, the arm goes back out of view
         fail = execute_with_arm(asset, pose, 1.0, wps + np.array([0.0, 0.0, 2.0]))
         assert fail["arm_failure"] == "ik" and not fail["start_reachable"]
