@@ -68,6 +68,12 @@ models: $(STAMP)
 	# calibrate` as the estimator's reading options changed, last with today's (8 point
 	# subsets of the cloud and 8 of its mirror reflection)
 	$(BIN)/dimsam train angle --data data --out checkpoints/microwave
+	# the collision model: labels of three obstacle kinds (door_sweep, around, cavity;
+	# sim/dataset/FORMAT.md), collected alone (no pushes), with today's camera standoff;
+	# retrains the collision component `all` trained above on the push data's labels
+	$(BIN)/dimsam collect --out data/collision --split train --trajectories 3600 --seed 0 --collision-only --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=1
+	$(BIN)/dimsam collect --out data/collision --split heldout --trajectories 900 --seed 0 --collision-only --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=1
+	$(BIN)/dimsam train collision --data data/collision --out checkpoints/microwave
 
 clean-venv:
 	rm -rf $(VENV)

@@ -86,7 +86,10 @@ class ClassifierStageConfig(RunConfig):
 
 @dataclass
 class CollisionStageConfig(FrameHeadConfig):
-    collision_steps: int = 2000
+    # the shipped model: 6000 steps on 28,800 labels of three obstacle kinds (held-back
+    # labels of the training assets: accuracy 0.895 at 2000 steps, 0.912 at 6000, 0.907 at
+    # 12000 with 6000 frame steps; docs/RESULTS.md)
+    collision_steps: int = 6000
 
 
 @dataclass
