@@ -29,6 +29,7 @@ RRTConnect and the learned PairwiseCollision on the links' boxes certifies the p
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +39,7 @@ import numpy as np
 from planner_client.domains.microwave import grasping
 from planner_client.domains.microwave.cavity import sample_stow_poses
 from planner_client.domains.microwave.learned_collision import (
+    CHECKED_LINKS,
     THRESHOLD,
     path_hits_state,
     states_hit_box,
@@ -52,20 +54,26 @@ from planner_client.domains.microwave.world import (
     PushTraj,
 )
 from planner_client.motion import (
+    CollisionChecker,
     MotionConfig,
+    interpolate_path,
     path_is_valid,
     plan_motion,
     preserved_configuration,
+    solve_ik,
 )
-from planner_client.motion.push import PushMotionConfig, plan_arm_push
+from planner_client.motion.push import AUTO_ORDER, PushMotionConfig, plan_arm_push
 from planner_client.samplers import PushSampler, Reading
 from planner_client.tamp import Stream, StreamInfo, stream
+from sim.dataset.labels import FULLY_CLOSED_MAX, FULLY_OPEN_MIN
 from sim.scene import TABLE_CENTER_XY, TABLE_SIZE, TABLE_TOP_Z
 
 SURFACE_POINTS = 4096  # decoded points standing for a predicted state
 SURFACE_SEED = 0xD5C0
 TABLE_EDGE = 0.08  # m, table placements keep this far from the table's edge
 OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the object's points
+PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
+RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
 
 
@@ -77,6 +85,7 @@ class StreamConfig:
     sampling: str = "conditional"
     seed: int = 0
     motion_time_s: float = 1.5
+    motion_tries: int = 3  # RRTConnect seeds per motion before the stream call fails
     motion_margin: float = 0.004  # m, arm clearance from the object's points and the boxes
     push_fallbacks: int = 4  # candidates of one sampler call planned for the arm
     check_step: float = 0.2  # joint-space distance between rows the learned check reads
@@ -86,6 +95,16 @@ class StreamConfig:
             raise ValueError(
                 f"sampling must be 'conditional' or 'rejection', got {self.sampling!r}"
             )
+
+
+def door_probability(mu: float, std: float, name: str) -> float:
+    """P(door predicate `name` holds) for a door angle ~ N(mu, std^2)."""
+    cdf = 0.5 * (1 + math.erf((FULLY_CLOSED_MAX - mu) / (std * math.sqrt(2))))
+    if name == "fully_closed":
+        return cdf
+    if name == "fully_open":
+        return 1 - 0.5 * (1 + math.erf((FULLY_OPEN_MIN - mu) / (std * math.sqrt(2))))
+    raise ValueError(f"no door rule for {name!r}")
 
 
 class MicrowaveStreams:
@@ -175,6 +194,8 @@ class MicrowaveStreams:
                     cands = self.sampler.toward_goal([reading], goal, [seed])[0]
                 found = False
                 for i in cands.preferred(self.cfg.push_fallbacks):
+                    if goal is not None and cands.p_goal is not None and cands.p_goal[i] < 0.5:
+                        continue  # predicted to miss the goal it was drawn for
                     out = self._arm_push(z1, cands, int(i), goal)
                     if out is not None:
                         found = True
@@ -185,49 +206,126 @@ class MicrowaveStreams:
         return gen
 
     def _arm_push(self, z1: LatentState, cands: Any, i: int, goal: str | None):  # type: ignore[no-untyped-def]
-        """Candidate i as the arm executes it: rest -> push start around z1, the push, push
-        end -> rest around z2; None when any part cannot be planned."""
+        """Candidate i as the arm executes it: from rest to the push (an RRTConnect motion
+        around z1, then a straight insertion of the tool), the push, a straight retreat from
+        the door and a motion back to rest around z2; None when any part cannot be planned."""
         q = np.array(cands.q[i], dtype=np.float64, copy=True)
         plane = cands.plane_of(i) if z1.plane is None else z1.plane
         if z1.plane is not None:  # sampled in the mirrored space of z1: back to the world
             q[:, 0] = 2 * z1.plane - q[:, 0]
         panda = self.scene.panda
+        home = self.scene.problem.home
+        mu = None if cands.predicted_angle is None else float(cands.predicted_angle[i])
+        sd = None if cands.predicted_std is None else float(cands.predicted_std[i])
+        z2 = LatentState(np.asarray(cands.z[i][-1]), plane=plane, predicted_angle=mu,
+                         predicted_std=sd)  # fmt: skip
+        orientation = self._push_orientation(q, z1, z2)
+        if orientation is None:
+            return None
         with preserved_configuration(panda):
             plan = plan_arm_push(
                 panda,
                 q,
-                self.state_obstacles(z1),  # the first waypoint clears them all
-                PushMotionConfig(seed=self.cfg.seed, approach=False),
+                self.state_obstacles(z1),
+                PushMotionConfig(
+                    orientation=orientation,
+                    seed=self.cfg.seed,
+                    approach_time_s=self.cfg.motion_time_s,
+                ),
+                start=home,
             )
         if not plan.ok:
             return None
-        mu = None if cands.predicted_angle is None else float(cands.predicted_angle[i])
-        z2 = LatentState(np.asarray(cands.z[i][-1]), plane=plane, predicted_angle=mu)
-        home = self.scene.problem.home
-        to_start = self._rrt(home, plan.path[0], z1, None, contact=(False, True))
-        if to_start is None:
+        k = plan.push_start
+        to_start, push, times = plan.path[: k + 1], plan.path[k:], plan.times[k:] - plan.times[k]
+        if not z1.observed and self._learned_hits(to_start, z1, None, (False, True)):
             return None
-        to_rest = self._rrt(plan.path[-1], home, z2, None, contact=(True, False))
-        if to_rest is None:
+        retreat = self._retreat(push[-1], q, z2)
+        if retreat is None:
+            return None
+        back = self._rrt(retreat[-1], home, z2, None, contact=(True, False))
+        if back is None:
             return None
         p_goal = None if cands.p_goal is None else float(cands.p_goal[i])
-        tr = PushTraj(
-            q,
-            plan.path,
-            plan.times,
-            np.asarray(cands.z[i]),
-            plane,
-            goal,
-            p_goal,
-            mu,
-            to_start=to_start,
-            to_rest=to_rest,
-        )
+        to_rest = np.concatenate([retreat, back[1:]])
+        tr = PushTraj(q, push, times, np.asarray(cands.z[i]), plane, goal, p_goal, mu,
+                      to_start=to_start, to_rest=to_rest)  # fmt: skip
         return (tr, z2)
 
+    def _push_orientation(self, q: np.ndarray, z1: LatentState, z2: LatentState) -> str | None:
+        """The first hand orientation (`AUTO_ORDER`) whose push keeps the arm behind the tool
+        off the object: the tool touches the door by design, but the hand or wrist sunk in
+        the object at the push's start (its state z1) or end (z2) would be stopped by it."""
+        panda = self.scene.panda
+        for name in AUTO_ORDER:
+            with preserved_configuration(panda):
+                plan = plan_arm_push(
+                    panda, q, self.state_obstacles(z1),
+                    PushMotionConfig(orientation=name, seed=self.cfg.seed, approach=False),
+                )  # fmt: skip
+                if plan.ok and self._arm_clear(plan.path, z1, z2):
+                    return name
+        return None
+
+    def _arm_clear(self, push: np.ndarray, z1: LatentState, z2: LatentState) -> bool:
+        """The links behind the tool, along the first and the second half of the push, at
+        least PUSH_SINK from sinking into the object at z1 and z2 (points of a decoded
+        surface lie ~1 cm off the true one)."""
+        c, panda = self.scene.client, self.scene.panda
+        links = [panda.link[n] for n in CHECKED_LINKS if n in panda.link]
+        half = len(push) // 2
+        for rows, state in ((push[:half], z1), (push[half:], z2)):
+            body = self.scene.state_obstacle(state) if state.surface is not None else None
+            if body is None:
+                self.surface(state)
+                body = self.scene.state_obstacle(state)
+            for q in rows[:: max(1, len(rows) // 6)]:
+                panda.set_config(float(q[0]), q[1:])
+                for link in links:
+                    pts = c.getClosestPoints(panda.body, body, 0.0, linkIndexA=link)
+                    if any(pt[8] < -PUSH_SINK for pt in pts):
+                        return False
+        return True
+
+    def _retreat(
+        self, q_end: np.ndarray, waypoints: np.ndarray, z2: LatentState
+    ) -> np.ndarray | None:
+        """A straight joint path from the push's end that backs the tool RETREAT m off the
+        door, along the sample's own retreat (q_T - q_{T-1}) or towards the robot, to a
+        configuration clear of the table, the boxes and the object at z2 (its first rows
+        touch the door by design: the object is checked at its end, and on the motion after
+        it)."""
+        d = np.asarray(waypoints[-1] - waypoints[-2], dtype=np.float64)
+        if np.linalg.norm(d) < 1e-3:
+            d = np.array([0.0, -1.0, 0.0])
+        d = d / np.linalg.norm(d)
+        panda = self.scene.panda
+        static = self.scene.static_obstacles()
+        clear = CollisionChecker(panda, self.state_obstacles(z2), self.cfg.motion_margin)
+        with preserved_configuration(panda):
+            panda.set_config(float(q_end[0]), q_end[1:])
+            pos, orn = panda.ee_pose()
+            for dist in RETREAT:
+                q_r = solve_ik(panda, pos + dist * d, orn, rng=self.rng, restarts=5,
+                               obstacles=static, margin=self.cfg.motion_margin)  # fmt: skip
+                if q_r is None or not clear.is_valid(q_r):
+                    continue
+                path = interpolate_path(np.stack([q_end, q_r]), 0.02)
+                if path_is_valid(panda, path, static, margin=0.0):
+                    return path
+        return None
+
     def door_test(self, name: str):  # type: ignore[no-untyped-def]
+        """DoorClosed / DoorOpen of a state. An observed state: the served classifier on
+        its latent. A state a push predicts: the push-outcome model's probability that the
+        push leaves the predicate true, when the service has one (a sampled z_T can claim a
+        state its waypoints do not reach; the tables rank by this model for that reason),
+        else the classifier on the sampled z_T."""
+
         def test(o: str, z: LatentState) -> bool:
             del o
+            if not z.observed and z.predicted_angle is not None and z.predicted_std:
+                return door_probability(z.predicted_angle, z.predicted_std, name) > 0.5
             p = self.client.classify(z.z[None], [name]).probabilities[name][0]
             return bool(p > 0.5)
 
@@ -364,18 +462,22 @@ class MicrowaveStreams:
         the path starts / ends where a push touches the object (those rows are not read by
         the learned check)."""
         obstacles = self.state_obstacles(z, exclude=exclude)
-        cfg = MotionConfig(
-            time_limit_s=self.cfg.motion_time_s,
-            seed=self.cfg.seed * 1000 + next(self._motion_seed),
-            margin=self.cfg.motion_margin,
-        )
-        with preserved_configuration(self.scene.panda):
-            plan = plan_motion(self.scene.panda, qa, qb, obstacles, cfg, **grasping.attach_kw(att))
-            if not plan.solved:
-                return None
-            if not z.observed and self._learned_hits(plan.path, z, att, contact):
-                return None
-        return plan.path
+        for _ in range(self.cfg.motion_tries):
+            cfg = MotionConfig(
+                time_limit_s=self.cfg.motion_time_s,
+                seed=self.cfg.seed * 1000 + next(self._motion_seed),
+                margin=self.cfg.motion_margin,
+            )
+            with preserved_configuration(self.scene.panda):
+                kw = grasping.attach_kw(att)
+                plan = plan_motion(self.scene.panda, qa, qb, obstacles, cfg, **kw)
+                if plan.solved and (
+                    z.observed or not self._learned_hits(plan.path, z, att, contact)
+                ):
+                    return plan.path
+                if not plan.solved and plan.reason and "invalid" in plan.reason:
+                    return None  # an end in collision: another seed will not help
+        return None
 
     def _learned_hits(self, path, z, att, contact) -> bool:  # type: ignore[no-untyped-def]
         """The learned check of a path against a predicted state, leaving out the rows next

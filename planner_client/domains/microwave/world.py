@@ -90,6 +90,7 @@ class LatentState:
     observed: bool = False
     surface: np.ndarray | None = None
     predicted_angle: float | None = None
+    predicted_std: float | None = None
     extent: np.ndarray | None = None  # points bounding the object (default: the surface)
 
     def __repr__(self) -> str:
@@ -169,6 +170,19 @@ class PushTraj:
 
 # --- the planner's PyBullet client ---------------------------------------------------------
 
+DECODED_RADIUS = 0.008  # m, voxel radius of a decoded surface's obstacle (observed: 0.015)
+STRAY_NEIGHBOURS = 4  # a decoded point with fewer neighbours within 2 cm is dropped
+
+
+def without_strays(points: np.ndarray, radius: float = 0.02) -> np.ndarray:
+    """`points` less those with fewer than STRAY_NEIGHBOURS others within `radius`."""
+    pts = np.asarray(points, dtype=np.float64)
+    keep = np.zeros(len(pts), dtype=bool)
+    for a in range(0, len(pts), 512):
+        d2 = ((pts[a : a + 512, None] - pts[None]) ** 2).sum(-1)
+        keep[a : a + 512] = (d2 < radius**2).sum(1) - 1 >= STRAY_NEIGHBOURS
+    return pts[keep]
+
 
 class PlanningScene:
     """Table, Panda (at its start) and the known boxes at their initial poses, in a DIRECT
@@ -196,12 +210,20 @@ class PlanningScene:
         self._probe: dict[tuple[float, ...], int] = {}
 
     def state_obstacle(self, state: LatentState) -> int:
-        """The body standing for the object at `state` (built once per state)."""
+        """The body standing for the object at `state` (built once per state): the observed
+        cloud as it is; a decoded surface without its stray points and with thinner voxels,
+        since its points lie ~1-2 cm off the true surface (median 11 mm, measured) and the
+        learned check certifies what the motion planner accepts near it."""
         key = id(state)
         if key not in self._surfaces:
             if state.surface is None:
                 raise ValueError("the state's surface is not decoded yet")
-            self._surfaces[key] = cloud_obstacle(self.client, np.asarray(state.surface))
+            pts = np.asarray(state.surface)
+            if state.observed:
+                body = cloud_obstacle(self.client, pts)
+            else:
+                body = cloud_obstacle(self.client, without_strays(pts), radius=DECODED_RADIUS)
+            self._surfaces[key] = body
         return self._surfaces[key]
 
     def static_obstacles(self, exclude: tuple[str, ...] = ()) -> list[int]:

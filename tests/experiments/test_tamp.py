@@ -1,0 +1,135 @@
+"""The microwave TAMP loop through a real sampler service, over HTTP and Zenoh: the planner
+(task search, IK, RRTConnect, the learned samplers as streams) plans small seeded problems,
+the plans execute with the full arm in PyBullet, and ground truth judges them."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("pybullet")
+
+from experiments.tamp import problem_of  # noqa: E402
+from experiments.tamp_execution import execute_plan  # noqa: E402
+from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa: E402
+from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
+from planner_client.domains.microwave.planner import read_initial  # noqa: E402
+from planner_client.domains.microwave.streams import MicrowaveStreams  # noqa: E402
+from planner_client.domains.microwave.world import BoxPose, PlanningScene  # noqa: E402
+from planner_client.samplers import PushSampler  # noqa: E402
+from services.engine.engine import SamplerEngine  # noqa: E402
+from services.models.bundle import ModelBundle  # noqa: E402
+from services.server import SamplerServer  # noqa: E402
+from shared_schemas import Limits  # noqa: E402
+from sim.robot.executor import SceneExecutor  # noqa: E402
+from sim.scene import build_scene  # noqa: E402
+from sim.tasks import sample_task  # noqa: E402
+from tests.service_fixtures import make_settings  # noqa: E402
+
+# small and quick: 4 candidates of 10 DDIM steps per push decision
+CFG = PlannerConfig(seed=0, max_time=150.0, push_candidates=4, push_steps=10)
+SEED = 1
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[SamplerServer]:
+    torch.set_num_threads(1)
+    engine = SamplerEngine({"microwave": ModelBundle.from_pretrained(None)})
+    settings = make_settings(limits=Limits(), warmup=False)
+    with SamplerServer(settings, engine=engine) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def http(server: SamplerServer) -> Iterator[HttpSamplerClient]:
+    c = HttpSamplerClient(server.http_url, timeout=300)
+    yield c
+    c.close()
+
+
+def _close_without_obstacle():
+    """Close, with the blocking box taken away: the goal needs one push."""
+    task = sample_task("close", SEED)
+    task.scene.obstacles = []
+    return task
+
+
+@pytest.fixture(scope="module")
+def http_plan(http):  # noqa: ANN001, ANN201
+    task = _close_without_obstacle()
+    return task, plan_task(problem_of(task), http, CFG)
+
+
+def test_a_push_plan_through_http_closes_the_door(http_plan) -> None:  # noqa: ANN001
+    task, plan = http_plan
+    assert plan.solved, plan.stats
+    assert [a.name for a in plan.actions] == ["push"]
+    assert plan.sampler["by_operation"]["diffpush/guided"]["requests"] >= 1
+    ex = execute_plan(task, plan)
+    assert ex["judgement"]["success"], ex
+    assert ex["judgement"]["door_angle"] < 0.2
+
+
+def test_zenoh_plans_what_http_plans(server, http_plan) -> None:  # noqa: ANN001
+    task, plan = http_plan
+    with ZenohSamplerClient(server.settings.zenoh_listen[0], timeout=300) as zc:
+        other = plan_task(problem_of(task), zc, CFG)
+    assert other.solved and [a.name for a in other.actions] == ["push"]
+    push = [s.path for s in plan.steps if s.label == "push"][0]
+    push_z = [s.path for s in other.steps if s.label == "push"][0]
+    assert np.allclose(push, push_z)  # seeded requests: the same samples whichever transport
+
+
+def test_a_plan_that_misses_in_execution_is_reported_as_such(http_plan) -> None:  # noqa: ANN001
+    task, plan = http_plan
+    # the door is not where the observation showed it: the planned push meets no door
+    wrong = replace(
+        task, scene=replace(task.scene, door_angle=min(1.55, task.scene.door_angle + 0.4))
+    )
+    ex = execute_plan(wrong, plan)
+    assert not ex["judgement"]["success"] and not ex["judgement"]["door_closed"]
+
+
+def test_the_pick_and_place_stream_moves_the_box_in_the_simulator(http) -> None:  # noqa: ANN001
+    task = sample_task("close", SEED)
+    problem = problem_of(task)
+    scene = PlanningScene(problem)
+    try:
+        sampler = PushSampler(http, CFG.sampling_protocol())
+        z0, reading = read_initial(sampler, problem)
+        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
+        streams = MicrowaveStreams(scene, sampler, (z0, reading), CFG.stream_config())
+        box = problem.boxes["obstacle_0"]
+        p1 = BoxPose(box.name, box.pose, "initial")
+        poses = streams.table_pose_gen(box)
+        motion = None
+        for _ in range(8):  # a few placements, a few grasps each
+            (p2,) = next(poses)
+            gen = streams.pick_place_gen(box, p1, p2, "mw", z0)
+            motion = next((m for m in (next(gen) for _ in range(4)) if m is not None), None)
+            if motion is not None:
+                break
+    finally:
+        scene.close()
+    assert motion is not None
+    (t,) = motion
+    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+    try:
+        ex = SceneExecutor(built)
+        ex.settle(0.5)
+        for name, path, _ in t.segments:
+            ex.follow(path)
+            if name == "approach":
+                assert ex.grasp(box.name).success
+            if name == "lower":
+                ex.release()
+        ex.settle(0.5)
+        end = ex.box_pose(box.name)
+    finally:
+        built.client.disconnect()
+    assert np.linalg.norm(end[:2] - p2.pose[:2]) < 0.02
+    assert abs(end[2] - p2.pose[2]) < 0.01
