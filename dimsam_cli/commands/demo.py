@@ -1,4 +1,5 @@
-"""`dimsam demo`: the furthest end-to-end job that exists, on the committed checkpoints."""
+"""`dimsam demo`: the microwave TAMP demo (`dimsam demo samplers`: the learned samplers alone),
+on the committed checkpoints."""
 
 from __future__ import annotations
 
@@ -12,6 +13,41 @@ app = typer.Typer(help="Run the end-to-end demo (service + planner side + simula
 
 @app.callback(invoke_without_command=True)
 def demo(
+    ctx: typer.Context,
+    task: str = typer.Option("stow-close-b", help="close | stow-close | stow-close-b"),
+    seed: int = typer.Option(0, min=0),
+    sampling: str = typer.Option("conditional", help="conditional | rejection"),
+    max_time: float = typer.Option(300.0, help="planning limit, s"),
+    out: Path = typer.Option(Path("outputs/demo"), help="output folder"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Start the sampler service on loopback, plan a microwave task over Zenoh against a
+    held-out microwave seen only as a partial point cloud, execute the plan with the full arm
+    in PyBullet, write a GIF, and stop the service."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from dimsam_cli.commands.tamp import check_inputs, clear_errors, dump, plan_report
+    from experiments.local_service import local_service
+    from experiments.tamp import TampConfig, run_episode
+    from planner_client.clients import ZenohSamplerClient
+
+    check_inputs(task, sampling, None)
+    out.mkdir(parents=True, exist_ok=True)
+    gif = out / f"{task}_seed{seed}.gif"
+    cfg = TampConfig(task=task, seed=seed, sampling=sampling, max_time=max_time, gif=str(gif))
+    typer.echo("starting the sampler service (HTTP + Zenoh on loopback) ...", err=True)
+    with local_service(log_path=out / "service.log") as svc, clear_errors():
+        typer.echo(f"planning {task} seed {seed} over {svc.zenoh} ...", err=True)
+        with ZenohSamplerClient(svc.zenoh.removeprefix("zenoh/"), timeout=600.0) as client:
+            row = run_episode(client, cfg)
+    typer.echo("sampler service stopped", err=True)
+    dump(row, as_json, plan_report(row), out / "tamp.json")
+    if not row["planned"]:
+        raise typer.Exit(1)
+
+
+@app.command("samplers")
+def samplers(
     episodes: int = typer.Option(4, min=1, max=100, help="held-out episodes"),
     seed: int = typer.Option(0, min=0),
     protocol: str = typer.Option(
