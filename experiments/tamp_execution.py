@@ -48,12 +48,21 @@ class _Frames:
         self.images.append(im)
 
     def save(self, out: str | Path) -> Path | None:
+        """The GIF at `out`, and beside it a PNG strip of six of its frames."""
         if not self.images:
             return None
+        from PIL import Image
+
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         self.images[0].save(out, save_all=True, append_images=self.images[1:], duration=120,
                             loop=0)  # fmt: skip
+        pick = [self.images[j] for j in np.linspace(0, len(self.images) - 1, 6).astype(int)]
+        w, h = pick[0].size
+        strip = Image.new("RGB", (3 * w, 2 * h))
+        for k, im in enumerate(pick):
+            strip.paste(im, ((k % 3) * w, (k // 3) * h))
+        strip.save(out.with_suffix(".png"))
         return out
 
 
