@@ -30,10 +30,13 @@ def local_service(
     checkpoints: Path | None = None,
     log_path: Path | None = None,
     startup_timeout_s: float = STARTUP_TIMEOUT_S,
+    threads: int = 1,
 ) -> Iterator[LocalService]:
     """`dimsam serve` on free loopback ports (HTTP and a Zenoh listener); yields once the
     service reports ready, terminates it on exit (RuntimeError with its log's tail if it
-    dies or never gets ready)."""
+    dies or never gets ready). `threads`: the service's torch threads; the planner shares
+    the machine, and two torch threads on cores another process keeps busy ran guided
+    requests about 30x slower than one (23 s against 0.6-0.9 s for 8 DDIM-50 candidates)."""
     from planner_client.clients import HttpSamplerClient
     from services.server import free_port
 
@@ -42,7 +45,8 @@ def local_service(
         log_path = Path(tempfile.mkdtemp(prefix="dimsam-service-")) / "service.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "dimsam_cli.main", "serve", "--port", str(http_port),
-           "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", "--log-level", "warning"]  # fmt: skip
+           "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", "--log-level", "warning",
+           "--threads", str(threads)]  # fmt: skip
     if checkpoints is not None:
         cmd += ["--checkpoints", str(checkpoints)]
     env = {k: v for k, v in os.environ.items() if k != "DIMSAM_API_TOKEN"}
