@@ -24,11 +24,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import pybullet as p
 
 from planner_client.domains.microwave.world import KnownBox, LatentState
 from shared_schemas.client import SamplerClientBase
 from sim.robot.panda import Panda
-from sim.world import pose_to_matrix
 
 # links far from the object (the rail and the base) never reach it; the rest are checked
 CHECKED_LINKS = (
@@ -155,7 +155,9 @@ def arm_boxes(
         if held is not None:
             size, t_hand_box, frame = held
             st = c.getLinkState(panda.body, panda.link[frame], computeForwardKinematics=True)
-            t_world_hand = pose_to_matrix(np.asarray(st[4]), np.asarray(st[5]))
+            t_world_hand = np.eye(4)
+            t_world_hand[:3, :3] = np.reshape(p.getMatrixFromQuaternion(st[5]), (3, 3))
+            t_world_hand[:3, 3] = st[4]
             t = t_world_hand @ t_hand_box
             yaw = float(np.arctan2(t[1, 0], t[0, 0]))
             poses.append([*t[:3, 3], yaw])
