@@ -73,6 +73,7 @@ SURFACE_SEED = 0xD5C0
 TABLE_EDGE = 0.08  # m, table placements keep this far from the table's edge
 OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the object's points
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
+STOW_TRIES = 6  # cavity poses one stow-pose call tests for the arm
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
 
@@ -388,8 +389,28 @@ class MicrowaveStreams:
                 floor_min=TABLE_TOP_Z + 0.004,
                 yaws=grasping.stow_yaws(g),
             )
-            pose = next(inner)
-            yield None if pose is None else (BoxPose(b.name, pose, "stow", grasp=g),)
+            yield self._reachable_stow(b, g, inner)
+
+    def _reachable_stow(self, b: KnownBox, g: Any, poses: Iterator[np.ndarray | None]):  # type: ignore[no-untyped-def]
+        """The first of a few cavity poses the arm can place b at with grasp g around the
+        object as observed (else one it reaches past the table and boxes alone: the door
+        may stand where a later push moves it); None when none is found."""
+        fallback = None
+        static = self.scene.static_obstacles(exclude=(b.name,))
+        observed = [*static, self.scene.state_obstacle(self.z0)]
+        for _ in range(STOW_TRIES):
+            pose = next(poses)
+            if pose is None:
+                continue
+            with preserved_configuration(self.scene.panda):
+                restarts = grasping.STOW_RESTARTS
+                if grasping.grasp_conf(self.scene, b, pose, g, self.rng, observed, restarts):
+                    return (BoxPose(b.name, pose, "stow", grasp=g),)
+                if fallback is None and grasping.grasp_conf(
+                    self.scene, b, pose, g, self.rng, static
+                ):
+                    fallback = pose
+        return None if fallback is None else (BoxPose(b.name, fallback, "stow", grasp=g),)
 
     def cfree_pose(self, b: KnownBox, p: BoxPose, b2: KnownBox, p2: BoxPose) -> bool:
         if b.name == b2.name:
