@@ -133,3 +133,36 @@ def test_the_pick_and_place_stream_moves_the_box_in_the_simulator(http) -> None:
         built.client.disconnect()
     assert np.linalg.norm(end[:2] - p2.pose[:2]) < 0.02
     assert abs(end[2] - p2.pose[2]) < 0.01
+
+
+# --- the commands: bad input is one clear line and a non-zero exit ---------------------------
+
+
+def _cli(*args: str):  # noqa: ANN202
+    from typer.testing import CliRunner
+
+    from dimsam_cli.main import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["plan", "--task", "open-fridge"], "unknown task 'open-fridge'"),
+        (["plan", "--task", "close", "--asset", "/nonexistent/door.urdf"], "no URDF file"),
+        (["plan", "--task", "close", "--sampling", "greedy"], "conditional or rejection"),
+        (["plan", "--domain", "microwave"], "needs --task"),
+        (["eval", "tamp", "--row", "Open c*"], "unknown rows ['Open c*']"),
+    ],
+)
+def test_bad_input_is_named(args: list[str], says: str) -> None:
+    res = _cli(*args)
+    assert res.exit_code == 2 and says in res.output and "Traceback" not in res.output
+
+
+def test_an_unreachable_service_is_named() -> None:
+    from services.server import free_port
+
+    res = _cli("plan", "--task", "close", "--service", f"http://127.0.0.1:{free_port()}")
+    assert res.exit_code == 2 and "cannot use the service" in res.output
