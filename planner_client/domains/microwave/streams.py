@@ -73,6 +73,7 @@ SURFACE_SEED = 0xD5C0
 TABLE_EDGE = 0.08  # m, table placements keep this far from the table's edge
 OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the object's points
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
+GRASP_ROUND = 16  # grasps one stow-pose call looks through for one that reaches the box
 STOW_TRIES = 6  # cavity poses one stow-pose call tests for the arm
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
@@ -362,25 +363,32 @@ class MicrowaveStreams:
                 xy = self.rng.uniform([x0, y0], [x1, y1])
                 if np.min(np.linalg.norm(obj - xy, axis=1)) < reach:
                     continue
-                # the box keeps about its yaw, so the grasps it was reachable with still are
-                yaw = float(upright(b.pose)[3] + self.rng.uniform(-0.3, 0.3))
+                # about the box's yaw or a quarter turn from it: a box whose graspable
+                # side faces away can be turned (by a top grasp) to face the robot
+                turn = float(self.rng.integers(4)) * np.pi / 2
+                yaw = float(upright(b.pose)[3] + turn + self.rng.uniform(-0.3, 0.3))
                 z = TABLE_TOP_Z + b.size[2] / 2 + 1e-3
                 pose = np.array([xy[0], xy[1], z, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
                 out = (BoxPose(b.name, pose, "table"),)
                 break
             yield out
 
-    def stow_pose_gen(self, b: KnownBox, o: str) -> Iterator[tuple[BoxPose] | None]:
-        """Cavity placements, each with the grasp that reaches in (a side grasp faces into
-        the cavity, away from the robot)."""
+    def stow_pose_gen(self, b: KnownBox, p1: BoxPose, o: str) -> Iterator[tuple[BoxPose] | None]:
+        """Cavity placements for box b picked up at p1, each with the grasp that reaches in
+        (a side grasp faces into the cavity, away from the robot)."""
         del o
         grasps = grasping.grasps(b.size, self.rng, grasping.STOW_GRASPS)
-        yaw0 = float(upright(b.pose)[3])
+        yaw0 = float(upright(p1.pose)[3])
         while True:
-            g = next(grasps, None)
+            # the same grasp must pick the box up first: the first of a round of grasps
+            # that reaches it from the robot's side (a call fails when none does)
+            g = next(
+                (g for g in itertools.islice(grasps, GRASP_ROUND)
+                 if grasping.reaches_ahead(g, yaw0)),
+                None,
+            )  # fmt: skip
             if g is None:
-                return
-            if not grasping.reaches_ahead(g, yaw0):  # the same grasp must pick it up first
+                yield None
                 continue
             inner = sample_stow_poses(
                 self.object_points,
@@ -614,8 +622,8 @@ class MicrowaveStreams:
             ),
             stream(
                 "sample-stow-pose",
-                ["?b", "?o"],
-                ["(box ?b)", "(articulated ?o)"],
+                ["?b", "?p1", "?o"],
+                ["(box ?b)", "(pose ?b ?p1)", "(articulated ?o)"],
                 ["?p"],
                 ["(pose ?b ?p)", "(stowpose ?b ?p)"],
                 self.stow_pose_gen,
