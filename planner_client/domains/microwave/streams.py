@@ -363,10 +363,8 @@ class MicrowaveStreams:
                 xy = self.rng.uniform([x0, y0], [x1, y1])
                 if np.min(np.linalg.norm(obj - xy, axis=1)) < reach:
                     continue
-                # about the box's yaw or a quarter turn from it: a box whose graspable
-                # side faces away can be turned (by a top grasp) to face the robot
-                turn = float(self.rng.integers(4)) * np.pi / 2
-                yaw = float(upright(b.pose)[3] + turn + self.rng.uniform(-0.3, 0.3))
+                # the box keeps about its yaw, so the grasps it was reachable with still are
+                yaw = float(upright(b.pose)[3] + self.rng.uniform(-0.3, 0.3))
                 z = TABLE_TOP_Z + b.size[2] / 2 + 1e-3
                 pose = np.array([xy[0], xy[1], z, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
                 out = (BoxPose(b.name, pose, "table"),)
