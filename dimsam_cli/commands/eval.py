@@ -168,7 +168,7 @@ def connect(service: str | None, checkpoint: Path | None, threads: int) -> Any:
 
 
 @contextmanager
-def _clear_errors() -> Iterator[None]:
+def clear_errors() -> Iterator[None]:
     """A table's bad input as a BadParameter (exit 2), a failed service call as one line on
     stderr and exit 1: never a traceback."""
     from shared_schemas.client import SamplerError
@@ -272,7 +272,7 @@ def bidirectional(
     )
     client = connect(service, checkpoint, threads)
     _check_mirror(client, mirror)
-    with _clear_errors():
+    with clear_errors():
         res = t1.run(client, cfg)
     _dump(res, out, as_json, t1.format_table(res))
 
@@ -342,7 +342,7 @@ def guided(
             goal=g, episodes=episodes, seed=seed, assets=asset or None, protocol=named,
             executor=executor, plots=plots,
         )  # fmt: skip
-        with _clear_errors():
+        with clear_errors():
             res.append(t2.run(client, cfg))
     _dump(res if len(res) > 1 else res[0], out, as_json, t2.format_table(res))
 
@@ -408,7 +408,7 @@ def ranking(
     def saved(g: str) -> Path | None:
         return None if save is None else save.with_name(f"{save.stem}_{g}{save.suffix}")
 
-    with _clear_errors():
+    with clear_errors():
         if goal:
             res: Any = [
                 rk.run_guided(
@@ -544,7 +544,7 @@ def tamp(
     given, else a local one started for the run)."""
     from rich.progress import Progress
 
-    from dimsam_cli.commands.tamp import clear_errors, dump, service_client
+    from dimsam_cli.commands.tamp import dump, service_client
     from experiments.table3_tamp import Table3Config, markdown, run
 
     with clear_errors():

@@ -14,6 +14,9 @@ from typing import Any
 
 import typer
 
+# the commands share eval's error handler
+from dimsam_cli.commands.eval import clear_errors  # noqa: F401
+
 TASK_HELP = "close | stow-close | stow-close-b"
 SAMPLING_HELP = "conditional (classifier-guided pushes, the c* rows) | rejection (forward + test)"
 
@@ -62,20 +65,6 @@ def service_client(service: str | None) -> Iterator[Any]:
     except RuntimeError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(1) from e
-
-
-@contextmanager
-def clear_errors() -> Iterator[None]:
-    """A failing service call or a bad value as one line and a non-zero exit."""
-    from shared_schemas.client import SamplerError
-
-    try:
-        yield
-    except SamplerError as e:
-        typer.echo(f"error: the sampler service failed: {e}", err=True)
-        raise typer.Exit(1) from e
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
 
 
 def plan_report(row: dict[str, Any]) -> str:
