@@ -150,6 +150,7 @@ class Grounder:
         self.reach = FactIndex(state or ())  # fluent + derived atoms that may hold
         self._memo: dict[tuple[Fact, bool], list[Term]] = {}
         self._universe: dict[str, list[str]] = {}
+        self._tables: dict[tuple[int, int, tuple[int, ...]], tuple] = {}  # join indices
         self.prunable = self._prunable_derived()
 
     def _prunable_derived(self) -> set[str]:
@@ -197,7 +198,11 @@ class Grounder:
     def bindings(
         self, params: Params, atoms: list[Atom], sub: dict[str, str]
     ) -> Iterator[dict[str, str]]:
-        """All extensions of ``sub`` to ``params`` under which every atom may hold."""
+        """All extensions of ``sub`` to ``params`` under which every atom may hold.
+
+        A join: atoms are taken smallest index first, and each looks up only the tuples that
+        agree with what is bound so far (a hash index on those positions), in index order,
+        so the bindings come in the same order as a scan of every tuple would give."""
         pvars = {v for v, _ in params}
         usable = []
         for a in atoms:
@@ -208,9 +213,17 @@ class Grounder:
                 usable.append((a, idx))
         usable.sort(key=lambda ai: len(ai[1]))
         ptypes = dict(params)
+        bound = set(sub)
+        steps = []
+        for a, idx in usable:
+            is_var = [x.startswith("?") for x in a.args]
+            key_pos = tuple(j for j, x in enumerate(a.args) if not is_var[j] or x in bound)
+            free = tuple((j, x) for j, x in enumerate(a.args) if is_var[j] and x not in bound)
+            steps.append((a.args, self._lookup(idx, len(a.args), key_pos), key_pos, free))
+            bound.update(x for j, x in enumerate(a.args) if is_var[j])
 
         def rec(i: int, cur: dict[str, str]) -> Iterator[dict[str, str]]:
-            if i == len(usable):
+            if i == len(steps):
                 rest = [v for v, _ in params if v not in cur]
                 if not rest:
                     yield cur
@@ -218,35 +231,47 @@ class Grounder:
                 for combo in itertools.product(*(self.universe(ptypes[v]) for v in rest)):
                     yield {**cur, **dict(zip(rest, combo, strict=True))}
                 return
-            atom, idx = usable[i]
-            for tup in idx:
-                if len(tup) != len(atom.args):
-                    continue
-                new = cur
+            args, table, key_pos, free = steps[i]
+            key = tuple(cur.get(args[j], args[j]) for j in key_pos)
+            for tup in table.get(key, ()):
+                new = dict(cur) if free else cur
                 ok = True
-                for x, val in zip(atom.args, tup, strict=True):
-                    if x.startswith("?"):
-                        bound = new.get(x)
-                        if bound is None:
-                            if x in ptypes and (
-                                val not in self.objects
-                                or not type_ok(self.domain, self.objects[val], ptypes[x])
-                            ):
-                                ok = False
-                                break
-                            if new is cur:
-                                new = dict(cur)
-                            new[x] = val
-                        elif bound != val:
+                for j, x in free:
+                    val = tup[j]
+                    b = new.get(x)
+                    if b is None:
+                        if x in ptypes and (
+                            val not in self.objects
+                            or not type_ok(self.domain, self.objects[val], ptypes[x])
+                        ):
                             ok = False
                             break
-                    elif x != val:
+                        new[x] = val
+                    elif b != val:  # a variable twice in one atom
                         ok = False
                         break
                 if ok:
                     yield from rec(i + 1, new)
 
         yield from rec(0, dict(sub))
+
+    def _lookup(
+        self, idx: dict[tuple[str, ...], None], arity: int, key_pos: tuple[int, ...]
+    ) -> dict[tuple[str, ...], list[tuple[str, ...]]]:
+        """``idx``'s tuples of ``arity`` by their values at ``key_pos``, in index order; kept
+        up to date as ``idx`` grows (indices only grow, so the new tuples are its last)."""
+        k = (id(idx), arity, key_pos)
+        entry = self._tables.get(k)
+        if entry is None or entry[0] is not idx:  # the reference held keeps the id unique
+            entry = (idx, [0], defaultdict(list))
+            self._tables[k] = entry
+        _, seen, table = entry
+        if seen[0] < len(idx):
+            for tup in itertools.islice(idx, seen[0], None):
+                if len(tup) == arity:
+                    table[tuple(tup[j] for j in key_pos)].append(tup)
+            seen[0] = len(idx)
+        return table
 
     # ------------------------------------------------------------------ DNF compilation
     def dnf(self, f: Formula, sub: dict[str, str], pol: bool = True) -> list[Term]:

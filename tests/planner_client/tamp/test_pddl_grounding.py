@@ -124,3 +124,64 @@ def test_from_pddl_builds_problem():
     tp = TampProblem.from_pddl(CORRIDOR_DOMAIN, corridor_problem(1), {"a": 1.0})
     assert tp.objects["a"] == 1.0 and tp.objects["l1"] == "l1"
     assert tp.object_types["b"] == "heavy" and tp.object_types["home"] == "loc"
+
+
+JOIN_DOMAIN = """
+(define (domain join)
+  (:requirements :strips :typing)
+  (:types thing)
+  (:predicates (r ?a ?b) (s ?b ?c) (t ?a ?a2) (mark ?a))
+  (:action noop :parameters (?a - thing) :precondition (mark ?a) :effect (mark ?a)))
+"""
+
+
+def test_bindings_are_the_join_a_scan_gives_in_its_order():
+    """The hash-indexed join yields exactly the bindings (and in the order) that scanning
+    every tuple of every atom's index gives: a shared variable, a repeated variable within
+    one atom, a constant argument and a pre-bound variable."""
+    import itertools
+    import random
+
+    dom = parse_domain(JOIN_DOMAIN)
+    rnd = random.Random(0)
+    names = [f"o{i}" for i in range(7)]
+    facts = {(p, rnd.choice(names), rnd.choice(names)) for p in "rst" for _ in range(30)}
+    facts |= {("t", n, n) for n in names[:3]}
+    g = Grounder(dom, {n: "thing" for n in names}, facts)
+    params = (("?x", "thing"), ("?y", "thing"), ("?z", "thing"))
+    atoms = [Atom("r", ("?x", "?y")), Atom("s", ("?y", "?z")), Atom("t", ("?z", "?z"))]
+
+    def scan(sub):
+        order = sorted(atoms, key=lambda a: len(g.static.by_pred[a.pred]))
+        out = [dict(sub)]
+        for a in order:
+            nxt = []
+            for cur in out:
+                for tup in g.static.by_pred[a.pred]:
+                    new, ok = dict(cur), True
+                    for x, v in zip(a.args, tup, strict=True):
+                        if x.startswith("?"):
+                            ok = new.setdefault(x, v) == v
+                        else:
+                            ok = x == v
+                        if not ok:
+                            break
+                    if ok:
+                        nxt.append(new)
+            out = nxt
+        return out
+
+    for sub in ({}, {"?x": "o1"}, {"?y": "o2"}):
+        got = list(g.bindings(params, atoms, sub))
+        assert got == scan(sub)
+    assert list(g.bindings(params, atoms, {})), "the random facts should give some join"
+    const = [Atom("r", ("o3", "?y")), Atom("s", ("?y", "?z"))]
+    want = [
+        {"?y": b, "?z": c}
+        for (_, a, b), (_, b2, c) in itertools.product(
+            sorted(f for f in facts if f[0] == "r"), sorted(f for f in facts if f[0] == "s")
+        )
+        if a == "o3" and b == b2
+    ]
+    got = list(g.bindings((("?y", "thing"), ("?z", "thing")), const, {}))
+    assert sorted(map(sorted, map(dict.items, got))) == sorted(map(sorted, map(dict.items, want)))
