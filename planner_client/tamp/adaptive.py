@@ -25,7 +25,7 @@ import itertools
 import logging
 import time
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -39,6 +39,7 @@ from planner_client.tamp.ground import (
     Grounder,
     GroundOp,
     ground_task,
+    join,
     validate_plan,
 )
 from planner_client.tamp.pddl import Domain, Fact, Formula, parse_domain, parse_problem
@@ -172,30 +173,6 @@ def value_key(v: Any) -> Any:
     return (type(v).__name__, v)
 
 
-def _join(atoms: list[Fact], index: FactIndex) -> Iterator[dict[str, str]]:
-    atoms = sorted(atoms, key=lambda a: len(index.by_pred.get(a[0], ())))
-
-    def rec(i: int, cur: dict[str, str]) -> Iterator[dict[str, str]]:
-        if i == len(atoms):
-            yield cur
-            return
-        atom = atoms[i]
-        for tup in index.by_pred.get(atom[0], ()):
-            if len(tup) != len(atom) - 1:
-                continue
-            new = dict(cur)
-            for x, val in zip(atom[1:], tup, strict=True):
-                if x.startswith("?"):
-                    if new.setdefault(x, val) != val:
-                        break
-                elif x != val:
-                    break
-            else:
-                yield from rec(i + 1, new)
-
-    yield from rec(0, {})
-
-
 def _subst(f: Fact, sub: dict[str, str]) -> Fact:
     return (f[0], *(sub.get(a, a) for a in f[1:]))
 
@@ -313,7 +290,7 @@ class _Engine:
         while changed:
             changed = False
             for s in self.streams:
-                for b in list(_join(list(s.domain), self.static_index)):
+                for b in list(join(list(s.domain), self.static_index)):
                     inputs = tuple(b[v] for v in s.inputs)
                     if (s.name, inputs) in self.instances:
                         continue
@@ -336,7 +313,7 @@ class _Engine:
         while changed:
             changed = False
             for s in self.streams:
-                for b in list(_join(list(s.domain), index)):
+                for b in list(join(list(s.domain), index)):
                     inputs = tuple(b[v] for v in s.inputs)
                     key = (s.name, inputs)
                     if key in done:

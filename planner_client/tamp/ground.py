@@ -85,8 +85,32 @@ class FactIndex:
     def __init__(self, facts: Iterable[Fact] = ()) -> None:
         self.by_pred: dict[str, dict[tuple[str, ...], None]] = defaultdict(dict)
         self.all: dict[Fact, None] = {}
+        # (pred, arity, key positions) -> [tuples indexed so far, {key: tuples in order}]
+        self._tables: dict[tuple[str, int, tuple[int, ...]], list] = {}
         for f in sorted(facts):
             self.add(f)
+
+    def size(self, pred: str) -> int:
+        return len(self.by_pred.get(pred, ()))
+
+    def lookup(
+        self, pred: str, arity: int, key_pos: tuple[int, ...]
+    ) -> dict[tuple[str, ...], list[tuple[str, ...]]]:
+        """The argument tuples of ``pred`` with ``arity`` arguments by their values at
+        ``key_pos``, each list in index order; kept up to date as facts are added (an
+        index only grows, so the new tuples are its last)."""
+        k = (pred, arity, key_pos)
+        entry = self._tables.get(k)
+        if entry is None:
+            entry = self._tables[k] = [0, defaultdict(list)]
+        idx = self.by_pred.get(pred, {})
+        if entry[0] < len(idx):
+            table = entry[1]
+            for tup in itertools.islice(idx, entry[0], None):
+                if len(tup) == arity:
+                    table[tuple(tup[j] for j in key_pos)].append(tup)
+            entry[0] = len(idx)
+        return entry[1]
 
     def add(self, f: Fact) -> bool:
         if f in self.all:
@@ -97,6 +121,39 @@ class FactIndex:
 
     def __contains__(self, f: object) -> bool:
         return f in self.all
+
+
+def join(
+    atoms: list[Fact], index: FactIndex, sub: dict[str, str] | None = None
+) -> Iterator[dict[str, str]]:
+    """Every extension of ``sub`` under which all ``atoms`` (facts whose ``?x`` arguments are
+    variables) are in ``index``: smallest predicate first, each atom looking up only the
+    tuples that agree with what is bound so far, so the bindings come in the order a scan of
+    every tuple would give them."""
+    order = sorted(atoms, key=lambda a: index.size(a[0]))
+    bound = set(sub or ())
+    steps = []
+    for a in order:
+        args = a[1:]
+        key_pos = tuple(j for j, x in enumerate(args) if not x.startswith("?") or x in bound)
+        free = tuple((j, x) for j, x in enumerate(args) if x.startswith("?") and x not in bound)
+        steps.append((args, index.lookup(a[0], len(args), key_pos), key_pos, free))
+        bound.update(x for x in args if x.startswith("?"))
+
+    def rec(i: int, cur: dict[str, str]) -> Iterator[dict[str, str]]:
+        if i == len(steps):
+            yield cur
+            return
+        args, table, key_pos, free = steps[i]
+        for tup in table.get(tuple(cur.get(args[j], args[j]) for j in key_pos), ()):
+            new = dict(cur)
+            for j, x in free:
+                if new.setdefault(x, tup[j]) != tup[j]:
+                    break  # a variable twice in one atom
+            else:
+                yield from rec(i + 1, new)
+
+    yield from rec(0, dict(sub or {}))
 
 
 def type_ok(domain: Domain, obj_type: str, want: str) -> bool:
@@ -150,7 +207,6 @@ class Grounder:
         self.reach = FactIndex(state or ())  # fluent + derived atoms that may hold
         self._memo: dict[tuple[Fact, bool], list[Term]] = {}
         self._universe: dict[str, list[str]] = {}
-        self._tables: dict[tuple[int, int, tuple[int, ...]], tuple] = {}  # join indices
         self.prunable = self._prunable_derived()
 
     def _prunable_derived(self) -> set[str]:
@@ -186,14 +242,14 @@ class Grounder:
             )
         return self._universe[t]
 
-    def _index_for(self, pred: str) -> dict[tuple[str, ...], None] | None:
+    def _index_for(self, pred: str) -> FactIndex | None:
         if pred in self.derived_preds:
             if self.eval_mode or pred not in self.prunable:
                 return None
-            return self.reach.by_pred.get(pred, {})
+            return self.reach
         if pred in self.fluent_preds:
-            return self.reach.by_pred.get(pred, {})
-        return self.static.by_pred.get(pred, {})
+            return self.reach
+        return self.static
 
     def bindings(
         self, params: Params, atoms: list[Atom], sub: dict[str, str]
@@ -211,7 +267,7 @@ class Grounder:
                 continue
             if all((not x.startswith("?")) or x in pvars or x in sub for x in a.args):
                 usable.append((a, idx))
-        usable.sort(key=lambda ai: len(ai[1]))
+        usable.sort(key=lambda ai: ai[1].size(ai[0].pred))
         ptypes = dict(params)
         bound = set(sub)
         steps = []
@@ -219,7 +275,7 @@ class Grounder:
             is_var = [x.startswith("?") for x in a.args]
             key_pos = tuple(j for j, x in enumerate(a.args) if not is_var[j] or x in bound)
             free = tuple((j, x) for j, x in enumerate(a.args) if is_var[j] and x not in bound)
-            steps.append((a.args, self._lookup(idx, len(a.args), key_pos), key_pos, free))
+            steps.append((a.args, idx.lookup(a.pred, len(a.args), key_pos), key_pos, free))
             bound.update(x for j, x in enumerate(a.args) if is_var[j])
 
         def rec(i: int, cur: dict[str, str]) -> Iterator[dict[str, str]]:
@@ -254,24 +310,6 @@ class Grounder:
                     yield from rec(i + 1, new)
 
         yield from rec(0, dict(sub))
-
-    def _lookup(
-        self, idx: dict[tuple[str, ...], None], arity: int, key_pos: tuple[int, ...]
-    ) -> dict[tuple[str, ...], list[tuple[str, ...]]]:
-        """``idx``'s tuples of ``arity`` by their values at ``key_pos``, in index order; kept
-        up to date as ``idx`` grows (indices only grow, so the new tuples are its last)."""
-        k = (id(idx), arity, key_pos)
-        entry = self._tables.get(k)
-        if entry is None or entry[0] is not idx:  # the reference held keeps the id unique
-            entry = (idx, [0], defaultdict(list))
-            self._tables[k] = entry
-        _, seen, table = entry
-        if seen[0] < len(idx):
-            for tup in itertools.islice(idx, seen[0], None):
-                if len(tup) == arity:
-                    table[tuple(tup[j] for j in key_pos)].append(tup)
-            seen[0] = len(idx)
-        return table
 
     # ------------------------------------------------------------------ DNF compilation
     def dnf(self, f: Formula, sub: dict[str, str], pol: bool = True) -> list[Term]:
