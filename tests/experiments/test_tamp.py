@@ -166,3 +166,53 @@ def test_an_unreachable_service_is_named() -> None:
 
     res = _cli("plan", "--task", "close", "--service", f"http://127.0.0.1:{free_port()}")
     assert res.exit_code == 2 and "cannot use the service" in res.output
+
+
+def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  # noqa: ANN001
+    """The stow streams (a cavity pose from the points, its pick, carry, slide in, lower and
+    retreat) put the box inside the real object when executed under physics."""
+    from sim.objects.urdf_asset import ArticulatedAsset
+    from sim.tasks import box_inside, closed_bounds
+
+    task = sample_task("stow-close", 4)
+    problem = problem_of(task)
+    scene = PlanningScene(problem)
+    try:
+        sampler = PushSampler(http, CFG.sampling_protocol())
+        z0, reading = read_initial(sampler, problem)
+        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
+        streams = MicrowaveStreams(
+            scene, sampler, (z0, reading), replace(CFG, seed=4).stream_config()
+        )
+        box = problem.boxes[problem.goal_stowed[0]]
+        p1 = BoxPose(box.name, box.pose, "initial")
+        poses = streams.stow_pose_gen(box, p1, "mw")
+        motion = None
+        for _ in range(6):
+            out = next(poses)
+            if out is None:
+                continue
+            motion = next(streams.pick_place_gen(box, p1, out[0], "mw", z0), None)
+            if motion is not None:
+                break
+    finally:
+        scene.close()
+    assert motion is not None, "no stow of the box was planned"
+    (t,) = motion
+    assert [s[0] for s in t.segments][3:6] == ["carry", "insert", "lower"]
+    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+    try:
+        ex = SceneExecutor(built)
+        ex.settle(0.5)
+        for name, path, _ in t.segments:
+            ex.follow(path)
+            if name == "approach":
+                assert ex.grasp(box.name).success
+            if name == "lower":
+                ex.release()
+        ex.settle(0.5)
+        end = ex.box_pose(box.name)
+    finally:
+        built.client.disconnect()
+    bounds = closed_bounds(ArticulatedAsset.from_dict(dict(task.scene.asset)))
+    assert box_inside(np.asarray(task.scene.object_pose), bounds, end, box.size)

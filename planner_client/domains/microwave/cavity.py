@@ -77,20 +77,31 @@ def sample_stow_poses(
     floor_min: float,
     yaws: tuple[float, float] = (-np.pi, np.pi),
     tries: int = 400,
+    toward: np.ndarray | None = None,
+    pool: int = 6,
 ) -> Iterator[np.ndarray | None]:
     """Box centre poses (xyz + quat xyzw) inside the cavity, as a stream: each `next` makes
     up to `tries` draws and yields a pose, or None when none fitted. `yaws` (rad, world):
-    the range the box's yaw is drawn from (rad, world)."""
+    the range the box's yaw is drawn from. `toward` (unit xy, world): each `next` draws up
+    to `pool` fits and yields the one furthest that way (the cavity's front, where the arm
+    reaching in keeps its wrist and forearm outside)."""
     pts = np.asarray(points, dtype=np.float64)
     size = np.asarray(size, dtype=np.float64)
     lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
+    want = 1 if toward is None else pool
     while True:
-        out = None
+        fits = []
         for _ in range(tries):
             xy = rng.uniform(lo, hi)
             yaw = float(rng.uniform(*yaws))
             z = fit_at(pts, xy, yaw, size, floor_min)
             if z is not None:
-                out = np.array([xy[0], xy[1], z, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
-                break
-        yield out
+                fits.append(np.array([xy[0], xy[1], z, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]))
+                if len(fits) == want:
+                    break
+        if not fits:
+            yield None
+        elif toward is None:
+            yield fits[0]
+        else:
+            yield max(fits, key=lambda f: float(f[:2] @ np.asarray(toward)))

@@ -9,19 +9,27 @@ from typing import Any
 import numpy as np
 
 from planner_client.domains.microwave.world import Conf, KnownBox, PlanningScene
-from planner_client.motion import Attachment
+from planner_client.motion import Attachment, CollisionChecker
 from planner_client.motion.grasp import (
     Grasp,
     cartesian_path,
     grasp_configs,
+    hand_pose,
     object_in_hand,
+    pregrasp_pose,
     sample_grasps,
 )
 from sim.robot.panda import EE_LINK
 
 LIFT = 0.04  # m the held box rises off its support before it is carried
+# Into the cavity the box slides: raised this little off the cavity floor, it goes in and out
+# straight along the grasp's approach, so only the slide, not the carrying motion, threads
+# the opening (an RRT carry into the cavity rarely found a way past the front edges)
+STOW_LIFT = 0.015
+SLIDE = (0.14, 0.2, 0.26)  # m slid out of the cavity, tried in turn until the box is clear
+SLIDE_CLEAR = 0.01  # m the box and the arm keep off the object where the slide begins
 MARGIN = 0.005  # m, the hand's clearance from what it does not grasp
-STOW_YAW_SPREAD = 0.35  # rad either side of reaching straight in
+STOW_YAW_SPREAD = 0.8  # rad either side of reaching straight in
 
 
 def grasps(
@@ -102,6 +110,54 @@ def grasp_conf(
     if lift is None:
         return None
     return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, label=f"grasp {b.name}")
+
+
+def slide_out(pose7: np.ndarray, g: Grasp) -> np.ndarray:
+    """The unit vector (world) a box held with `g` at `pose7` slides out of the cavity
+    along: back along the grasp's approach."""
+    pre, _ = pregrasp_pose(pose7, g)
+    at, _ = hand_pose(pose7, g)
+    d = np.asarray(pre) - np.asarray(at)
+    return d / np.linalg.norm(d)
+
+
+def stow_conf(
+    scene: PlanningScene,
+    b: KnownBox,
+    pose7: np.ndarray,
+    g: Grasp,
+    rng: np.random.Generator,
+    obstacles: list[int],
+    outside: list[int],
+    restarts: int = 20,
+) -> Conf | None:
+    """How box `b` held with side grasp `g` is stowed at `pose7` inside the cavity: the
+    pre-grasp with its approach (the empty hand backs out along it after the release), the
+    lift of STOW_LIFT off the floor, and the slide (`Conf.slide`, from inside the cavity out
+    along the approach until the box and arm are SLIDE_CLEAR off `outside`, the obstacles the
+    carrying motion avoids); its last row is where that motion ends. `obstacles`: what the
+    hand and box meet in the cavity (`PlanningScene.stow_obstacles` and the rest). None
+    when any part fails."""
+    panda = scene.panda
+    gc = grasp_configs(panda, pose7, b.size, g, rng, obstacles, MARGIN, restarts=restarts)
+    if gc is None:
+        return None
+    att = attachment(scene, b, g)
+    pos, quat = gc.grasp_pose
+    up = np.asarray(pos) + np.array([0.0, 0.0, STOW_LIFT])
+    lift = cartesian_path(panda, gc.q_grasp, up, quat, obstacles=obstacles, margin=0.0,
+                          attachment=att, finger=gc.finger_closed)  # fmt: skip
+    if lift is None:
+        return None
+    out = slide_out(pose7, g)
+    clear = CollisionChecker(panda, outside, SLIDE_CLEAR, attachment=att)
+    for dist in SLIDE:
+        slide = cartesian_path(panda, lift[-1], up + dist * out, quat, obstacles=obstacles,
+                               margin=0.0, attachment=att, finger=gc.finger_closed)  # fmt: skip
+        if slide is not None and clear.is_valid(slide[-1]):
+            return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, slide=slide,
+                        label=f"stow {b.name}")  # fmt: skip
+    return None
 
 
 def attachment(scene: PlanningScene, b: KnownBox, g: Grasp) -> Attachment:

@@ -75,6 +75,7 @@ OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the objec
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
 GRASP_ROUND = 16  # grasps one stow-pose call looks through for one that reaches the box
 STOW_TRIES = 6  # cavity poses one stow-pose call tests for the arm
+TOWARD_ROBOT = np.array([0.0, -1.0])  # the robot faces the table along +y
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
 
@@ -127,12 +128,17 @@ class MicrowaveStreams:
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x57EA]))
         self._push_seed = itertools.count(1)
         self._motion_seed = itertools.count(1)
+        # (box pose, grasp, state) -> the checked configuration found for it, or None
+        self._confs: dict[tuple[int, int, int], Any] = {}
         # the points the initial state shows or implies: where placements keep away from
         decoded = self.client.decode(self.z0.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
         self.object_points = np.concatenate(
             [self.reading0.cloud, np.asarray(decoded.points, dtype=np.float64)[0]], 0
         )
         self.z0.extent = self.object_points
+        self._z0_decoded = LatentState(
+            self.z0.z, surface=self.object_points[len(self.reading0.cloud) :]
+        )
 
     # --- latent states ----------------------------------------------------------------------
 
@@ -179,6 +185,15 @@ class MicrowaveStreams:
         if state.surface is None:
             self.surface(state)
         return [*self.scene.static_obstacles(exclude), self.scene.state_obstacle(state)]
+
+    def transit_obstacles(self, state: LatentState, exclude: tuple[str, ...] = ()) -> list[int]:
+        """What arm motions between configurations avoid around `state`: its obstacles and,
+        for the observed state, the surface decoded from its latent too (a motion planned
+        against the partial cloud alone swung the forearm into the object's unseen top)."""
+        out = self.state_obstacles(state, exclude)
+        if state is self.z0:
+            out.append(self.scene.state_obstacle(self._z0_decoded))
+        return out
 
     # --- pushes -------------------------------------------------------------------------------
 
@@ -379,10 +394,11 @@ class MicrowaveStreams:
         yaw0 = float(upright(p1.pose)[3])
         while True:
             # the same grasp must pick the box up first: the first of a round of grasps
-            # that reaches it from the robot's side (a call fails when none does)
+            # that reaches it from the robot's side and picks it up around the object as
+            # observed (a call fails when none does)
             g = next(
                 (g for g in itertools.islice(grasps, GRASP_ROUND)
-                 if grasping.reaches_ahead(g, yaw0)),
+                 if grasping.reaches_ahead(g, yaw0) and self._conf(b, p1, g, self.z0)),
                 None,
             )  # fmt: skip
             if g is None:
@@ -394,29 +410,64 @@ class MicrowaveStreams:
                 self.rng,
                 floor_min=TABLE_TOP_Z + 0.004,
                 yaws=grasping.stow_yaws(g),
+                toward=TOWARD_ROBOT,
             )
             yield self._reachable_stow(b, g, inner)
 
     def _reachable_stow(self, b: KnownBox, g: Any, poses: Iterator[np.ndarray | None]):  # type: ignore[no-untyped-def]
-        """The first of a few cavity poses the arm can place b at with grasp g around the
+        """The first of a few cavity poses the arm can stow b at with grasp g around the
         object as observed (else one it reaches past the table and boxes alone: the door
         may stand where a later push moves it); None when none is found."""
         fallback = None
-        static = self.scene.static_obstacles(exclude=(b.name,))
-        observed = [*static, self.scene.state_obstacle(self.z0)]
         for _ in range(STOW_TRIES):
             pose = next(poses)
             if pose is None:
                 continue
+            p2 = BoxPose(b.name, pose, "stow", grasp=g)
+            if self._conf(b, p2, g, self.z0):
+                return (p2,)
+            if fallback is None and self._conf(b, p2, g, None):
+                fallback = p2
+        return None if fallback is None else (fallback,)
+
+    def _conf(self, b: KnownBox, p: BoxPose, g: Any, z: LatentState | None):  # type: ignore[no-untyped-def]
+        """The checked configuration of grasp g on box b at p around the object at z (None:
+        past the table and the other boxes alone): a stow pose's `grasping.stow_conf`, else
+        the pick (or table placing) `grasping.grasp_conf`. Made once per (p, g, z), so a
+        configuration a stow pose was chosen for is the one its pick-and-place uses."""
+        if p.kind == "stow" and z is not None and not z.observed:
+            # the body stands where it was observed, only the door moves: a predicted state
+            # takes the configuration found around the observed one (else past the table
+            # and boxes), and the learned check certifies its slide against the state
+            # (`_pick_place`), as the paper checks every predicted state
+            return self._conf(b, p, g, self.z0) or self._conf(b, p, g, None)
+        key = (id(p), id(g), id(z))
+        if key not in self._confs:
             with preserved_configuration(self.scene.panda):
-                restarts = grasping.STOW_RESTARTS
-                if grasping.grasp_conf(self.scene, b, pose, g, self.rng, observed, restarts):
-                    return (BoxPose(b.name, pose, "stow", grasp=g),)
-                if fallback is None and grasping.grasp_conf(
-                    self.scene, b, pose, g, self.rng, static
-                ):
-                    fallback = pose
-        return None if fallback is None else (BoxPose(b.name, fallback, "stow", grasp=g),)
+                if p.kind == "stow":
+                    restarts = grasping.STOW_RESTARTS if z is not None else 20
+                    conf = self._stow_conf(b, p.pose, g, z, restarts)
+                else:
+                    obstacles = (
+                        self.scene.static_obstacles(exclude=(b.name,))
+                        if z is None
+                        else self.state_obstacles(z, exclude=(b.name,))
+                    )
+                    conf = grasping.grasp_conf(self.scene, b, p.pose, g, self.rng, obstacles)
+            self._confs[key] = conf
+        return self._confs[key]
+
+    def _stow_conf(self, b, pose, g, z, restarts):  # type: ignore[no-untyped-def]
+        """`grasping.stow_conf` of b at pose with grasp g around the object at z (None:
+        past the table and the other boxes alone)."""
+        static = self.scene.static_obstacles(exclude=(b.name,))
+        if z is None:
+            inside = outside = static
+        else:
+            lane = self.scene.stow_obstacles(z, pose, b.size, grasping.slide_out(pose, g))
+            inside = [*static, *lane]
+            outside = self.transit_obstacles(z, exclude=(b.name,))
+        return grasping.stow_conf(self.scene, b, pose, g, self.rng, inside, outside, restarts)
 
     def cfree_pose(self, b: KnownBox, p: BoxPose, b2: KnownBox, p2: BoxPose) -> bool:
         if b.name == b2.name:
@@ -443,29 +494,36 @@ class MicrowaveStreams:
             if not (grasping.reaches_ahead(g, yaw1) and grasping.reaches_ahead(g, yaw2)):
                 yield None
                 continue
+            if p2.grasp is not None and not (self._conf(b, p1, g, z) and self._conf(b, p2, g, z)):
+                return  # the stow pose's one grasp picks or places nowhere around z
             yield self._pick_place(b, p1, p2, g, z, home)
 
     def _pick_place(self, b, p1, p2, g, z, home):  # type: ignore[no-untyped-def]
         # both ends' configurations clear the object as it stands at z (a stow pose's too:
         # the arm reaches in past the door as the state has it)
-        obstacles = self.state_obstacles(z, exclude=(b.name,))
-        with preserved_configuration(self.scene.panda):
-            pick = grasping.grasp_conf(self.scene, b, p1.pose, g, self.rng, obstacles)
-            if pick is None:
-                return None
-            restarts = grasping.STOW_RESTARTS if p2.kind == "stow" else 20
-            place = grasping.grasp_conf(self.scene, b, p2.pose, g, self.rng, obstacles, restarts)
-            if place is None:
-                return None
+        stow = p2.kind == "stow"
+        pick = self._conf(b, p1, g, z)
+        if pick is None:
+            return None
+        place = self._conf(b, p2, g, z)
+        if place is None:
+            return None
         held = grasping.attachment(self.scene, b, g)
         to_pick = self._rrt(home, pick.q, z, None)
         if to_pick is None:
             return None
-        carry = self._rrt(pick.lift[-1], place.lift[-1], z, held, exclude=(b.name,))
+        # a stowed box is carried to where it slides in (the slide's outer end)
+        carry_end = place.slide[-1] if stow else place.lift[-1]
+        carry = self._rrt(pick.lift[-1], carry_end, z, held, exclude=(b.name,))
         if carry is None:
             return None
+        insert = place.slide[::-1] if stow else None
         lower, retreat = place.lift[::-1], place.approach[::-1]
-        if p2.kind == "stow" and not self._segments_clear(z, [(lower, held), (retreat, None)]):
+        if (
+            stow
+            and not z.observed
+            and self._segments_hit(z, [(insert, held), (lower, held), (retreat, None)])
+        ):
             return None
         to_rest = self._rrt(place.q, home, z, None)
         if to_rest is None:
@@ -475,10 +533,12 @@ class MicrowaveStreams:
             ("approach", pick.approach, None),
             ("lift", pick.lift, b.name),
             ("carry", carry, b.name),
+            ("insert", insert, b.name),
             ("lower", lower, b.name),
             ("retreat", retreat, None),
             ("to_rest", to_rest, None),
         ]
+        segments = [seg for seg in segments if seg[1] is not None]  # a table place slides not
         return (Motion(carry, held=(b.name, g), segments=segments),)
 
     # --- motions ------------------------------------------------------------------------------
@@ -488,7 +548,7 @@ class MicrowaveStreams:
         certified against a predicted z by the learned check, or None. `contact`: whether
         the path starts / ends where a push touches the object (those rows are not read by
         the learned check)."""
-        obstacles = self.state_obstacles(z, exclude=exclude)
+        obstacles = self.transit_obstacles(z, exclude=exclude)
         for _ in range(self.cfg.motion_tries):
             cfg = MotionConfig(
                 time_limit_s=self.cfg.motion_time_s,
@@ -520,24 +580,20 @@ class MicrowaveStreams:
             self.client, self.scene.panda, path[keep], z, self.cfg.check_step, held
         )
 
-    def _segments_clear(self, z: LatentState, segments) -> bool:  # type: ignore[no-untyped-def]
-        """Straight segments at the placing end (lowering with the box, retreating without)
-        clear of the object at z: its points, and the learned check for a predicted z."""
-        obstacles = [self.scene.state_obstacle(z)]
+    def _segments_hit(self, z: LatentState, segments) -> bool:  # type: ignore[no-untyped-def]
+        """Does the learned check put the straight segments at the placing end (sliding in
+        and lowering with the box, retreating without) into the predicted object at z?
+        (Their geometry against its points is checked where they are made.)"""
         with preserved_configuration(self.scene.panda):
             for path, att in segments:
-                rows = path[:-1] if att is not None else path[1:]
-                if not len(rows):
+                if path is None:
                     continue
-                kw = grasping.attach_kw(att)
-                if not path_is_valid(self.scene.panda, rows, obstacles, margin=0.0, **kw):
-                    return False
-                held = grasping.held_box(att)
-                if not z.observed and path_hits_state(
-                    self.client, self.scene.panda, rows, z, 0.05, held
+                rows = path[:-1] if att is not None else path[1:]
+                if len(rows) and path_hits_state(
+                    self.client, self.scene.panda, rows, z, 0.05, grasping.held_box(att)
                 ):
-                    return False
-        return True
+                    return True
+        return False
 
     def cfree_traj(self, t: Motion, b2: KnownBox, p2: BoxPose) -> bool:
         """The motion (every segment, with the box it carries) clear of box b2 at p2."""

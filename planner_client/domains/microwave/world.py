@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from planner_client.motion.cloud_obstacle import cloud_obstacle
+from planner_client.motion.cloud_obstacle import RADIUS_M, cloud_obstacle
 from sim.client import direct_client
 from sim.robot.panda import HOME, Panda
 from sim.scene import RAIL_Y, TABLE_CENTER_XY, TABLE_SIZE, TABLE_TOP_Z
@@ -121,6 +121,7 @@ class Conf:
     q: np.ndarray
     approach: np.ndarray | None = None  # [n, 8] pre-grasp -> grasp
     lift: np.ndarray | None = None  # [n, 8] grasp -> lifted (the box held clear of its support)
+    slide: np.ndarray | None = None  # [n, 8] lifted in the cavity -> slid out (a stow pose's)
     label: str = ""
 
     def __repr__(self) -> str:
@@ -171,6 +172,12 @@ class PushTraj:
 # --- the planner's PyBullet client ---------------------------------------------------------
 
 DECODED_RADIUS = 0.008  # m, voxel radius of a decoded surface's obstacle (observed: 0.015)
+# the cavity floor in a stowed box's lane (PlanningScene.stow_obstacles)
+FLOOR_BAND = 0.006  # m above the floor: points this low in the lane are the floor
+LANE_HALF_WIDTH = 0.12  # m either side of the box: the hand's half width and a margin
+LANE_LENGTH = 0.3  # m beyond the box, out of the cavity
+SLAB = 0.02  # m, the floor slab's thickness
+STOW_CACHE = 48  # lanes kept built
 STRAY_NEIGHBOURS = 4  # a decoded point with fewer neighbours within 2 cm is dropped
 
 
@@ -207,6 +214,8 @@ class PlanningScene:
         self.panda = Panda(c, base_y=RAIL_Y)
         self.panda.set_config(problem.rail_x, HOME, 0.04)
         self._surfaces: dict[int, int] = {}  # id(LatentState) -> cloud obstacle body
+        self._kept: dict[int, np.ndarray] = {}  # id(LatentState) -> decoded points kept
+        self._stow: dict[tuple[Any, ...], list[int]] = {}  # (state, pose, size) -> bodies
         self._probe: dict[tuple[float, ...], int] = {}
 
     def state_obstacle(self, state: LatentState) -> int:
@@ -216,15 +225,69 @@ class PlanningScene:
         learned check certifies what the motion planner accepts near it."""
         key = id(state)
         if key not in self._surfaces:
-            if state.surface is None:
-                raise ValueError("the state's surface is not decoded yet")
-            pts = np.asarray(state.surface)
-            if state.observed:
-                body = cloud_obstacle(self.client, pts)
-            else:
-                body = cloud_obstacle(self.client, without_strays(pts), radius=DECODED_RADIUS)
-            self._surfaces[key] = body
+            pts = self.obstacle_points(state)
+            radius = RADIUS_M if state.observed else DECODED_RADIUS
+            self._surfaces[key] = cloud_obstacle(self.client, pts, radius=radius)
         return self._surfaces[key]
+
+    def obstacle_points(self, state: LatentState) -> np.ndarray:
+        """The points the obstacle of `state` is made of: the observed cloud as it is, a
+        decoded surface without its stray points (computed once)."""
+        if state.surface is None:
+            raise ValueError("the state's surface is not decoded yet")
+        if state.observed:
+            return np.asarray(state.surface, dtype=np.float64)
+        key = id(state)
+        if key not in self._kept:
+            self._kept[key] = without_strays(np.asarray(state.surface))
+        return self._kept[key]
+
+    def stow_obstacles(
+        self, state: LatentState, pose7: np.ndarray, size: np.ndarray, out: np.ndarray
+    ) -> list[int]:
+        """The object at `state` as a box stowed at `pose7` meets it: its points less the
+        cavity floor in the box's lane (the floor's voxels stand up to a voxel radius above
+        it, where the box rests), with that floor as a flat slab at its height instead. The
+        lane runs under the box and `out` (unit xy, the way the box slides out) past the
+        box's own depth, as wide as the hand. Built once per (state, pose)."""
+        key = (id(state), np.asarray(pose7).tobytes(), np.asarray(size).tobytes())
+        if key in self._stow:
+            return self._stow[key]
+        pts = self.obstacle_points(state)
+        floor = float(pose7[2] - size[2] / 2 - 1e-3)  # as cavity.fit_at rests the box
+        u = np.array([out[0], out[1]]) / np.linalg.norm(out[:2])
+        v = np.array([-u[1], u[0]])
+        d = pts[:, :2] - pose7[:2]
+        along, across = d @ u, d @ v
+        reach = float(np.linalg.norm(size[:2])) / 2
+        lane = (
+            (pts[:, 2] < floor + FLOOR_BAND)
+            & (np.abs(across) < reach + LANE_HALF_WIDTH)
+            & (along > -reach - 0.02)
+            & (along < reach + LANE_LENGTH)
+        )
+        bodies = []
+        kept = pts[~lane]
+        if len(kept):
+            radius = RADIUS_M if state.observed else DECODED_RADIUS
+            bodies.append(cloud_obstacle(self.client, kept, radius=radius))
+        if np.any(lane):
+            a, c = along[lane], across[lane]
+            centre = pose7[:2] + u * (a.max() + a.min()) / 2 + v * (c.max() + c.min()) / 2
+            half = [(a.max() - a.min()) / 2, (c.max() - c.min()) / 2, SLAB / 2]
+            yaw = float(np.arctan2(u[1], u[0]))
+            col = self.client.createCollisionShape(p.GEOM_BOX, halfExtents=half)
+            slab = self.client.createMultiBody(
+                0, col, basePosition=[*centre.tolist(), floor - SLAB / 2],
+                baseOrientation=[0, 0, np.sin(yaw / 2), np.cos(yaw / 2)],
+            )  # fmt: skip
+            self.client.setCollisionFilterGroupMask(slab, -1, 0, 0)
+            bodies.append(slab)
+        if len(self._stow) >= STOW_CACHE:  # the oldest lane's bodies go
+            for b in self._stow.pop(next(iter(self._stow))):
+                self.client.removeBody(b)
+        self._stow[key] = bodies
+        return bodies
 
     def static_obstacles(self, exclude: tuple[str, ...] = ()) -> list[int]:
         """The table and the boxes at their initial poses (but `exclude`)."""
