@@ -27,7 +27,8 @@ LIFT = 0.04  # m the held box rises off its support before it is carried
 # the opening (an RRT carry into the cavity rarely found a way past the front edges)
 STOW_LIFT = 0.015
 SLIDE = (0.14, 0.2, 0.26)  # m slid out of the cavity, tried in turn until the box is clear
-SLIDE_CLEAR = 0.01  # m the box and the arm keep off the object where the slide begins
+SLIDE_CLEAR = 0.03  # m the box and the arm keep off the object where the slide begins (a
+# predicted state's decoded surface lies ~1 cm off the observed one)
 MARGIN = 0.005  # m, the hand's clearance from what it does not grasp
 STOW_YAW_SPREAD = 0.8  # rad either side of reaching straight in
 

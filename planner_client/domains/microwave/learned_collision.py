@@ -28,7 +28,7 @@ import pybullet as p
 
 from planner_client.domains.microwave.world import KnownBox, LatentState
 from shared_schemas.client import SamplerClientBase
-from sim.robot.panda import Panda
+from sim.robot.panda import ARM_JOINTS, Panda
 
 # links far from the object (the rail and the base) never reach it; the rest are checked
 CHECKED_LINKS = (
@@ -127,6 +127,68 @@ def states_hit_box(
     return pr > THRESHOLD
 
 
+LOCAL_SLACK = 0.002  # m added to each fitted half extent (the fit is least squares)
+YAWS = np.linspace(0.0, np.pi / 2, 10, endpoint=False)  # yaws an upright link box tries
+_CORNERS = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], float)
+
+
+def _link_frame(c, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    st = c.getLinkState(body, link, computeForwardKinematics=True)
+    return np.asarray(st[4]), np.reshape(p.getMatrixFromQuaternion(st[5]), (3, 3))
+
+
+def local_boxes(panda: Panda, names: Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each link's box in its own frame (centre, half extents), made once per robot: PyBullet
+    bounds a link in the world by its local box turned, |R| h, about R c + t, so a few
+    configurations give the local box by least squares. The robot's joints are set; the
+    caller restores them."""
+    cached = getattr(panda, "_local_link_boxes", None)
+    if cached is not None and all(n in cached for n in names):
+        return cached
+    c = panda.client
+    rng = np.random.default_rng(0)
+    lim = np.array([panda.limits(j) for j in ARM_JOINTS])
+    lo_lim, hi_lim = lim[:, 0], lim[:, 1]
+    rows: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {
+        n: [] for n in names
+    }
+    for _ in range(8):
+        panda.set_config(0.0, rng.uniform(lo_lim, hi_lim))
+        for n in names:
+            lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, panda.link[n]))
+            t, r = _link_frame(c, panda.body, panda.link[n])
+            rows[n].append(((lo + hi) / 2, (hi - lo) / 2, t, r))
+    out = dict(cached or {})
+    for n, obs in rows.items():
+        centre = np.mean([r.T @ (cw - t) for cw, _, t, r in obs], axis=0)
+        a = np.concatenate([np.abs(r) for _, _, _, r in obs])
+        half = np.linalg.lstsq(a, np.concatenate([hw for _, hw, _, _ in obs]), rcond=None)[0]
+        out[n] = (centre, np.maximum(half, 5e-4) + LOCAL_SLACK)
+    panda._local_link_boxes = out  # type: ignore[attr-defined]
+    return out
+
+
+def upright_box(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest-footprint upright box (x, y, z, yaw; extents) over YAWS around the
+    points `corners` [8, 3]: a link lying diagonally is far tighter in its own yaw than in
+    the world-aligned box."""
+    best = None
+    for yaw in YAWS:
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        u = corners[:, 0] * cy + corners[:, 1] * sy
+        v = -corners[:, 0] * sy + corners[:, 1] * cy
+        area = (u.max() - u.min()) * (v.max() - v.min())
+        if best is None or area < best[0]:
+            best = (area, yaw, u, v)
+    _, yaw, u, v = best  # type: ignore[misc]
+    cu, cv = (u.max() + u.min()) / 2, (v.max() + v.min()) / 2
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    z = corners[:, 2]
+    pose = np.array([cu * cy - cv * sy, cu * sy + cv * cy, (z.max() + z.min()) / 2, yaw])
+    size = np.array([u.max() - u.min(), v.max() - v.min(), z.max() - z.min()])
+    return pose, np.maximum(size, 1e-3)
+
+
 def arm_boxes(
     panda: Panda,
     path: np.ndarray,
@@ -134,33 +196,38 @@ def arm_boxes(
     held: tuple[np.ndarray, np.ndarray, str] | None = None,
     links: Sequence[str] = CHECKED_LINKS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bounding boxes of the arm's links at path[rows]: (poses [B, 4], sizes [B, 3], row of
-    each box). `held` = (size, its pose as a 4x4 in the frame of link `name`, name) adds
-    the carried box.
+    """Boxes of the arm's links at path[rows]: (poses [B, 4], sizes [B, 3], row of each
+    box). Each link's box in its own frame (`local_boxes`), turned with the link and
+    bounded by the tightest upright box (`upright_box`). `held` = (size, its pose as a 4x4
+    in the frame of link `name`, name) adds the carried box.
     The robot's joints are set; the caller restores them."""
     c = panda.client
     names = [n for n in links if n in panda.link]
     for extra in ("push_tool", "push_tool_tip"):
         if extra in panda.link and extra not in names:
             names.append(extra)
+    local = local_boxes(panda, names)
     poses, sizes, which = [], [], []
     for r in rows:
         q = path[r]
         panda.set_config(float(q[0]), q[1:])
         for n in names:
-            lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, panda.link[n]))
-            poses.append([*((lo + hi) / 2), 0.0])
-            sizes.append(np.maximum(hi - lo, 1e-3))
+            t, rot = _link_frame(c, panda.body, panda.link[n])
+            centre, half = local[n]
+            corners = t + (centre + _CORNERS * half) @ rot.T
+            pose, size = upright_box(corners)
+            poses.append(pose)
+            sizes.append(size)
             which.append(r)
         if held is not None:
             size, t_hand_box, frame = held
-            st = c.getLinkState(panda.body, panda.link[frame], computeForwardKinematics=True)
+            t_world, rot = _link_frame(c, panda.body, panda.link[frame])
             t_world_hand = np.eye(4)
-            t_world_hand[:3, :3] = np.reshape(p.getMatrixFromQuaternion(st[5]), (3, 3))
-            t_world_hand[:3, 3] = st[4]
+            t_world_hand[:3, :3] = rot
+            t_world_hand[:3, 3] = t_world
             t = t_world_hand @ t_hand_box
             yaw = float(np.arctan2(t[1, 0], t[0, 0]))
-            poses.append([*t[:3, 3], yaw])
+            poses.append(np.array([*t[:3, 3], yaw]))
             sizes.append(np.asarray(size))
             which.append(r)
     return np.asarray(poses), np.asarray(sizes), np.asarray(which)

@@ -85,3 +85,44 @@ def test_the_metered_client_counts_requests_and_time() -> None:
     s = m.summary()
     assert s["requests"] == 2 and set(s["by_operation"]) == {"encode", "classify"}
     assert s["seconds"] >= 0
+
+
+def test_link_boxes_hold_the_links_and_are_tighter_than_world_aligned_ones() -> None:
+    """Every point of a link lies in its box (points sampled in the link's world-aligned
+    box and touching the link), and the boxes are smaller than the world-aligned ones."""
+    import pybullet as pb
+
+    from planner_client.domains.microwave.learned_collision import CHECKED_LINKS, arm_boxes
+    from sim.client import direct_client
+    from sim.robot.panda import Panda
+
+    c = direct_client()
+    try:
+        panda = Panda(c, base_y=0.15)
+        rng = np.random.default_rng(5)
+        path = np.array([[0.0, *rng.uniform(-1.5, 1.5, 7)] for _ in range(6)])
+        poses, sizes, rows = arm_boxes(panda, path, list(range(len(path))))
+        names = [n for n in CHECKED_LINKS if n in panda.link] + ["push_tool", "push_tool_tip"]
+        assert len(poses) == len(path) * len(names)
+        probe = c.createMultiBody(0, c.createCollisionShape(pb.GEOM_SPHERE, radius=0.001))
+        ours, aligned, touching = 0.0, 0.0, 0
+        for k, q in enumerate(path):
+            panda.set_config(0.0, q[1:])
+            for j, n in enumerate(names):
+                lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, panda.link[n]))
+                aligned += float(np.prod(hi - lo))
+                pose, size = poses[k * len(names) + j], sizes[k * len(names) + j]
+                ours += float(np.prod(size))
+                for pt in rng.uniform(lo, hi, (40, 3)):
+                    c.resetBasePositionAndOrientation(probe, pt.tolist(), [0, 0, 0, 1])
+                    if c.getClosestPoints(panda.body, probe, 0.0, linkIndexA=panda.link[n]):
+                        touching += 1
+                        d = pt - pose[:3]
+                        cy, sy = np.cos(pose[3]), np.sin(pose[3])
+                        local = np.array([cy * d[0] + sy * d[1], -sy * d[0] + cy * d[1], d[2]])
+                        # the probe's 1 mm radius and the contact slop
+                        assert np.all(np.abs(local) <= size / 2 + 3e-3), (n, k)
+        assert touching > 200
+        assert ours < 0.9 * aligned
+    finally:
+        c.disconnect()
