@@ -40,6 +40,7 @@ from planner_client.tamp.ground import (
     GroundOp,
     ground_task,
     join,
+    join_new,
     validate_plan,
 )
 from planner_client.tamp.pddl import Domain, Fact, Formula, parse_domain, parse_problem
@@ -309,11 +310,20 @@ class _Engine:
         by_placeholder: dict[str, OptResult] = {}
         done: set[tuple[str, tuple[str, ...]]] = set()
         min_pruned: int | None = None
+        # semi-naive: after its first full join, a stream joins only with at least one of
+        # the facts added since its last join (the others' bindings are all in `done`)
+        added: list[Fact] = []
+        cursor: dict[str, int] = {}
         changed = True
         while changed:
             changed = False
             for s in self.streams:
-                for b in list(join(list(s.domain), index)):
+                if s.name not in cursor:
+                    found = list(join(list(s.domain), index))
+                else:
+                    found = list(join_new(list(s.domain), index, added[cursor[s.name] :]))
+                cursor[s.name] = len(added)
+                for b in found:
                     inputs = tuple(b[v] for v in s.inputs)
                     key = (s.name, inputs)
                     if key in done:
@@ -345,6 +355,7 @@ class _Engine:
                             level[f] = c
                             producer[f] = res
                             index.add(f)
+                            added.append(f)
                             changed = True
         return set(producer), producer, by_placeholder, min_pruned
 

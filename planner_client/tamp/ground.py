@@ -156,6 +156,20 @@ def join(
     yield from rec(0, dict(sub or {}))
 
 
+def join_new(atoms: list[Fact], index: FactIndex, new: list[Fact]) -> Iterator[dict[str, str]]:
+    """The bindings of ``join(atoms, index)`` that use at least one of the facts ``new``
+    (all in ``index``), each at least once (semi-naive evaluation)."""
+    if not new:
+        return
+    delta = FactIndex(new)
+    for i, a in enumerate(atoms):
+        if not delta.size(a[0]):
+            continue
+        rest = atoms[:i] + atoms[i + 1 :]
+        for b in join([a], delta):
+            yield from join(rest, index, b)
+
+
 def type_ok(domain: Domain, obj_type: str, want: str) -> bool:
     if want == "object":
         return True

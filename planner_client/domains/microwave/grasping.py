@@ -3,6 +3,7 @@ the straight lift of the held box (`planner_client.motion.grasp` does the geomet
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -55,10 +56,26 @@ def reaches_ahead(g: Grasp, yaw: float) -> bool:
     within REACH_CONE of +y (the way the arm faces the table). Top grasps always do."""
     if g.kind == "top":
         return True
+    return _ahead_angle(g, yaw) < REACH_CONE
+
+
+def _ahead_angle(g: Grasp, yaw: float) -> float:
     a = np.asarray(g.approach)
     c, s = np.cos(yaw), np.sin(yaw)
     world = np.array([c * a[0] - s * a[1], s * a[0] + c * a[1]])
-    return bool(np.arccos(np.clip(world[1] / (np.linalg.norm(world) + 1e-12), -1, 1)) < REACH_CONE)
+    return float(np.arccos(np.clip(world[1] / (np.linalg.norm(world) + 1e-12), -1, 1)))
+
+
+def facing_yaw(size: np.ndarray, yaw: float) -> float:
+    """The yaw, of `yaw` and its quarter turns, at which a side grasp of a box of `size`
+    comes in most nearly straight ahead (+y): where a box to be stowed is best put down, so
+    the grasp that stows it reaches it (a long box closes only across its narrow side)."""
+    rng = np.random.default_rng(0)
+    faces = list(itertools.islice(sample_grasps(size, rng, ("side",)), 8))
+    if not faces:
+        return yaw
+    turns = [yaw + k * np.pi / 2 for k in (0, 1, -1, 2)]
+    return min(turns, key=lambda y: min(_ahead_angle(g, y) for g in faces) - 1e-6 * (y == yaw))
 
 
 def stow_yaws(g: Grasp) -> tuple[float, float]:

@@ -372,14 +372,18 @@ class MicrowaveStreams:
         y1 = TABLE_CENTER_XY[1] + TABLE_SIZE[1] / 2 - TABLE_EDGE
         obj = self.object_points[:, :2]
         reach = OBJECT_CLEARANCE + float(np.linalg.norm(b.size[:2])) / 2
+        yaw0 = float(upright(b.pose)[3])
+        if b.name in self.scene.problem.goal_stowed:  # put down where its stow grasp reaches
+            yaw0 = grasping.facing_yaw(b.size, yaw0)
         while True:
             out = None
             for _ in range(200):
                 xy = self.rng.uniform([x0, y0], [x1, y1])
                 if np.min(np.linalg.norm(obj - xy, axis=1)) < reach:
                     continue
-                # the box keeps about its yaw, so the grasps it was reachable with still are
-                yaw = float(upright(b.pose)[3] + self.rng.uniform(-0.3, 0.3))
+                # the box keeps about its yaw (a box to stow: the quarter turn of it its
+                # stow grasp reaches best), so the grasps it was reachable with still are
+                yaw = float(yaw0 + self.rng.uniform(-0.3, 0.3))
                 z = TABLE_TOP_Z + b.size[2] / 2 + 1e-3
                 pose = np.array([xy[0], xy[1], z, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
                 out = (BoxPose(b.name, pose, "table"),)

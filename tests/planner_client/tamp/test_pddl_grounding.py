@@ -185,3 +185,29 @@ def test_bindings_are_the_join_a_scan_gives_in_its_order():
     ]
     got = list(g.bindings((("?y", "thing"), ("?z", "thing")), const, {}))
     assert sorted(map(sorted, map(dict.items, got))) == sorted(map(sorted, map(dict.items, want)))
+
+
+def test_join_new_gives_every_binding_that_uses_a_new_fact():
+    """Semi-naive evaluation: the join over old + new facts is the old join plus the
+    bindings `join_new` finds, and each of those uses a new fact."""
+    import random
+
+    from planner_client.tamp.ground import FactIndex, join, join_new
+
+    rnd = random.Random(1)
+    names = [f"o{i}" for i in range(6)]
+    facts = sorted({(p, rnd.choice(names), rnd.choice(names)) for p in "rs" for _ in range(25)})
+    old, new = facts[::2], facts[1::2]
+    atoms = [("r", "?x", "?y"), ("s", "?y", "?z"), ("r", "?z", "o1")]
+
+    def key(b):
+        return tuple(sorted(b.items()))
+
+    full = {key(b) for b in join(atoms, FactIndex(facts))}
+    before = {key(b) for b in join(atoms, FactIndex(old))}
+    found = [key(b) for b in join_new(atoms, FactIndex(facts), new)]
+    assert full == before | set(found) and found
+    new_set = set(new)
+    for b in map(dict, found):
+        used = {(a[0], *(b.get(x, x) for x in a[1:])) for a in atoms}
+        assert used & new_set
