@@ -14,10 +14,10 @@ app = typer.Typer(help="Run the end-to-end demo (service + planner side + simula
 @app.callback(invoke_without_command=True)
 def demo(
     ctx: typer.Context,
-    # Close seed 4 plans [Move, Push] and executes it (Table III's measurement, RESULTS.md);
-    # the Stow tasks do not plan reliably yet
+    # Close seed 2 plans in about 30 s and its plan closes the door (RESULTS.md); the Stow
+    # tasks do not plan reliably yet
     task: str = typer.Option("close", help="close | stow-close | stow-close-b"),
-    seed: int = typer.Option(4, min=0),
+    seed: int = typer.Option(2, min=0),
     sampling: str = typer.Option("conditional", help="conditional | rejection"),
     max_time: float = typer.Option(300.0, help="planning limit, s"),
     out: Path = typer.Option(Path("outputs/demo"), help="output folder"),
