@@ -94,6 +94,25 @@ def test_a_plan_that_misses_in_execution_is_reported_as_such(http_plan) -> None:
     assert not ex["judgement"]["success"] and not ex["judgement"]["door_closed"]
 
 
+def _execute_pick_place(task, t, box: str) -> np.ndarray:  # noqa: ANN001
+    """Run a pick-and-place motion's segments under physics in the task's scene (the fingers
+    close after the approach and open after the lowering); the box's pose at the end."""
+    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+    try:
+        ex = SceneExecutor(built)
+        ex.settle(0.5)
+        for name, path, _ in t.segments:
+            ex.follow(path)
+            if name == "approach":
+                assert ex.grasp(box).success
+            if name == "lower":
+                ex.release()
+        ex.settle(0.5)
+        return ex.box_pose(box)
+    finally:
+        built.client.disconnect()
+
+
 def test_the_pick_and_place_stream_moves_the_box_in_the_simulator(http) -> None:  # noqa: ANN001
     task = sample_task("close", SEED)
     problem = problem_of(task)
@@ -117,20 +136,7 @@ def test_the_pick_and_place_stream_moves_the_box_in_the_simulator(http) -> None:
         scene.close()
     assert motion is not None
     (t,) = motion
-    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
-    try:
-        ex = SceneExecutor(built)
-        ex.settle(0.5)
-        for name, path, _ in t.segments:
-            ex.follow(path)
-            if name == "approach":
-                assert ex.grasp(box.name).success
-            if name == "lower":
-                ex.release()
-        ex.settle(0.5)
-        end = ex.box_pose(box.name)
-    finally:
-        built.client.disconnect()
+    end = _execute_pick_place(task, t, box.name)
     assert np.linalg.norm(end[:2] - p2.pose[:2]) < 0.02
     assert abs(end[2] - p2.pose[2]) < 0.01
 
@@ -200,19 +206,6 @@ def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  
     assert motion is not None, "no stow of the box was planned"
     (t,) = motion
     assert [s[0] for s in t.segments][3:6] == ["carry", "insert", "lower"]
-    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
-    try:
-        ex = SceneExecutor(built)
-        ex.settle(0.5)
-        for name, path, _ in t.segments:
-            ex.follow(path)
-            if name == "approach":
-                assert ex.grasp(box.name).success
-            if name == "lower":
-                ex.release()
-        ex.settle(0.5)
-        end = ex.box_pose(box.name)
-    finally:
-        built.client.disconnect()
+    end = _execute_pick_place(task, t, box.name)
     bounds = closed_bounds(ArticulatedAsset.from_dict(dict(task.scene.asset)))
     assert box_inside(np.asarray(task.scene.object_pose), bounds, end, box.size)

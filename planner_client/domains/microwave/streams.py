@@ -129,7 +129,9 @@ class MicrowaveStreams:
         self._push_seed = itertools.count(1)
         self._motion_seed = itertools.count(1)
         # (box pose, grasp, state) -> the checked configuration found for it, or None
-        self._confs: dict[tuple[int, int, int], Any] = {}
+        # keyed by the pose and state objects (compared by identity) and the grasp's id, the
+        # grasp held beside the configuration so its id stays its own
+        self._confs: dict[tuple[Any, int, Any], tuple[Any, Any]] = {}
         # the points the initial state shows or implies: where placements keep away from
         decoded = self.client.decode(self.z0.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
         self.object_points = np.concatenate(
@@ -445,7 +447,7 @@ class MicrowaveStreams:
             # and boxes), and the learned check certifies its slide against the state
             # (`_pick_place`), as the paper checks every predicted state
             return self._conf(b, p, g, self.z0) or self._conf(b, p, g, None)
-        key = (id(p), id(g), id(z))
+        key = (p, id(g), z)
         if key not in self._confs:
             with preserved_configuration(self.scene.panda):
                 if p.kind == "stow":
@@ -458,8 +460,8 @@ class MicrowaveStreams:
                         else self.state_obstacles(z, exclude=(b.name,))
                     )
                     conf = grasping.grasp_conf(self.scene, b, p.pose, g, self.rng, obstacles)
-            self._confs[key] = conf
-        return self._confs[key]
+            self._confs[key] = (g, conf)
+        return self._confs[key][1]
 
     def _stow_conf(self, b, pose, g, z, restarts):  # type: ignore[no-untyped-def]
         """`grasping.stow_conf` of b at pose with grasp g around the object at z (None:

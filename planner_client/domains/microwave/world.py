@@ -213,8 +213,10 @@ class PlanningScene:
             )
         self.panda = Panda(c, base_y=RAIL_Y)
         self.panda.set_config(problem.rail_x, HOME, 0.04)
-        self._surfaces: dict[int, int] = {}  # id(LatentState) -> cloud obstacle body
-        self._kept: dict[int, np.ndarray] = {}  # id(LatentState) -> decoded points kept
+        # keyed by the states themselves (compared by identity): a key holds its state, so
+        # a state dropped by a stream cannot leave its id to a new one
+        self._surfaces: dict[LatentState, int] = {}  # state -> cloud obstacle body
+        self._kept: dict[LatentState, np.ndarray] = {}  # state -> decoded points kept
         self._stow: dict[tuple[Any, ...], list[int]] = {}  # (state, pose, size) -> bodies
         self._probe: dict[tuple[float, ...], int] = {}
 
@@ -223,7 +225,7 @@ class PlanningScene:
         cloud as it is; a decoded surface without its stray points and with thinner voxels,
         since its points lie ~1-2 cm off the true surface (median 11 mm, measured) and the
         learned check certifies what the motion planner accepts near it."""
-        key = id(state)
+        key = state
         if key not in self._surfaces:
             pts = self.obstacle_points(state)
             radius = RADIUS_M if state.observed else DECODED_RADIUS
@@ -237,7 +239,7 @@ class PlanningScene:
             raise ValueError("the state's surface is not decoded yet")
         if state.observed:
             return np.asarray(state.surface, dtype=np.float64)
-        key = id(state)
+        key = state
         if key not in self._kept:
             self._kept[key] = without_strays(np.asarray(state.surface))
         return self._kept[key]
@@ -250,7 +252,7 @@ class PlanningScene:
         it, where the box rests), with that floor as a flat slab at its height instead. The
         lane runs under the box and `out` (unit xy, the way the box slides out) past the
         box's own depth, as wide as the hand. Built once per (state, pose)."""
-        key = (id(state), np.asarray(pose7).tobytes(), np.asarray(size).tobytes())
+        key = (state, np.asarray(pose7).tobytes(), np.asarray(size).tobytes())
         if key in self._stow:
             return self._stow[key]
         pts = self.obstacle_points(state)
