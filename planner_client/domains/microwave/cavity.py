@@ -14,7 +14,7 @@ principal axes of its top face are thrown off by an open door's edge).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -79,12 +79,14 @@ def sample_stow_poses(
     tries: int = 400,
     toward: np.ndarray | None = None,
     pool: int = 6,
+    accept: Callable[[np.ndarray], bool] | None = None,
 ) -> Iterator[np.ndarray | None]:
     """Box centre poses (xyz + quat xyzw) inside the cavity, as a stream: each `next` makes
     up to `tries` draws and yields a pose, or None when none fitted. `yaws` (rad, world):
     the range the box's yaw is drawn from. `toward` (unit xy, world): each `next` draws up
     to `pool` fits and yields the one furthest that way (the cavity's front, where the arm
-    reaching in keeps its wrist and forearm outside)."""
+    reaching in keeps its wrist and forearm outside). `accept`: a further test a fit must
+    pass to count (the caller's, e.g. that the hand's way in is free)."""
     pts = np.asarray(points, dtype=np.float64)
     size = np.asarray(size, dtype=np.float64)
     lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
@@ -95,8 +97,11 @@ def sample_stow_poses(
             xy = rng.uniform(lo, hi)
             yaw = float(rng.uniform(*yaws))
             z = fit_at(pts, xy, yaw, size, floor_min)
-            if z is not None:
-                fits.append(np.array([xy[0], xy[1], z, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]))
+            if z is None:
+                continue
+            pose = np.array([xy[0], xy[1], z, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+            if accept is None or accept(pose):
+                fits.append(pose)
                 if len(fits) == want:
                     break
         if not fits:

@@ -8,9 +8,11 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+import pybullet as p
 
+from planner_client.domains.microwave.learned_collision import link_frame, local_boxes
 from planner_client.domains.microwave.world import Conf, KnownBox, PlanningScene
-from planner_client.motion import Attachment, CollisionChecker
+from planner_client.motion import Attachment, CollisionChecker, preserved_configuration
 from planner_client.motion.grasp import (
     Grasp,
     cartesian_path,
@@ -20,7 +22,7 @@ from planner_client.motion.grasp import (
     pregrasp_pose,
     sample_grasps,
 )
-from sim.robot.panda import EE_LINK
+from sim.robot.panda import EE_LINK, HOME
 
 LIFT = 0.04  # m the held box rises off its support before it is carried
 # Into the cavity the box slides: raised this little off the cavity floor, it goes in and out
@@ -176,6 +178,71 @@ def stow_conf(
             return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, slide=slide,
                         label=f"stow {b.name}")  # fmt: skip
     return None
+
+
+# The links rigid with the hand (and the push tool on it): where the hand goes, they go
+HAND_LINKS = ("panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger",
+              "push_tool", "push_tool_tip")  # fmt: skip
+HAND_STEPS = 6  # hand poses read along each straight segment of a stow
+
+
+def hand_boxes(panda: Any, finger: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The hand's links as boxes in the grasp-target frame with the fingers at `finger`:
+    (centre, half extents, rotation) each, made once per opening."""
+    cache = panda.__dict__.setdefault("_hand_boxes", {})
+    key = round(float(finger), 4)
+    if key not in cache:
+        with preserved_configuration(panda):
+            boxes = local_boxes(panda, HAND_LINKS)
+            panda.set_config(0.0, HOME, finger)
+            t0, r0 = link_frame(panda.client, panda.body, panda.link[EE_LINK])
+            out = []
+            for n in HAND_LINKS:
+                centre, half = boxes[n]
+                t, r = link_frame(panda.client, panda.body, panda.link[n])
+                out.append((r0.T @ (r @ centre + t - t0), half, r0.T @ r))
+        cache[key] = out
+    return cache[key]
+
+
+def stow_lane_clear(
+    scene: PlanningScene, points: np.ndarray, b: KnownBox, pose7: np.ndarray, g: Grasp
+) -> bool:
+    """A cheap test, before any IK, of a stow of b at `pose7` with side grasp g against the
+    object's `points` (its cavity floor left out): no point inside the hand's link boxes
+    along the approach from the pre-grasp, nor inside the hand or the box as they slide
+    the first SLIDE out. A door standing in front of the pose fails it in microseconds,
+    where checked IK with restarts takes seconds to fail."""
+    hand = hand_boxes(scene.panda, g.finger_open)
+    pre, quat = pregrasp_pose(pose7, g)
+    at, _ = hand_pose(pose7, g)
+    rot = _rotation(quat)
+    out = slide_out(pose7, g)
+    up = np.array([0.0, 0.0, STOW_LIFT])
+    box_rot = _rotation(pose7[3:])
+    half_box = np.asarray(b.size) / 2
+    for s in np.linspace(0.0, 1.0, HAND_STEPS):
+        hand_at = at + s * (pre - at)
+        slid = at + up + s * SLIDE[0] * out
+        for centre, half, r in hand:
+            for origin in (hand_at, slid):
+                if _any_inside(points, origin + rot @ centre, rot @ r, half):
+                    return False
+        if _any_inside(points, pose7[:3] + up + s * SLIDE[0] * out, box_rot, half_box):
+            return False
+    return True
+
+
+def _rotation(quat: np.ndarray) -> np.ndarray:
+    return np.reshape(p.getMatrixFromQuaternion([float(v) for v in quat]), (3, 3))
+
+
+def _any_inside(points: np.ndarray, centre: np.ndarray, rot: np.ndarray, half: np.ndarray) -> bool:
+    near = points[np.all(np.abs(points - centre) <= np.linalg.norm(half), axis=1)]
+    if not len(near):
+        return False
+    local = (near - centre) @ rot
+    return bool(np.any(np.all(np.abs(local) < half, axis=1)))
 
 
 def attachment(scene: PlanningScene, b: KnownBox, g: Grasp) -> Attachment:

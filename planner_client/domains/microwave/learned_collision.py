@@ -132,7 +132,8 @@ YAWS = np.linspace(0.0, np.pi / 2, 10, endpoint=False)  # yaws an upright link b
 _CORNERS = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], float)
 
 
-def _link_frame(c, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+def link_frame(c, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """World position and rotation matrix of a link's frame."""
     st = c.getLinkState(body, link, computeForwardKinematics=True)
     return np.asarray(st[4]), np.reshape(p.getMatrixFromQuaternion(st[5]), (3, 3))
 
@@ -156,7 +157,7 @@ def local_boxes(panda: Panda, names: Sequence[str]) -> dict[str, tuple[np.ndarra
         panda.set_config(0.0, rng.uniform(lo_lim, hi_lim))
         for n in names:
             lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, panda.link[n]))
-            t, r = _link_frame(c, panda.body, panda.link[n])
+            t, r = link_frame(c, panda.body, panda.link[n])
             rows[n].append(((lo + hi) / 2, (hi - lo) / 2, t, r))
     out = dict(cached or {})
     for n, obs in rows.items():
@@ -212,7 +213,7 @@ def arm_boxes(
         q = path[r]
         panda.set_config(float(q[0]), q[1:])
         for n in names:
-            t, rot = _link_frame(c, panda.body, panda.link[n])
+            t, rot = link_frame(c, panda.body, panda.link[n])
             centre, half = local[n]
             corners = t + (centre + _CORNERS * half) @ rot.T
             pose, size = upright_box(corners)
@@ -221,7 +222,7 @@ def arm_boxes(
             which.append(r)
         if held is not None:
             size, t_hand_box, frame = held
-            t_world, rot = _link_frame(c, panda.body, panda.link[frame])
+            t_world, rot = link_frame(c, panda.body, panda.link[frame])
             t_world_hand = np.eye(4)
             t_world_hand[:3, :3] = rot
             t_world_hand[:3, 3] = t_world

@@ -74,7 +74,8 @@ TABLE_EDGE = 0.08  # m, table placements keep this far from the table's edge
 OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the object's points
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
 GRASP_ROUND = 16  # grasps one stow-pose call looks through for one that reaches the box
-STOW_TRIES = 6  # cavity poses one stow-pose call tests for the arm
+STOW_TRIES = 6  # cavity poses with a clear way in one stow-pose call tests for the arm
+FALLBACK_TRIES = 2  # then poses tested past the table and boxes alone
 TOWARD_ROBOT = np.array([0.0, -1.0])  # the robot faces the table along +y
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
@@ -410,31 +411,37 @@ class MicrowaveStreams:
             if g is None:
                 yield None
                 continue
-            inner = sample_stow_poses(
-                self.object_points,
-                b.size,
-                self.rng,
-                floor_min=TABLE_TOP_Z + 0.004,
-                yaws=grasping.stow_yaws(g),
-                toward=TOWARD_ROBOT,
-            )
-            yield self._reachable_stow(b, g, inner)
+            kw = {"floor_min": TABLE_TOP_Z + 0.004, "yaws": grasping.stow_yaws(g),
+                  "toward": TOWARD_ROBOT}  # fmt: skip
+            clear = sample_stow_poses(self.object_points, b.size, self.rng,
+                                      accept=lambda pose, g=g: self._lane_clear(b, pose, g),
+                                      **kw)  # fmt: skip
+            anywhere = sample_stow_poses(self.object_points, b.size, self.rng, **kw)
+            yield self._reachable_stow(b, g, clear, anywhere)
 
-    def _reachable_stow(self, b: KnownBox, g: Any, poses: Iterator[np.ndarray | None]):  # type: ignore[no-untyped-def]
-        """The first of a few cavity poses the arm can stow b at with grasp g around the
-        object as observed (else one it reaches past the table and boxes alone: the door
-        may stand where a later push moves it); None when none is found."""
-        fallback = None
-        for _ in range(STOW_TRIES):
-            pose = next(poses)
+    def _lane_clear(self, b: KnownBox, pose: np.ndarray, g: Any) -> bool:
+        """`grasping.stow_lane_clear` against the object as observed."""
+        kept, _ = self.scene.stow_points(self.z0, pose, b.size, grasping.slide_out(pose, g))
+        return grasping.stow_lane_clear(self.scene, kept, b, pose, g)
+
+    def _reachable_stow(self, b, g, clear, anywhere):  # type: ignore[no-untyped-def]
+        """The first of a few cavity poses whose way in is clear (`clear`) that the arm can
+        stow b at with grasp g around the object as observed; else the first of a few
+        (`anywhere`) it reaches past the table and boxes alone: the door may stand where a
+        later push moves it. None when none is found."""
+        for pose in itertools.islice(clear, STOW_TRIES):
             if pose is None:
-                continue
+                break  # no fit passes: the way in is blocked everywhere
             p2 = BoxPose(b.name, pose, "stow", grasp=g)
             if self._conf(b, p2, g, self.z0):
                 return (p2,)
-            if fallback is None and self._conf(b, p2, g, None):
-                fallback = p2
-        return None if fallback is None else (fallback,)
+        for pose in itertools.islice(anywhere, FALLBACK_TRIES):
+            if pose is None:
+                break
+            p2 = BoxPose(b.name, pose, "stow", grasp=g)
+            if self._conf(b, p2, g, None):
+                return (p2,)
+        return None
 
     def _conf(self, b: KnownBox, p: BoxPose, g: Any, z: LatentState | None):  # type: ignore[no-untyped-def]
         """The checked configuration of grasp g on box b at p around the object at z (None:

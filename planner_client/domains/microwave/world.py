@@ -184,10 +184,19 @@ STRAY_NEIGHBOURS = 4  # a decoded point with fewer neighbours within 2 cm is dro
 def without_strays(points: np.ndarray, radius: float = 0.02) -> np.ndarray:
     """`points` less those with fewer than STRAY_NEIGHBOURS others within `radius`."""
     pts = np.asarray(points, dtype=np.float64)
+    # sorted along x, a block of points meets only the points within `radius` of its x span
+    # (all pairs at once took 0.7 s a decoded surface, a sixth of a stow search's streams)
+    order = np.argsort(pts[:, 0], kind="stable")
+    srt = pts[order]
+    x = srt[:, 0]
+    counts = np.zeros(len(srt), dtype=np.int64)
+    for a in range(0, len(srt), 256):
+        blk = srt[a : a + 256]
+        lo, hi = np.searchsorted(x, [blk[0, 0] - radius, blk[-1, 0] + radius], side="left")
+        d2 = ((blk[:, None] - srt[None, lo:hi]) ** 2).sum(-1)
+        counts[a : a + 256] = (d2 < radius**2).sum(1) - 1
     keep = np.zeros(len(pts), dtype=bool)
-    for a in range(0, len(pts), 512):
-        d2 = ((pts[a : a + 512, None] - pts[None]) ** 2).sum(-1)
-        keep[a : a + 512] = (d2 < radius**2).sum(1) - 1 >= STRAY_NEIGHBOURS
+    keep[order] = counts >= STRAY_NEIGHBOURS
     return pts[keep]
 
 
@@ -255,26 +264,17 @@ class PlanningScene:
         key = (state, np.asarray(pose7).tobytes(), np.asarray(size).tobytes())
         if key in self._stow:
             return self._stow[key]
-        pts = self.obstacle_points(state)
+        kept, floor_pts = self.stow_points(state, pose7, size, out)
         floor = float(pose7[2] - size[2] / 2 - 1e-3)  # as cavity.fit_at rests the box
         u = np.array([out[0], out[1]]) / np.linalg.norm(out[:2])
         v = np.array([-u[1], u[0]])
-        d = pts[:, :2] - pose7[:2]
-        along, across = d @ u, d @ v
-        reach = float(np.linalg.norm(size[:2])) / 2
-        lane = (
-            (pts[:, 2] < floor + FLOOR_BAND)
-            & (np.abs(across) < reach + LANE_HALF_WIDTH)
-            & (along > -reach - 0.02)
-            & (along < reach + LANE_LENGTH)
-        )
         bodies = []
-        kept = pts[~lane]
         if len(kept):
             radius = RADIUS_M if state.observed else DECODED_RADIUS
             bodies.append(cloud_obstacle(self.client, kept, radius=radius))
-        if np.any(lane):
-            a, c = along[lane], across[lane]
+        if len(floor_pts):
+            d = floor_pts[:, :2] - pose7[:2]
+            a, c = d @ u, d @ v
             centre = pose7[:2] + u * (a.max() + a.min()) / 2 + v * (c.max() + c.min()) / 2
             half = [(a.max() - a.min()) / 2, (c.max() - c.min()) / 2, SLAB / 2]
             yaw = float(np.arctan2(u[1], u[0]))
@@ -290,6 +290,26 @@ class PlanningScene:
                 self.client.removeBody(b)
         self._stow[key] = bodies
         return bodies
+
+    def stow_points(
+        self, state: LatentState, pose7: np.ndarray, size: np.ndarray, out: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The points of `state` split for a box stowed at `pose7` sliding out along `out`:
+        (the rest, the cavity floor in the box's lane). See `stow_obstacles`."""
+        pts = self.obstacle_points(state)
+        floor = float(pose7[2] - size[2] / 2 - 1e-3)  # as cavity.fit_at rests the box
+        u = np.array([out[0], out[1]]) / np.linalg.norm(out[:2])
+        v = np.array([-u[1], u[0]])
+        d = pts[:, :2] - pose7[:2]
+        along, across = d @ u, d @ v
+        reach = float(np.linalg.norm(size[:2])) / 2
+        lane = (
+            (pts[:, 2] < floor + FLOOR_BAND)
+            & (np.abs(across) < reach + LANE_HALF_WIDTH)
+            & (along > -reach - 0.02)
+            & (along < reach + LANE_LENGTH)
+        )
+        return pts[~lane], pts[lane]
 
     def static_obstacles(self, exclude: tuple[str, ...] = ()) -> list[int]:
         """The table and the boxes at their initial poses (but `exclude`)."""
