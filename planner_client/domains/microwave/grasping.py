@@ -10,7 +10,11 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from planner_client.domains.microwave.learned_collision import link_frame, local_boxes
+from planner_client.domains.microwave.learned_collision import (
+    SURFACE_SLACK,
+    link_frame,
+    link_points,
+)
 from planner_client.domains.microwave.world import Conf, KnownBox, PlanningScene
 from planner_client.motion import Attachment, CollisionChecker, preserved_configuration
 from planner_client.motion.grasp import (
@@ -188,19 +192,21 @@ HAND_STEPS = 6  # hand poses read along each straight segment of a stow
 
 def hand_boxes(panda: Any, finger: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The hand's links as boxes in the grasp-target frame with the fingers at `finger`:
-    (centre, half extents, rotation) each, made once per opening."""
+    (centre, half extents, rotation) each, bounding each link's surface points
+    (`learned_collision.link_points`); made once per opening."""
     cache = panda.__dict__.setdefault("_hand_boxes", {})
     key = round(float(finger), 4)
     if key not in cache:
         with preserved_configuration(panda):
-            boxes = local_boxes(panda, HAND_LINKS)
+            pts = link_points(panda, HAND_LINKS)
             panda.set_config(0.0, HOME, finger)
             t0, r0 = link_frame(panda.client, panda.body, panda.link[EE_LINK])
             out = []
             for n in HAND_LINKS:
-                centre, half = boxes[n]
                 t, r = link_frame(panda.client, panda.body, panda.link[n])
-                out.append((r0.T @ (r @ centre + t - t0), half, r0.T @ r))
+                local = (t + pts[n] @ r.T - t0) @ r0  # the link's points, grasp frame
+                lo, hi = local.min(0), local.max(0)
+                out.append(((lo + hi) / 2, (hi - lo) / 2 + SURFACE_SLACK, np.eye(3)))
         cache[key] = out
     return cache[key]
 

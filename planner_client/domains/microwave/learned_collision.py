@@ -7,8 +7,8 @@ Two kinds of question:
 - The arm against a predicted state: each link of the Panda (and the push tool, and a held
   box) approximated by its bounding box, at rows along a joint path, all against the state
   in one call. The paper approximates the links the same way. The model takes upright boxes
-  (x, y, z, yaw, extents), so a link's box is its world-aligned bounding box (yaw 0), a held
-  box its own extents and yaw.
+  (x, y, z, yaw, extents), so a link's box is the tightest upright box (over a few yaws)
+  around points of its true surface, a held box its own extents and yaw.
 
 A state drawn from the mirrored reading (`LatentState.plane`) is the mirror image of the
 object: the boxes are reflected through the plane before the query, which is exact.
@@ -127,9 +127,7 @@ def states_hit_box(
     return pr > THRESHOLD
 
 
-LOCAL_SLACK = 0.002  # m added to each fitted half extent (the fit is least squares)
 YAWS = np.linspace(0.0, np.pi / 2, 10, endpoint=False)  # yaws an upright link box tries
-_CORNERS = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], float)
 
 
 def link_frame(c, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
@@ -138,40 +136,56 @@ def link_frame(c, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:  # typ
     return np.asarray(st[4]), np.reshape(p.getMatrixFromQuaternion(st[5]), (3, 3))
 
 
-def local_boxes(panda: Panda, names: Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Each link's box in its own frame (centre, half extents), made once per robot: PyBullet
-    bounds a link in the world by its local box turned, |R| h, about R c + t, so a few
-    configurations give the local box by least squares. The robot's joints are set; the
-    caller restores them."""
-    cached = getattr(panda, "_local_link_boxes", None)
-    if cached is not None and all(n in cached for n in names):
-        return cached
-    c = panda.client
-    rng = np.random.default_rng(0)
-    lim = np.array([panda.limits(j) for j in ARM_JOINTS])
-    lo_lim, hi_lim = lim[:, 0], lim[:, 1]
-    rows: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {
-        n: [] for n in names
-    }
-    for _ in range(8):
-        panda.set_config(0.0, rng.uniform(lo_lim, hi_lim))
-        for n in names:
-            lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, panda.link[n]))
-            t, r = link_frame(c, panda.body, panda.link[n])
-            rows[n].append(((lo + hi) / 2, (hi - lo) / 2, t, r))
-    out = dict(cached or {})
-    for n, obs in rows.items():
-        centre = np.mean([r.T @ (cw - t) for cw, _, t, r in obs], axis=0)
-        a = np.concatenate([np.abs(r) for _, _, _, r in obs])
-        half = np.linalg.lstsq(a, np.concatenate([hw for _, hw, _, _ in obs]), rcond=None)[0]
-        out[n] = (centre, np.maximum(half, 5e-4) + LOCAL_SLACK)
-    panda._local_link_boxes = out  # type: ignore[attr-defined]
-    return out
+SUPPORT_DIRECTIONS = 96  # directions a link's support points are the extremes along
+SURFACE_SLACK = 0.004  # m added to each side of a box bounding a link's surface points
+_CONFIGS = 8  # arm configurations the links are sampled in
+_PROBES = 300  # points projected onto each link per configuration
+_LINK_POINTS: dict[str, np.ndarray] = {}  # link name -> points in its frame (one robot model)
+
+
+def _sphere(n: int, rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def link_points(panda: Panda, names: Sequence[str]) -> dict[str, np.ndarray]:
+    """Points on each link's collision surface, in its own frame, made once per process:
+    points spread over and beyond the link's bounds, in a few configurations, projected
+    onto its shape (its nearest surface point to each); of them, the extremes along
+    SUPPORT_DIRECTIONS directions are kept. A box bounding them is the link's own extent at
+    any pose (the turned local box of a rolled link was up to 40 % larger: the wrist's, 19
+    cm tall with the hand level, stood on a cavity's floor and reached its ceiling). The
+    robot's joints are set; the caller restores them."""
+    todo = [n for n in names if n not in _LINK_POINTS]
+    if todo:
+        c = panda.client
+        rng = np.random.default_rng(0)
+        lim = np.array([panda.limits(j) for j in ARM_JOINTS])
+        probe = c.createCollisionShape(p.GEOM_SPHERE, radius=1e-4)
+        hits: dict[str, list[np.ndarray]] = {n: [] for n in todo}
+        for _ in range(_CONFIGS):
+            panda.set_config(0.0, rng.uniform(lim[:, 0], lim[:, 1]), 0.04)
+            for n in todo:
+                link = panda.link[n]
+                lo, hi = (np.asarray(v) for v in c.getAABB(panda.body, link))
+                t, rot = link_frame(c, panda.body, link)
+                for pos in (lo + hi) / 2 + rng.uniform(-0.8, 0.8, (_PROBES, 3)) * (hi - lo + 0.02):
+                    for pt in c.getClosestPoints(-1, panda.body, 1.0, collisionShapeA=probe,
+                                                 collisionShapePositionA=pos.tolist(),
+                                                 linkIndexB=link):  # fmt: skip
+                        hits[n].append((np.asarray(pt[6]) - t) @ rot)
+        dirs = _sphere(SUPPORT_DIRECTIONS, np.random.default_rng(1))
+        for n, pts in hits.items():
+            if len(pts) < 8:
+                raise RuntimeError(f"link {n!r}: no surface points ({len(pts)})")
+            a = np.asarray(pts)
+            _LINK_POINTS[n] = a[np.unique(np.argmax(a @ dirs.T, axis=0))]
+    return {n: _LINK_POINTS[n] for n in names}
 
 
 def upright_box(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The smallest-footprint upright box (x, y, z, yaw; extents) over YAWS around the
-    points `corners` [8, 3]: a link lying diagonally is far tighter in its own yaw than in
+    points `corners` [n, 3]: a link lying diagonally is far tighter in its own yaw than in
     the world-aligned box."""
     best = None
     for yaw in YAWS:
@@ -198,27 +212,25 @@ def arm_boxes(
     links: Sequence[str] = CHECKED_LINKS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Boxes of the arm's links at path[rows]: (poses [B, 4], sizes [B, 3], row of each
-    box). Each link's box in its own frame (`local_boxes`), turned with the link and
-    bounded by the tightest upright box (`upright_box`). `held` = (size, its pose as a 4x4
-    in the frame of link `name`, name) adds the carried box.
+    box). Each link's surface points (`link_points`), turned with the link and bounded by
+    the tightest upright box (`upright_box`), SURFACE_SLACK added on every side. `held` =
+    (size, its pose as a 4x4 in the frame of link `name`, name) adds the carried box.
     The robot's joints are set; the caller restores them."""
     c = panda.client
     names = [n for n in links if n in panda.link]
     for extra in ("push_tool", "push_tool_tip"):
         if extra in panda.link and extra not in names:
             names.append(extra)
-    local = local_boxes(panda, names)
+    local = link_points(panda, names)
     poses, sizes, which = [], [], []
     for r in rows:
         q = path[r]
         panda.set_config(float(q[0]), q[1:])
         for n in names:
             t, rot = link_frame(c, panda.body, panda.link[n])
-            centre, half = local[n]
-            corners = t + (centre + _CORNERS * half) @ rot.T
-            pose, size = upright_box(corners)
+            pose, size = upright_box(t + local[n] @ rot.T)
             poses.append(pose)
-            sizes.append(size)
+            sizes.append(size + 2 * SURFACE_SLACK)
             which.append(r)
         if held is not None:
             size, t_hand_box, frame = held

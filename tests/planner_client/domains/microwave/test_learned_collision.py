@@ -113,7 +113,7 @@ def test_link_boxes_hold_the_links_and_are_tighter_than_world_aligned_ones() -> 
                 aligned += float(np.prod(hi - lo))
                 pose, size = poses[k * len(names) + j], sizes[k * len(names) + j]
                 ours += float(np.prod(size))
-                for pt in rng.uniform(lo, hi, (40, 3)):
+                for pt in rng.uniform(lo, hi, (150, 3)):
                     c.resetBasePositionAndOrientation(probe, pt.tolist(), [0, 0, 0, 1])
                     if c.getClosestPoints(panda.body, probe, 0.0, linkIndexA=panda.link[n]):
                         touching += 1
@@ -122,7 +122,7 @@ def test_link_boxes_hold_the_links_and_are_tighter_than_world_aligned_ones() -> 
                         local = np.array([cy * d[0] + sy * d[1], -sy * d[0] + cy * d[1], d[2]])
                         # the probe's 1 mm radius and the contact slop
                         assert np.all(np.abs(local) <= size / 2 + 3e-3), (n, k)
-        assert touching > 200
-        assert ours < 0.9 * aligned
+        assert touching > 800
+        assert ours < 0.6 * aligned
     finally:
         c.disconnect()
