@@ -216,7 +216,7 @@ def collect(
     collision_mix: str = typer.Option(
         "door_sweep=1",
         help="Proportions of the collision labels' obstacle kinds, e.g. "
-        "door_sweep=0.3,around=0.4,cavity=0.3 (sim/dataset/labels.py, COLLISION_KINDS).",
+        "door_sweep=1,around=1,cavity=1,reach=1 (sim/dataset/labels.py, COLLISION_KINDS).",
     ),
     collision_only: bool = typer.Option(
         False, help="Collision labels only, no push trajectories (minutes, not hours)."

@@ -87,7 +87,7 @@ class CollisionData:
 
 # the obstacle kinds of the collision labels, as sim.dataset.labels.COLLISION_KINDS names
 # them (services never import sim)
-COLLISION_KINDS = ("door_sweep", "around", "cavity")
+COLLISION_KINDS = ("door_sweep", "around", "cavity", "reach")
 COLL_EXTRA_KEYS = ("obstacle_kind", "hinge_origin", "hinge_basis")
 
 

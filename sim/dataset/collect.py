@@ -34,6 +34,7 @@ from sim.dataset.labels import (
     sample_obstacle_around_object,
     sample_obstacle_in_cavity,
     sample_obstacle_near_door,
+    sample_obstacle_reaching_in,
 )
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.perception.camera import CameraConfig, sample_viewpoint
@@ -59,6 +60,9 @@ MAX_COLLISION_PER_SLOT = 64  # collision sample j of slot i is seeded by i * 64 
 # front can hit) are well represented
 CAVITY_SMALL_ANGLE_P = 0.5
 CAVITY_SMALL_ANGLE = 0.5
+# reach labels: the chance the door angle is drawn from [REACH_OPEN_ANGLE, max]
+REACH_OPEN_P = 0.75
+REACH_OPEN_ANGLE = 1.0
 
 
 @dataclass
@@ -73,9 +77,9 @@ class CollectConfig:
     max_attempts: int = 5
     collision_per_traj: int = 2  # collision-label samples per slot (at most 64)
     # proportions of the obstacle kinds of the collision labels, in COLLISION_KINDS order
-    # (door_sweep, around, cavity; sim/dataset/labels.py); normalised. The default is the
-    # door-sweep boxes alone, as collected before the other kinds existed
-    collision_mix: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    # (door_sweep, around, cavity, reach; sim/dataset/labels.py); normalised. The default is
+    # the door-sweep boxes alone, as collected before the other kinds existed
+    collision_mix: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     # collision labels only: no push trajectories (trajectory shards are written empty)
     collision_only: bool = False
     n_assets: int | None = None  # first n assets of the split (None = all)
@@ -101,6 +105,8 @@ class CollectConfig:
         for k in ("collision_mix", "collision_only"):
             if json.dumps(d[k]) == json.dumps(getattr(CollectConfig, k)):
                 d.pop(k)
+        if "collision_mix" in d and d["collision_mix"][3:] == (0.0,):
+            d["collision_mix"] = d["collision_mix"][:3]  # as hashed before `reach` existed
         d["assets"] = [a.asset_id for a in assets]
         d["format_version"] = FORMAT_VERSION
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -230,17 +236,24 @@ def simulate_collision(
     la = world.load(asset)
     pose = sample_object_pose(la, rng)
     a_max = min(cfg.push.max_angle, asset.theta_max)
-    if COLLISION_KINDS[kind] == "cavity" and cavity_box(la) is None:
+    if COLLISION_KINDS[kind] in ("cavity", "reach") and cavity_box(la) is None:
         kind = COLLISION_KINDS.index("door_sweep")
+    a_min = 0.0
     if COLLISION_KINDS[kind] == "cavity":
         small = np.random.default_rng([int(sample_seed), 0x4B4A]).random() < CAVITY_SMALL_ANGLE_P
         a_max = min(a_max, CAVITY_SMALL_ANGLE) if small else a_max
-    angle = float(rng.uniform(0.0, a_max))
+    if COLLISION_KINDS[kind] == "reach":
+        # the arm reaches in past an open door: most doors open, some anywhere
+        wide = np.random.default_rng([int(sample_seed), 0x4B4B]).random() < REACH_OPEN_P
+        a_min = min(REACH_OPEN_ANGLE, a_max) if wide else 0.0
+    angle = float(rng.uniform(a_min, a_max))
     world.activate(asset, pose, angle)
     if COLLISION_KINDS[kind] == "around":
         center, yaw, size = sample_obstacle_around_object(world, la, rng, floor_z=TABLE_TOP_Z)
     elif COLLISION_KINDS[kind] == "cavity":
         center, yaw, size = sample_obstacle_in_cavity(world, la, rng)
+    elif COLLISION_KINDS[kind] == "reach":
+        center, yaw, size = sample_obstacle_reaching_in(world, la, rng)
     else:
         center, yaw, size = sample_obstacle_near_door(world, la, rng, floor_z=TABLE_TOP_Z)
     label = box_intersects(world, la, center, yaw, size)

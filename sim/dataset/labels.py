@@ -101,7 +101,7 @@ def sample_obstacle_near_door(
 # --- obstacle kinds of the collision labels (FORMAT.md, `obstacle_kind`) --------------------
 
 # index = the stored `obstacle_kind`; data collected before the kinds existed is all 0
-COLLISION_KINDS = ("door_sweep", "around", "cavity")
+COLLISION_KINDS = ("door_sweep", "around", "cavity", "reach")
 CAVITY_REST_GAP = 0.001  # m between a resting box and the cavity floor (contact is a hit)
 
 
@@ -212,6 +212,33 @@ def sample_obstacle_in_cavity(
         cz = lo[2] + CAVITY_REST_GAP + size[2] / 2
     else:
         cz = float(rng.uniform(lo[2] + size[2] / 2 - slack, hi[2] - size[2] / 2 + slack))
+    rot, origin, base_yaw = _base_pose(world, la)
+    center = origin + rot @ np.array([cx, cy, cz])
+    return center, float(base_yaw + yaw_rel), size
+
+
+def sample_obstacle_reaching_in(
+    world: World, la: LoadedAsset, rng: np.random.Generator, protrude: float = 0.18
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """A box the size of an arm link (one side 8-26 cm, the others 3-14 cm; the hand is 21
+    cm across) reaching into the asset's cavity (`cavity_box`), as the hand, wrist and held
+    box are when a stowed object slides in: its centre from the cavity's back half to
+    `protrude` out of the open front, anywhere across it (walls decide), half of them just
+    above the floor (the hand holding a box low), half at any height; any yaw. The cavity's
+    walls, floor, ceiling and the door decide the label.
+    Raises ValueError for an asset without a known cavity."""
+    cav = cavity_box(la)
+    if cav is None:
+        raise ValueError(f"{la.asset.asset_id}: no known cavity (not a procedural microwave)")
+    lo, hi = cav
+    size = rng.permutation([rng.uniform(0.08, 0.26), *rng.uniform(0.03, 0.14, 2)])
+    yaw_rel = float(rng.uniform(-math.pi, math.pi))
+    cx = float(rng.uniform((lo[0] + hi[0]) / 2, hi[0] + protrude))
+    cy = float(rng.uniform(lo[1], hi[1]))
+    if rng.random() < 0.5:
+        cz = lo[2] + CAVITY_REST_GAP + float(rng.uniform(0.0, 0.03)) + size[2] / 2
+    else:
+        cz = float(rng.uniform(lo[2], hi[2]))
     rot, origin, base_yaw = _base_pose(world, la)
     center = origin + rot @ np.array([cx, cy, cz])
     return center, float(base_yaw + yaw_rel), size

@@ -185,7 +185,7 @@ def test_the_static_camera_keeps_its_standoff_through_the_push() -> None:
     assert min(nearest["off"]) < 0.3
 
 
-MIX = (0.3, 0.4, 0.3)
+MIX = (0.25, 0.3, 0.25, 0.2)
 
 
 def test_collision_only_collects_every_kind(tmp_path: Path) -> None:
@@ -219,10 +219,12 @@ def test_collision_only_collects_every_kind(tmp_path: Path) -> None:
 
 def test_collision_kind_draw() -> None:
     draws = np.array([collision_kind(s, MIX) for s in range(3000)])
-    assert np.allclose(np.bincount(draws, minlength=3) / 3000, MIX, atol=0.03)
-    assert {collision_kind(s, (0, 0, 2.0)) for s in range(50)} == {2}
+    assert np.allclose(np.bincount(draws, minlength=4) / 3000, MIX, atol=0.03)
+    assert {collision_kind(s, (0, 0, 2.0, 0)) for s in range(50)} == {2}
     with pytest.raises(ValueError, match="collision_mix"):
-        collision_kind(0, (1.0, -1.0, 0.0))
+        collision_kind(0, (1.0, -1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="collision_mix"):
+        collision_kind(0, (1.0, 0.0, 0.0))  # one weight per kind
 
 
 def test_default_mix_keeps_the_door_sweep_samples() -> None:
@@ -235,7 +237,7 @@ def test_default_mix_keeps_the_door_sweep_samples() -> None:
     cfg = CollectConfig(**TINY)
     s = slot_seed(0, "train/collision", 5, 0)
     r = simulate_collision(world, assets, s, cfg)
-    r3 = simulate_collision(world, assets, s, CollectConfig(**TINY, collision_mix=(3.0, 0, 0)))
+    r3 = simulate_collision(world, assets, s, CollectConfig(**TINY, collision_mix=(3.0, 0, 0, 0)))
     assert r is not None and r3 is not None and int(r["obstacle_kind"]) == 0
     for k in r:
         np.testing.assert_array_equal(r[k], r3[k], err_msg=k)
@@ -244,5 +246,42 @@ def test_default_mix_keeps_the_door_sweep_samples() -> None:
         assets
     )
     assert cfg.content_hash(assets) != CollectConfig(**TINY, collision_mix=MIX).content_hash(assets)
-    assert d["collision_mix"] == (1.0, 0.0, 0.0)
+    assert d["collision_mix"] == (1.0, 0.0, 0.0, 0.0)
+    # a mix without `reach` hashes as it did with three kinds
+    three = CollectConfig(**TINY, collision_mix=(1.0, 1.0, 1.0, 0.0)).to_dict()
+    assert three["collision_mix"][3] == 0.0
     world.client.disconnect()
+
+
+def test_reach_boxes_are_arm_sized_and_reach_into_the_cavity() -> None:
+    """`reach` labels: link-sized boxes from the cavity's back half to beyond its open front,
+    mostly with the door open; both labels occur."""
+    from sim.dataset.labels import cavity_box
+    from sim.objects.assets import get_assets
+    from sim.world import quat_to_matrix
+
+    assets = [a for a in get_assets("train", 6) if a.source == "procedural"]
+    world = World()
+    cfg = CollectConfig(**TINY, collision_mix=(0.0, 0.0, 0.0, 1.0))
+    labels, angles = [], []
+    for j in range(24):
+        r = simulate_collision(world, assets, slot_seed(0, "train/collision", j, 0), cfg)
+        if r is None:
+            continue
+        assert int(r["obstacle_kind"]) == COLLISION_KINDS.index("reach")
+        size = np.sort(r["obstacle_size"])
+        assert 0.08 - 1e-6 <= size[2] <= 0.26 + 1e-6 and 0.03 - 1e-6 <= size[0]
+        la = world.load(assets[int(r["asset_index"])])
+        lo, hi = cavity_box(la)
+        pose = r["object_pose"].astype(np.float64)
+        centre = pose[:3] + quat_to_matrix(pose[3:]) @ r["obstacle_pos"].astype(np.float64)
+        base = world.base_frame(la)  # the object stays where the sample put it
+        local = (centre - base[:3, 3]) @ base[:3, :3]
+        assert (lo[0] + hi[0]) / 2 - 1e-4 <= local[0] <= hi[0] + 0.18 + 1e-4
+        assert lo[1] - 1e-4 <= local[1] <= hi[1] + 1e-4 and lo[2] - 1e-4 <= local[2]
+        labels.append(int(r["label"]))
+        angles.append(float(r["angles"]))
+        assert hi[0] > lo[0]
+    world.client.disconnect()
+    assert len(labels) >= 16 and 0 < sum(labels) < len(labels)
+    assert np.mean(np.asarray(angles) >= 1.0) >= 0.5
