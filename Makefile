@@ -68,12 +68,18 @@ models: $(STAMP)
 	# calibrate` as the estimator's reading options changed, last with today's (8 point
 	# subsets of the cloud and 8 of its mirror reflection)
 	$(BIN)/dimsam train angle --data data --out checkpoints/microwave
-	# the collision model: labels of three obstacle kinds (door_sweep, around, cavity;
-	# sim/dataset/FORMAT.md), collected alone (no pushes), with today's camera standoff;
-	# retrains the collision component `all` trained above on the push data's labels
+	# the collision model: labels of four obstacle kinds (door_sweep, around, cavity, reach;
+	# sim/dataset/FORMAT.md), collected alone (no pushes), with today's camera standoff; the
+	# reach labels (arm links reaching into the cavity) in a root of their own, both roots'
+	# shards linked into one; retrains the collision component `all` trained above
 	$(BIN)/dimsam collect --out data/collision --split train --trajectories 3600 --seed 0 --collision-only --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=1
 	$(BIN)/dimsam collect --out data/collision --split heldout --trajectories 900 --seed 0 --collision-only --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=1
-	$(BIN)/dimsam train collision --data data/collision --out checkpoints/microwave
+	$(BIN)/dimsam collect --out data/collision_reach --split train --trajectories 1200 --seed 7 --collision-only --collision-per-traj 10 --collision-mix reach=1
+	$(BIN)/dimsam collect --out data/collision_reach --split heldout --trajectories 300 --seed 7 --collision-only --collision-per-traj 10 --collision-mix reach=1
+	for s in train heldout; do mkdir -p data/collision_all/$$s; \
+	  for f in data/collision/$$s/*.npz; do ln -sf ../../collision/$$s/$${f##*/} data/collision_all/$$s/; done; \
+	  for f in data/collision_reach/$$s/collision_*.npz; do ln -sf ../../collision_reach/$$s/$${f##*/} data/collision_all/$$s/collision_reach_$${f##*/collision_}; done; done
+	$(BIN)/dimsam train collision --data data/collision_all --out checkpoints/microwave --stage-steps collision=12000
 
 clean-venv:
 	rm -rf $(VENV)
