@@ -2,14 +2,32 @@
 
 1-D convolutions along the horizon, residual blocks with a time (+ object type) embedding,
 GroupNorm (per-sample, so batching never changes a row's output) and Mish activations.
+
+Two backends compute the same function (docs/decisions/0017-dense-horizon-sampler.md):
+``reference`` runs the modules as defined (training always does); ``fast`` (inference, the
+default) runs each convolution as one matmul by a dense map over the whole short horizon
+(T <= 8), built from the weights on first use. At T = 2 a 5-tap convolution's padded taps are
+60 % of oneDNN's work, and a [B, C*T] x [C*T, C'*T] matmul runs near the matmul ceiling where
+the small convolutions ran at a third of it.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
+
+Backend = Literal["reference", "fast"]
+BACKENDS: tuple[Backend, ...] = ("reference", "fast")
+
+
+def check_backend(name: str) -> Backend:
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r} ({', '.join(BACKENDS)})")
+    return name  # type: ignore[return-value]
 
 
 class SinusoidalEmbedding(nn.Module):
@@ -29,6 +47,15 @@ def _groups(ch: int) -> int:
         if ch % g == 0:
             return g
     return 1
+
+
+def fast_mish(x: Tensor) -> Tensor:
+    """Mish, x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2): one exp instead of
+    aten::mish's exp, log1p and tanh (2x faster on CPU; within 2e-6 of it). Above 20,
+    n / (n + 2) is 1 in float32, and the clamp keeps n finite."""
+    e = x.clamp(max=20.0).exp_()
+    n = (e + 2.0).mul_(e)
+    return (x * n).div_(n.add_(2.0))
 
 
 class Conv1dBlock(nn.Module):
@@ -108,15 +135,28 @@ class TemporalUnet(nn.Module):
             )
         self.final = nn.Sequential(Conv1dBlock(dim, dim, kernel), nn.Conv1d(dim, out_dim, 1))
         self.n_down = len(pairs) - 1
+        self.backend: Backend = "fast"
+        self._plans: dict[tuple, _DensePlan] = {}
 
-    def forward(self, x: Tensor, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
-        """x [B, T, in_dim], t [B], obj [B], cond [B, cond_dim] -> [B, T, out_dim]."""
-        h = x.transpose(1, 2)
+    def embedding(self, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
+        """The per-row embedding [B, ed] every residual block reads (time, type, condition)."""
         e = self.time_mlp(t) + self.obj_emb(obj)
         if self.cond_mlp is not None:
             if cond is None:
                 raise ValueError("this network needs a global conditioning vector")
             e = e + self.cond_mlp(cond)
+        return e
+
+    def forward(self, x: Tensor, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
+        """x [B, T, in_dim], t [B], obj [B], cond [B, cond_dim] -> [B, T, out_dim]."""
+        e = self.embedding(t, obj, cond)
+        # the dense maps are built without autograd: training and gradients take the modules
+        if self.backend == "fast" and not torch.is_grad_enabled():
+            return self._plan(x).run(x, e)
+        return self.reference_forward(x, e)
+
+    def reference_forward(self, x: Tensor, e: Tensor) -> Tensor:
+        h = x.transpose(1, 2)
         skips = []
         for r1, r2, down in self.downs:
             h = r2(r1(h, e), e)
@@ -128,3 +168,150 @@ class TemporalUnet(nn.Module):
             h = r2(r1(h, e), e)
             h = up(h)
         return self.final(h).transpose(1, 2)
+
+    def _plan(self, x: Tensor) -> _DensePlan:
+        # rebuilt whenever a weight changes in place (optimizer step, load_state_dict) or moves
+        params = list(self.parameters())
+        key = (x.shape[1], x.device, x.dtype, *((p.data_ptr(), p._version) for p in params))
+        plan = self._plans.get(key)
+        if plan is None:
+            with torch.no_grad():
+                plan = _DensePlan(self, x.shape[1], x.shape[2], x.device, x.dtype)
+            self._plans = {key: plan}  # one horizon in use at a time: keep the latest only
+        return plan
+
+
+def _conv_map(conv: nn.Module, cin: int, T: int, device, dtype) -> tuple[Tensor, Tensor, int]:
+    """A 1-D (transposed) convolution over a horizon T as a dense map on [B, cin*T] (channel
+    major, the [B, C, T] layout flattened): (matrix [cin*T, cout*T'], bias [cout*T'], T').
+    Columns are the convolution of each one-hot input, so the entries are the weights
+    themselves, exactly."""
+    eye = torch.eye(cin * T, device=device, dtype=dtype).view(cin * T, cin, T)
+    w = conv.weight.to(dtype)
+    if isinstance(conv, nn.ConvTranspose1d):
+        out = F.conv_transpose1d(
+            eye, w, None, conv.stride, conv.padding, conv.output_padding, conv.groups
+        )
+    elif isinstance(conv, nn.Conv1d):
+        out = F.conv1d(eye, w, None, conv.stride, conv.padding, conv.dilation, conv.groups)
+    else:
+        raise TypeError(f"no dense map for {type(conv).__name__}")
+    t_out = out.shape[-1]
+    bias = conv.bias.to(dtype) if conv.bias is not None else torch.zeros(out.shape[1])
+    return out.reshape(cin * T, -1), bias.to(device)[:, None].expand(-1, t_out).reshape(-1), t_out
+
+
+def _time_major_rows(m: Tensor, cin: int, T: int) -> Tensor:
+    """Rows of a map reordered to take [B, T*cin] (time major) inputs."""
+    return m.view(cin, T, -1).transpose(0, 1).reshape(cin * T, -1).contiguous()
+
+
+class _DenseBlock:
+    """ResidualTemporalBlock on flattened [B, C*T]: b1 and the 1x1 residual share one matmul."""
+
+    def __init__(self, blk: ResidualTemporalBlock, cin: int, T: int, device, dtype) -> None:
+        conv1, gn1 = blk.b1.block[0], blk.b1.block[1]
+        conv2, gn2 = blk.b2.block[0], blk.b2.block[1]
+        m1, b1, _ = _conv_map(conv1, cin, T, device, dtype)
+        self.cout = conv1.out_channels
+        self.res = isinstance(blk.res, nn.Conv1d)
+        if self.res:
+            mr, br, _ = _conv_map(blk.res, cin, T, device, dtype)
+            m1, b1 = torch.cat([m1, mr], 1), torch.cat([b1, br])
+        self.m1, self.b1 = m1.contiguous(), b1.contiguous()
+        m2, b2, _ = _conv_map(conv2, self.cout, T, device, dtype)
+        self.m2, self.b2 = m2.contiguous(), b2.contiguous()
+        self.gn1 = (gn1.num_groups, gn1.weight.to(dtype), gn1.bias.to(dtype), gn1.eps)
+        self.gn2 = (gn2.num_groups, gn2.weight.to(dtype), gn2.bias.to(dtype), gn2.eps)
+        self.T = T
+
+    def __call__(self, h: Tensor, emb: Tensor) -> Tensor:
+        b, n = h.shape[0], self.cout * self.T
+        y = torch.addmm(self.b1, h, self.m1)
+        a = _norm_mish(y[:, :n], self.cout, self.T, self.gn1).add_(emb.unsqueeze(-1))
+        a = a.view(b, n)
+        out = _norm_mish(torch.addmm(self.b2, a, self.m2), self.cout, self.T, self.gn2)
+        return out.view(b, n).add_(y[:, n:] if self.res else h)
+
+
+def _norm_mish(y: Tensor, c: int, T: int, gn: tuple) -> Tensor:
+    """GroupNorm + Mish of flattened [B, c*T] -> [B, c, T]."""
+    g, w, bias, eps = gn
+    return fast_mish(F.group_norm(y.reshape(y.shape[0], c, T), g, w, bias, eps))
+
+
+class _DensePlan:
+    """TemporalUnet.forward after the embedding, on flattened activations: one matmul per
+    convolution (plus GroupNorm and Mish), the same function as the modules to float
+    round-off. Built for one horizon, device and dtype."""
+
+    def __init__(self, net: TemporalUnet, T: int, cin: int, device, dtype) -> None:
+        self.downs: list[tuple[_DenseBlock, _DenseBlock, tuple[Tensor, Tensor] | None]] = []
+        embs: list[nn.Linear] = []
+        c, t = cin, T
+        for r1, r2, down in net.downs:
+            blk1 = _DenseBlock(r1, c, t, device, dtype)
+            c = blk1.cout
+            blk2 = _DenseBlock(r2, c, t, device, dtype)
+            dmap = None
+            if isinstance(down, nn.Conv1d):
+                m, bias, t_next = _conv_map(down, c, t, device, dtype)
+                dmap = (m.contiguous(), bias)
+            else:
+                t_next = t
+            self.downs.append((blk1, blk2, dmap))
+            embs += [r1.emb[1], r2.emb[1]]
+            t = t_next
+        # the network's input arrives [B, T, C]: the first matmul reads it as it is
+        first = self.downs[0][0]
+        first.m1 = _time_major_rows(first.m1, cin, T)
+        self.mid = [_DenseBlock(net.mid1, c, t, device, dtype)]
+        self.mid.append(_DenseBlock(net.mid2, c, t, device, dtype))
+        embs += [net.mid1.emb[1], net.mid2.emb[1]]
+        self.ups: list[tuple[_DenseBlock, _DenseBlock, tuple[Tensor, Tensor]]] = []
+        skip_c = [blk2.cout for _, blk2, _ in self.downs]
+        for r1, r2, up in net.ups:
+            blk1 = _DenseBlock(r1, c + skip_c.pop(), t, device, dtype)
+            c = blk1.cout
+            blk2 = _DenseBlock(r2, c, t, device, dtype)
+            m, bias, t = _conv_map(up, c, t, device, dtype)
+            self.ups.append((blk1, blk2, (m.contiguous(), bias)))
+            embs += [r1.emb[1], r2.emb[1]]
+        fconv, fgn = net.final[0].block[0], net.final[0].block[1]
+        m, bias, _ = _conv_map(fconv, c, t, device, dtype)
+        self.final = (m.contiguous(), bias, fgn.num_groups, fgn.weight, fgn.bias, fgn.eps, c, t)
+        out_conv = net.final[1]
+        mo, bo, _ = _conv_map(out_conv, c, t, device, dtype)
+        cout = out_conv.out_channels
+        # the output leaves [B, T, out]: columns in time-major order, no transpose after
+        self.out = (
+            mo.view(-1, cout, t).transpose(1, 2).reshape(c * t, -1).contiguous(),
+            bo.view(cout, t).T.reshape(-1).contiguous(),
+            cout,
+            t,
+        )
+        # every block's emb is Linear(Mish(e)) of the same e: one Mish and one matmul
+        self.emb_w = torch.cat([lin.weight.to(dtype) for lin in embs]).T.contiguous()
+        self.emb_b = torch.cat([lin.bias.to(dtype) for lin in embs])
+        self.emb_sizes = [lin.out_features for lin in embs]
+
+    def run(self, x: Tensor, e: Tensor) -> Tensor:
+        b = x.shape[0]
+        embs = iter(torch.addmm(self.emb_b, fast_mish(e), self.emb_w).split(self.emb_sizes, 1))
+        h = x.reshape(b, -1)
+        skips = []
+        for blk1, blk2, dmap in self.downs:
+            h = blk2(blk1(h, next(embs)), next(embs))
+            skips.append(h)
+            if dmap is not None:
+                h = torch.addmm(dmap[1], h, dmap[0])
+        for blk in self.mid:
+            h = blk(h, next(embs))
+        for blk1, blk2, (m, bias) in self.ups:
+            h = torch.cat([h, skips.pop()], dim=1)
+            h = blk2(blk1(h, next(embs)), next(embs))
+            h = torch.addmm(bias, h, m)
+        m, bias, g, w, gb, eps, c, t = self.final
+        h = fast_mish(F.group_norm(torch.addmm(bias, h, m).view(b, c, t), g, w, gb, eps))
+        mo, bo, cout, t = self.out
+        return torch.addmm(bo, h.view(b, -1), mo).view(b, t, cout)
