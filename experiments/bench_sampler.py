@@ -1,8 +1,10 @@
-"""Sampler-service benchmark: latency / throughput, HTTP vs Zenoh, batching on vs off.
+"""Sampler benchmark: the models per component (reference vs fast backend, in process), then
+the service: latency / throughput, HTTP vs Zenoh, batching on vs off.
 
-For each batching mode a real server runs in a subprocess (``dimsam serve``); this process
-drives it with N concurrent clients (threads), each sending single-trajectory DiffPush
-forward requests (DDIM, ``steps``) for ``duration_s``. Then:
+The component figures are experiments/bench_components.py. For each batching mode a real
+server runs in a subprocess (``dimsam serve``); this process drives it with N concurrent
+clients (threads), each sending single-trajectory DiffPush forward requests (DDIM, ``steps``)
+for ``duration_s``. Then:
 
 - transport overhead: a 32-sample bidirectional request, client latency vs the model time the
   server reports (``Server-Timing`` over HTTP, the reply attachment over Zenoh). Overhead is
@@ -46,6 +48,10 @@ class BenchConfig:
     max_delay_ms: float = 10.0
     overhead_reps: int = 10
     threads: int | None = None
+    components: bool = True  # per-component figures, reference vs fast backend, in process
+    component_reps: int = 10
+    service: bool = True  # the server load points and transport overhead
+    device: str = "cpu"  # of the in-process component figures (the server: cpu)
 
 
 def _free_port() -> int:
@@ -260,32 +266,43 @@ def matmul_ceiling(threads: int | None, n: int = 1024, seconds: float = 1.0) -> 
     return 2 * n**3 * reps / (time.perf_counter() - t0) / 1e9
 
 
-def model_flops(cfg: BenchConfig, num_samples: int = 32) -> tuple[float, dict[str, Any]]:
-    """FLOPs of one 32-sample bidirectional request on the bundle the server runs."""
-    import torch
-    from torch.utils.flop_counter import FlopCounterMode
-
+def load_bundle(cfg: BenchConfig, device: str = "cpu") -> Any:
+    """The bundle the server runs (its default backend), loaded in this process."""
     from services.config import ServiceSettings
     from services.engine.loading import load_bundles
 
     settings = ServiceSettings(
         random_init=cfg.random_init,
         random_size="default",
-        device="cpu",
+        device=device,  # type: ignore[arg-type]
         **({"checkpoints": Path(cfg.checkpoints)} if cfg.checkpoints else {}),
     )
     bundles, _ = load_bundles(settings)
-    bundle = next(iter(bundles.values()))
+    return next(iter(bundles.values()))
+
+
+def model_flops(cfg: BenchConfig, num_samples: int = 32) -> tuple[float, dict[str, Any]]:
+    """FLOPs of one 32-sample bidirectional request on the bundle the server runs."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    bundle = load_bundle(cfg)
     z = torch.zeros(num_samples, bundle.dims.d_z)
-    gens = [torch.Generator().manual_seed(i) for i in range(num_samples)]
-    with FlopCounterMode(display=False) as counter, torch.no_grad():
+
+    def request() -> None:
+        gens = [torch.Generator().manual_seed(i) for i in range(num_samples)]
         bundle.sample_trajectories("bidirectional", z, z, gens, steps=cfg.steps, sampler="ddim")
+
+    request()  # the fast backend builds its dense maps on first use: not the request's work
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        request()
     params = sum(p.numel() for p in bundle.diffpush.parameters())
     info = {
         "dims": bundle.dims.model_dump(),
         "diffpush_parameters": params,
         "trained": bool(bundle.metrics.get("trained", True)),
         "version": bundle.version,
+        "backend": bundle.backend,
     }
     return float(counter.get_total_flops()), info
 
@@ -314,7 +331,18 @@ def run_bench(cfg: BenchConfig, progress: bool = True) -> dict[str, Any]:
     report["model"] = info
     report["matmul_gflops"] = matmul_ceiling(cfg.threads)
     say(f"model: {info}; matmul ceiling {report['matmul_gflops']:.1f} GFLOP/s")
-    for batching in cfg.batching:
+    if cfg.components:
+        from experiments.bench_components import component_figures
+
+        say("per-component figures, reference vs fast backend ...")
+        report["components"] = component_figures(
+            load_bundle(cfg, cfg.device),
+            report["matmul_gflops"],
+            reps=cfg.component_reps,
+            steps=cfg.steps,
+        )
+        report["components_device"] = cfg.device
+    for batching in cfg.batching if cfg.service else []:
         mode = "on" if batching else "off"
         say(f"starting server (batching {mode}) ...")
         server = ServerProcess(cfg, batching)
@@ -374,6 +402,19 @@ class _SharedSessionClient(ZenohSamplerClient):
 def verdict(report: dict[str, Any]) -> dict[str, Any]:
     pts = report["points"]
     out: dict[str, Any] = {"zero_errors": all(p["errors"] == 0 for p in pts)}
+    rows = report.get("components", [])
+    req = [r for r in rows if r["component"].startswith("request")]
+    if req:
+        out["request_speedup"] = req[0]["speedup"]
+        out["request_speedup_target_5x"] = req[0]["speedup"] >= 5.0
+        out["request_fast_share_of_ceiling"] = req[0]["fast"]["share_of_ceiling"]
+        out["request_ceiling_target_50pct"] = req[0]["fast"]["share_of_ceiling"] >= 0.5
+    enc = [r for r in rows if r["component"] == "encoder" and r["batch"] == 1]
+    if enc:
+        out["encoder_b1_ms"] = enc[0]["fast"]["ms"]
+        out["encoder_b1_target_20ms"] = enc[0]["fast"]["ms"] < 20.0
+    if rows:
+        out["components_max_abs_diff"] = max(r["max_abs_diff"] for r in rows)
     for t in ("http", "zenoh"):
         on = [
             p for p in pts if p["transport"] == t and p["batching"] == "on" and p["clients"] == 16
@@ -402,6 +443,18 @@ def format_report(report: dict[str, Any]) -> str:
         f"{report['cpu_count']} CPUs, load avg {report['load_avg_start'][0]:.1f} -> "
         f"{report['load_avg_end'][0]:.1f}"
     )
+    if "components" in report:
+        from experiments.bench_components import format_components
+
+        lines.append("")
+        lines.append(
+            f"device {report['components_device']}, torch threads {report['config']['threads']}"
+        )
+        lines += format_components(report["components"], report["matmul_gflops"])
+    if not report["points"]:
+        lines.append("")
+        lines.append("verdict: " + json.dumps(report["verdict"]))
+        return "\n".join(lines)
     lines.append("")
     lines.append("single-trajectory forward requests, closed loop")
     head = (

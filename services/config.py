@@ -71,6 +71,9 @@ class ServiceSettings(BaseModel):
     )
     object_type: str = "microwave"
     torch_threads: int | None = Field(None, ge=1)
+    backend: Literal["fast", "reference"] = Field(
+        "fast", description="network inference backend (reference: the modules as defined)"
+    )
     warmup: bool = True
     warmup_batch_sizes: list[int] = Field(
         default_factory=lambda: [1, 2, 4, 8, 16, 32, 64],

@@ -31,10 +31,19 @@ def sampler(
     threads: int = typer.Option(
         1, help="server torch threads (1: steady on shared CPUs; 0 = torch default)"
     ),
+    components: bool = typer.Option(
+        True,
+        help="per-component figures (encoder, denoising step, outcome, collision, request)"
+        " at batch 1 and 32, reference vs fast backend, in process",
+    ),
+    component_reps: int = typer.Option(10, help="repetitions per component figure"),
+    service: bool = typer.Option(True, help="the service load points and transport overhead"),
+    device: str = typer.Option("cpu", help="device of the component figures: cpu | cuda"),
     as_json: bool = typer.Option(False, "--json", help="print the JSON report only"),
     out: Path = typer.Option(None, help="also write the JSON report here"),
 ) -> None:
-    """Latency/throughput at several concurrencies, HTTP vs Zenoh, batching on vs off."""
+    """Per-component model figures (reference vs fast backend), then the service's
+    latency/throughput at several concurrencies, HTTP vs Zenoh, batching on vs off."""
     from experiments.bench_sampler import BenchConfig, format_report, run_bench
 
     cfg = BenchConfig(
@@ -49,6 +58,10 @@ def sampler(
         max_delay_ms=max_delay_ms,
         overhead_reps=overhead_reps,
         threads=threads or None,
+        components=components,
+        component_reps=component_reps,
+        service=service,
+        device=device,
     )
     report = run_bench(cfg, progress=not as_json)
     if out is not None:

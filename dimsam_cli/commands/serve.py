@@ -47,6 +47,7 @@ def serve(
         None, "--timeout", help="server-side request timeout (default: 120)"
     ),
     threads: int = typer.Option(None, help="torch intra-op threads"),
+    backend: str = typer.Option(None, help="network backend: fast (default) | reference"),
     token_file: Path = typer.Option(None, help="file holding the bearer token"),
     log_level: str = typer.Option(None, help="debug | info | warning"),
 ) -> None:
@@ -72,6 +73,7 @@ def serve(
         "max_queue": max_queue,
         "request_timeout_s": timeout_s,
         "torch_threads": threads,
+        "backend": backend,
         "log_level": log_level,
         "random_size": size,
     }

@@ -82,12 +82,12 @@ def load_bundles(settings: ServiceSettings) -> tuple[dict[str, Any], torch.devic
             object_type=settings.object_type,
             size=settings.random_size,
         )
-        bundle = _to_device(bundle, device)
+        bundle = _to_device(bundle, device).set_backend(settings.backend)
         bundles[settings.object_type] = bundle
         log.warning("serving an UNTRAINED random-init bundle (dims %s)", settings.random_dims)
         return bundles, device
     for path in find_bundle_dirs(settings.checkpoints):
-        bundle = ModelBundle.from_pretrained(path, device=device)
+        bundle = ModelBundle.from_pretrained(path, device=device).set_backend(settings.backend)
         bundles[_object_type(bundle, path.name)] = bundle
         log.info(
             "loaded %s from %s (version %s)",

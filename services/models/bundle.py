@@ -12,6 +12,7 @@ import torch
 from torch import Tensor, nn
 
 from services.models.angle_estimator import DoorAngleEstimator
+from services.models.backend import Backend, check_backend
 from services.models.baselines import EBMConfig, EnergyModel, RegressionConfig, RegressionModel
 from services.models.checkpoint import ChecksumError, state_sha256
 from services.models.classifiers import DOOR_RULES, DoorClassifierConfig, DoorClassifiers
@@ -161,6 +162,20 @@ class ModelBundle:
         self.version = bundle_version(object_type, self.checksums, self.config_digests())
         for m in models.values():
             m.eval()
+
+    @property
+    def backend(self) -> Backend:
+        """The inference backend its networks run on (services/models/backend.py)."""
+        return self.diffpush.net.backend
+
+    def set_backend(self, name: str) -> ModelBundle:
+        """Run every network that has a fast form on backend `name` ("reference", "fast");
+        the outputs agree to float round-off (tests/services/models/test_backend.py)."""
+        backend = check_backend(name)
+        for m in (self.diffpush.net, self.encoder, self.outcome):
+            if m is not None:
+                m.backend = backend
+        return self
 
     def config_digests(self) -> dict[str, str]:
         return {n: config_digest(m) for n, m in self.models.items()}

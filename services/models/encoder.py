@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from services.models.backend import DEFAULT_BACKEND, Backend, use_fast
 from services.models.checkpoint import PretrainedMixin
 from services.models.door_frame import DoorFrameHead
 
@@ -62,17 +63,20 @@ def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
     so the result does not depend on the order of the input points' first element."""
     b, n, _ = xyz.shape
     m = min(m, n)
-    idx = torch.empty(b, m, dtype=torch.long, device=xyz.device)
     centroid = xyz.mean(dim=1, keepdim=True)
     far = ((xyz - centroid) ** 2).sum(-1).argmax(-1)
     dist = torch.full((b, n), float("inf"), device=xyz.device, dtype=xyz.dtype)
-    ar = torch.arange(b, device=xyz.device)
-    for i in range(m):
-        idx[:, i] = far
-        c = xyz[ar, far].unsqueeze(1)
-        dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))
+    flat = xyz.reshape(b * n, 3)
+    offset = torch.arange(b, device=xyz.device) * n
+    picked = []
+    # the loop is m small kernels: index_select on the flattened cloud and an in-place
+    # minimum launch fewer and cheaper ops than advanced indexing (same arithmetic, same picks)
+    for _ in range(m):
+        picked.append(far)
+        c = flat.index_select(0, far + offset).unsqueeze(1)
+        torch.minimum(dist, ((xyz - c) ** 2).sum(-1), out=dist)
         far = dist.argmax(-1)
-    return idx
+    return torch.stack(picked, 1)
 
 
 def gather(x: Tensor, idx: Tensor) -> Tensor:
@@ -139,6 +143,7 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
         )
         self.angle_head = mlp([cfg.d_z, 64, 1], last_act=False) if cfg.aux_angle else None
         self.frame_head = DoorFrameHead(cfg.d_z, 128) if cfg.aux_frame else None
+        self.backend: Backend = DEFAULT_BACKEND
 
     def normalize(self, points: Tensor) -> Tensor:
         return (points - self.center) / self.scale
@@ -160,7 +165,12 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
         x = self.normalize(points)
         k = self.cfg.test_subsets if resample and points.shape[1] > self.cfg.n_points else 1
         if k > 1:
-            return torch.stack([self._encode(self.resample(x, s)) for s in range(k)]).mean(0)
+            subsets = [self.resample(x, s) for s in range(k)]
+            if use_fast(self.backend):
+                # rows are independent (no batch norm): the k subsets go through as one batch,
+                # k times fewer farthest-point iterations and larger matmuls
+                return self._encode(torch.cat(subsets)).view(k, x.shape[0], -1).mean(0)
+            return torch.stack([self._encode(s) for s in subsets]).mean(0)
         if resample:
             x = self.resample(x)
         return self._encode(x)

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from services.models.backend import DEFAULT_BACKEND, Backend, use_fast, weights_key
 from services.models.checkpoint import PretrainedMixin
 from services.models.classifiers import DOOR_RULES
 from services.models.door_frame import Frame, frame_head_for, to_door
@@ -66,6 +67,8 @@ class PushOutcome(nn.Module, PretrainedMixin):
         self.frame_head = frame_head_for(
             cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
+        self.backend: Backend = DEFAULT_BACKEND
+        self._stack: tuple[tuple, _StackedMembers] | None = None
 
     def door_q(self, z1: Tensor, q: Tensor, frame: Frame | None = None) -> Tensor:
         """World waypoints [B, >=T-1, 3] -> the model's q frame (first T-1 waypoints), in
@@ -84,8 +87,18 @@ class PushOutcome(nn.Module, PretrainedMixin):
         zn = (z1 - self.z_mean) / self.z_std
         qn = ((q_frame - self.q_mean) / self.q_std).flatten(1)
         x = torch.cat([zn, qn], -1)
-        out = torch.stack([m(x) for m in self.members])
+        if use_fast(self.backend) and len(self.members) > 1:
+            out = self._stacked().run(x)
+        else:
+            out = torch.stack([m(x) for m in self.members])
         return out[..., 0], nn.functional.softplus(out[..., 1]) + self.cfg.min_std
+
+    def _stacked(self) -> _StackedMembers:
+        key = weights_key(self)
+        if self._stack is None or self._stack[0] != key:
+            with torch.no_grad():
+                self._stack = (key, _StackedMembers(self.members))
+        return self._stack[1]
 
     def forward_frame(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
         """(mean, std) [B] of the final angle: the members' mixture, moment-matched."""
@@ -118,6 +131,29 @@ class PushOutcome(nn.Module, PretrainedMixin):
         member is a full model; the ensemble's spread comes from their initialisations)."""
         mu, std = self.member_outputs(z1, q_frame)
         return (torch.log(std) + 0.5 * ((final - mu) / std) ** 2).mean()
+
+
+class _StackedMembers:
+    """The ensemble's members, layer by layer, as one batched matmul each ([M, in, out]
+    weights): M small matmuls and activations become one of each."""
+
+    def __init__(self, members: nn.ModuleList) -> None:
+        layers = list(zip(*(list(m) for m in members), strict=True))
+        self.ops: list[tuple[Tensor, Tensor] | nn.Module] = []
+        for same in layers:
+            if isinstance(same[0], nn.Linear):
+                w = torch.stack([lin.weight.T for lin in same]).contiguous()
+                b = torch.stack([lin.bias for lin in same])[:, None]
+                self.ops.append((w, b))
+            else:  # the activation, parameter-free and the same in every member
+                self.ops.append(same[0])
+
+    def run(self, x: Tensor) -> Tensor:
+        """x [B, in] -> every member's output [M, B, out]."""
+        h = x.expand(len(self.ops[0][0]), *x.shape)  # type: ignore[arg-type]
+        for op in self.ops:
+            h = torch.baddbmm(op[1], h, op[0]) if isinstance(op, tuple) else op(h)
+        return h
 
 
 def normal_cdf(x: Tensor) -> Tensor:

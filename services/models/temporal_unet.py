@@ -14,20 +14,12 @@ the small convolutions ran at a third of it.
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-Backend = Literal["reference", "fast"]
-BACKENDS: tuple[Backend, ...] = ("reference", "fast")
-
-
-def check_backend(name: str) -> Backend:
-    if name not in BACKENDS:
-        raise ValueError(f"unknown backend {name!r} ({', '.join(BACKENDS)})")
-    return name  # type: ignore[return-value]
+from services.models.backend import DEFAULT_BACKEND, Backend, use_fast, weights_key
 
 
 class SinusoidalEmbedding(nn.Module):
@@ -135,7 +127,7 @@ class TemporalUnet(nn.Module):
             )
         self.final = nn.Sequential(Conv1dBlock(dim, dim, kernel), nn.Conv1d(dim, out_dim, 1))
         self.n_down = len(pairs) - 1
-        self.backend: Backend = "fast"
+        self.backend: Backend = DEFAULT_BACKEND
         self._plans: dict[tuple, _DensePlan] = {}
 
     def embedding(self, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
@@ -150,8 +142,7 @@ class TemporalUnet(nn.Module):
     def forward(self, x: Tensor, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
         """x [B, T, in_dim], t [B], obj [B], cond [B, cond_dim] -> [B, T, out_dim]."""
         e = self.embedding(t, obj, cond)
-        # the dense maps are built without autograd: training and gradients take the modules
-        if self.backend == "fast" and not torch.is_grad_enabled():
+        if use_fast(self.backend):
             return self._plan(x).run(x, e)
         return self.reference_forward(x, e)
 
@@ -170,9 +161,7 @@ class TemporalUnet(nn.Module):
         return self.final(h).transpose(1, 2)
 
     def _plan(self, x: Tensor) -> _DensePlan:
-        # rebuilt whenever a weight changes in place (optimizer step, load_state_dict) or moves
-        params = list(self.parameters())
-        key = (x.shape[1], x.device, x.dtype, *((p.data_ptr(), p._version) for p in params))
+        key = (x.shape[1], x.device, x.dtype, weights_key(self))
         plan = self._plans.get(key)
         if plan is None:
             with torch.no_grad():
@@ -221,23 +210,32 @@ class _DenseBlock:
         self.m1, self.b1 = m1.contiguous(), b1.contiguous()
         m2, b2, _ = _conv_map(conv2, self.cout, T, device, dtype)
         self.m2, self.b2 = m2.contiguous(), b2.contiguous()
-        self.gn1 = (gn1.num_groups, gn1.weight.to(dtype), gn1.bias.to(dtype), gn1.eps)
-        self.gn2 = (gn2.num_groups, gn2.weight.to(dtype), gn2.bias.to(dtype), gn2.eps)
+        self.gn1 = _flat_norm(gn1, T, dtype)
+        self.gn2 = _flat_norm(gn2, T, dtype)
         self.T = T
 
     def __call__(self, h: Tensor, emb: Tensor) -> Tensor:
         b, n = h.shape[0], self.cout * self.T
         y = torch.addmm(self.b1, h, self.m1)
-        a = _norm_mish(y[:, :n], self.cout, self.T, self.gn1).add_(emb.unsqueeze(-1))
-        a = a.view(b, n)
-        out = _norm_mish(torch.addmm(self.b2, a, self.m2), self.cout, self.T, self.gn2)
-        return out.view(b, n).add_(y[:, n:] if self.res else h)
+        a = _norm_mish(y[:, :n], self.gn1).view(b, self.cout, self.T).add_(emb.unsqueeze(-1))
+        out = _norm_mish(torch.addmm(self.b2, a.view(b, n), self.m2), self.gn2)
+        return out.add_(y[:, n:] if self.res else h)
 
 
-def _norm_mish(y: Tensor, c: int, T: int, gn: tuple) -> Tensor:
-    """GroupNorm + Mish of flattened [B, c*T] -> [B, c, T]."""
+def _flat_norm(gn: nn.GroupNorm, T: int, dtype) -> tuple[int, Tensor, Tensor, float]:
+    """A GroupNorm's groups and its affine repeated over the horizon, for _norm_mish."""
+    w = gn.weight.to(dtype)[:, None].expand(-1, T).reshape(-1).contiguous()
+    b = gn.bias.to(dtype)[:, None].expand(-1, T).reshape(-1).contiguous()
+    return gn.num_groups, w, b, gn.eps
+
+
+def _norm_mish(y: Tensor, gn: tuple[int, Tensor, Tensor, float]) -> Tensor:
+    """GroupNorm + Mish of flattened [B, C*T]. Each group is a contiguous run of C*T/G
+    values: normalised as one channel of a [B, G, C*T/G] view (native group_norm is slow on
+    a horizon of 2-8) and scaled by the repeated affine in one addcmul."""
     g, w, bias, eps = gn
-    return fast_mish(F.group_norm(y.reshape(y.shape[0], c, T), g, w, bias, eps))
+    z = F.group_norm(y.reshape(y.shape[0], g, -1), g, None, None, eps)
+    return fast_mish(torch.addcmul(bias, z.view(y.shape[0], -1), w))
 
 
 class _DensePlan:
@@ -279,17 +277,10 @@ class _DensePlan:
             embs += [r1.emb[1], r2.emb[1]]
         fconv, fgn = net.final[0].block[0], net.final[0].block[1]
         m, bias, _ = _conv_map(fconv, c, t, device, dtype)
-        self.final = (m.contiguous(), bias, fgn.num_groups, fgn.weight, fgn.bias, fgn.eps, c, t)
+        self.final = (m.contiguous(), bias, _flat_norm(fgn, t, dtype), c, t)
+        # the 1x1 output convolution per time step (a dense map would be T times the work)
         out_conv = net.final[1]
-        mo, bo, _ = _conv_map(out_conv, c, t, device, dtype)
-        cout = out_conv.out_channels
-        # the output leaves [B, T, out]: columns in time-major order, no transpose after
-        self.out = (
-            mo.view(-1, cout, t).transpose(1, 2).reshape(c * t, -1).contiguous(),
-            bo.view(cout, t).T.reshape(-1).contiguous(),
-            cout,
-            t,
-        )
+        self.out = (out_conv.weight.to(dtype)[:, :, 0].T.contiguous(), out_conv.bias.to(dtype))
         # every block's emb is Linear(Mish(e)) of the same e: one Mish and one matmul
         self.emb_w = torch.cat([lin.weight.to(dtype) for lin in embs]).T.contiguous()
         self.emb_b = torch.cat([lin.bias.to(dtype) for lin in embs])
@@ -311,7 +302,7 @@ class _DensePlan:
             h = torch.cat([h, skips.pop()], dim=1)
             h = blk2(blk1(h, next(embs)), next(embs))
             h = torch.addmm(bias, h, m)
-        m, bias, g, w, gb, eps, c, t = self.final
-        h = fast_mish(F.group_norm(torch.addmm(bias, h, m).view(b, c, t), g, w, gb, eps))
-        mo, bo, cout, t = self.out
-        return torch.addmm(bo, h.view(b, -1), mo).view(b, t, cout)
+        m, bias, gn, c, t = self.final
+        h = _norm_mish(torch.addmm(bias, h, m), gn).view(b, c, t).transpose(1, 2)
+        mo, bo = self.out
+        return torch.addmm(bo, h.reshape(b * t, c), mo).view(b, t, -1)
