@@ -18,6 +18,11 @@ from services.models.checkpoint import PretrainedMixin
 from services.models.door_frame import DoorFrameHead
 
 
+# the fast backend batches the subsets of up to this many rows (clouds x subsets): at batch 1
+# it halves the time; from 16 rows on the larger intermediates made it slower than a loop
+SUBSET_BATCH_ROWS = 8
+
+
 @dataclass
 class EncoderConfig:
     """Defaults: the shipped encoder (checkpoints/microwave/encoder)."""
@@ -166,9 +171,9 @@ class PointNet2Encoder(nn.Module, PretrainedMixin):
         k = self.cfg.test_subsets if resample and points.shape[1] > self.cfg.n_points else 1
         if k > 1:
             subsets = [self.resample(x, s) for s in range(k)]
-            if use_fast(self.backend):
-                # rows are independent (no batch norm): the k subsets go through as one batch,
-                # k times fewer farthest-point iterations and larger matmuls
+            if use_fast(self.backend) and k * x.shape[0] <= SUBSET_BATCH_ROWS:
+                # rows are independent (no batch norm): a few clouds' k subsets go through as
+                # one batch, k times fewer farthest-point iterations (many small kernels)
                 return self._encode(torch.cat(subsets)).view(k, x.shape[0], -1).mean(0)
             return torch.stack([self._encode(s) for s in subsets]).mean(0)
         if resample:

@@ -62,9 +62,11 @@ def test_denoiser_matches_reference(bundle: ModelBundle, rows: int) -> None:
 
 
 @shipped
-def test_encoder_matches_reference(bundle: ModelBundle) -> None:
-    # 1024 points: the encoder averages its 4 subsets of 512, batched on the fast backend
-    assert_same(both(bundle, lambda b: b.encode(clouds(3))))
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_encoder_matches_reference(bundle: ModelBundle, n: int) -> None:
+    # 1024 points: the encoder averages its 4 subsets of 512, batched on the fast backend up
+    # to SUBSET_BATCH_ROWS rows (1 and 2 clouds), looped beyond
+    assert_same(both(bundle, lambda b: b.encode(clouds(n))))
 
 
 @shipped
