@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import Tensor
@@ -35,10 +36,14 @@ class NoiseSchedule:
     def alphas_cumprod(self) -> Tensor:
         return torch.cumprod(1 - self.betas, dim=0)
 
+    @cached_property
+    def _abar_table(self) -> Tensor:
+        # [1, abar_0, ..., abar_{n-1}]: read a few times per denoising step, built once
+        return torch.cat([torch.ones(1, dtype=torch.float64), self.alphas_cumprod])
+
     def abar(self, t: Tensor) -> Tensor:
         """alpha-bar at integer steps t (t = -1 means 'clean', abar = 1)."""
-        ac = torch.cat([torch.ones(1, dtype=torch.float64), self.alphas_cumprod])
-        return ac[t.long() + 1]
+        return self._abar_table[t.long() + 1]
 
     def q_sample(self, x0: Tensor, t: Tensor, noise: Tensor) -> Tensor:
         """Forward process x_t = sqrt(abar) x0 + sqrt(1 - abar) eps; t [B] long."""

@@ -8,7 +8,8 @@ per layer. Training always takes the modules: the fast forms are built without a
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Callable
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -30,7 +31,31 @@ def use_fast(backend: str) -> bool:
     return backend == "fast" and not torch.is_grad_enabled()
 
 
-def weights_key(module: nn.Module) -> tuple:
-    """Changes whenever a parameter is modified in place (optimizer step, load_state_dict) or
-    replaced (`.to`): what a cache of forms derived from the weights is keyed on."""
-    return tuple((p.data_ptr(), p._version, p.dtype, p.device) for p in module.parameters())
+class WeightCache:
+    """A form derived from a module's weights (the fast backend's dense maps, stacked
+    ensembles), rebuilt when they change: a parameter modified in place (optimizer step,
+    load_state_dict: its version counter moves) or moved (`.to`: its storage moves). The check
+    reads version counters only: the parameters' other properties cost ~1 ms per call on a
+    network of 150 tensors, a sixth of a denoising step."""
+
+    def __init__(self) -> None:
+        self._params: list[nn.Parameter] | None = None
+        self._key: tuple | None = None
+        self._value: Any = None
+
+    def get(self, module: nn.Module, extra: tuple, build: Callable[[], Any]) -> Any:
+        """The cached form for `extra` (e.g. the input's shape and device), else `build()`."""
+        params = self._params
+        if params is None:
+            params = self._params = list(module.parameters())
+        key = (
+            *extra,
+            sum(p._version for p in params),
+            params[0].data_ptr() if params else 0,
+            params[-1].data_ptr() if params else 0,
+        )
+        if key != self._key:
+            with torch.no_grad():
+                self._value = build()
+            self._key = key
+        return self._value

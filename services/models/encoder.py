@@ -17,7 +17,6 @@ from services.models.backend import DEFAULT_BACKEND, Backend, use_fast
 from services.models.checkpoint import PretrainedMixin
 from services.models.door_frame import DoorFrameHead
 
-
 # the fast backend batches the subsets of up to this many rows (clouds x subsets): at batch 1
 # it halves the time; from 16 rows on the larger intermediates made it slower than a loop
 SUBSET_BATCH_ROWS = 8

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
-from services.models.backend import DEFAULT_BACKEND, Backend, use_fast, weights_key
+from services.models.backend import DEFAULT_BACKEND, Backend, WeightCache, use_fast
 from services.models.checkpoint import PretrainedMixin
 from services.models.classifiers import DOOR_RULES
 from services.models.door_frame import Frame, frame_head_for, to_door
@@ -68,7 +68,7 @@ class PushOutcome(nn.Module, PretrainedMixin):
             cfg.q_frame, "q_frame", cfg.d_z, cfg.frame_hidden, cfg.frame_uncertainty
         )
         self.backend: Backend = DEFAULT_BACKEND
-        self._stack: tuple[tuple, _StackedMembers] | None = None
+        self._stack = WeightCache()
 
     def door_q(self, z1: Tensor, q: Tensor, frame: Frame | None = None) -> Tensor:
         """World waypoints [B, >=T-1, 3] -> the model's q frame (first T-1 waypoints), in
@@ -94,11 +94,7 @@ class PushOutcome(nn.Module, PretrainedMixin):
         return out[..., 0], nn.functional.softplus(out[..., 1]) + self.cfg.min_std
 
     def _stacked(self) -> _StackedMembers:
-        key = weights_key(self)
-        if self._stack is None or self._stack[0] != key:
-            with torch.no_grad():
-                self._stack = (key, _StackedMembers(self.members))
-        return self._stack[1]
+        return self._stack.get(self.members, (), lambda: _StackedMembers(self.members))
 
     def forward_frame(self, z1: Tensor, q_frame: Tensor) -> tuple[Tensor, Tensor]:
         """(mean, std) [B] of the final angle: the members' mixture, moment-matched."""

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from services.models.backend import DEFAULT_BACKEND, Backend, use_fast, weights_key
+from services.models.backend import DEFAULT_BACKEND, Backend, WeightCache, use_fast
 
 
 class SinusoidalEmbedding(nn.Module):
@@ -41,13 +41,23 @@ def _groups(ch: int) -> int:
     return 1
 
 
+_LOG2E = torch.tensor(math.log2(math.e))
+_EXP2_MAX = torch.tensor(20.0 * math.log2(math.e))
+_TWO = torch.tensor(2.0)
+# below this many values aten::mish's one kernel beats fast_mish's eight (dispatch-bound)
+_MISH_SMALL = 2048
+
+
 def fast_mish(x: Tensor) -> Tensor:
-    """Mish, x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2): one exp instead of
-    aten::mish's exp, log1p and tanh (2x faster on CPU; within 2e-6 of it). Above 20,
-    n / (n + 2) is 1 in float32, and the clamp keeps n finite."""
-    e = x.clamp(max=20.0).exp_()
-    n = (e + 2.0).mul_(e)
-    return (x * n).div_(n.add_(2.0))
+    """Mish, x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2): one exp2 instead of
+    aten::mish's exp, log1p and tanh (2-3x faster on a CPU at batch 32; within 2e-6 of it).
+    Above 20, n / (n + 2) is 1 in float32, and the clamp keeps n finite. Constants are 0-d
+    tensors: a Python scalar operand costs a conversion per call."""
+    if x.numel() < _MISH_SMALL:
+        return F.mish(x)
+    e = torch.clamp_max(x * _LOG2E, _EXP2_MAX).exp2_()
+    n = (e + _TWO).mul_(e)
+    return (x * n).div_(n.add_(_TWO))
 
 
 class Conv1dBlock(nn.Module):
@@ -128,7 +138,7 @@ class TemporalUnet(nn.Module):
         self.final = nn.Sequential(Conv1dBlock(dim, dim, kernel), nn.Conv1d(dim, out_dim, 1))
         self.n_down = len(pairs) - 1
         self.backend: Backend = DEFAULT_BACKEND
-        self._plans: dict[tuple, _DensePlan] = {}
+        self._plan_cache = WeightCache()
 
     def embedding(self, t: Tensor, obj: Tensor, cond: Tensor | None = None) -> Tensor:
         """The per-row embedding [B, ed] every residual block reads (time, type, condition)."""
@@ -161,13 +171,12 @@ class TemporalUnet(nn.Module):
         return self.final(h).transpose(1, 2)
 
     def _plan(self, x: Tensor) -> _DensePlan:
-        key = (x.shape[1], x.device, x.dtype, weights_key(self))
-        plan = self._plans.get(key)
-        if plan is None:
-            with torch.no_grad():
-                plan = _DensePlan(self, x.shape[1], x.shape[2], x.device, x.dtype)
-            self._plans = {key: plan}  # one horizon in use at a time: keep the latest only
-        return plan
+        # one horizon in use at a time: the latest plan is kept
+        return self._plan_cache.get(
+            self,
+            (x.shape[1], x.shape[2], x.device, x.dtype),
+            lambda: _DensePlan(self, x.shape[1], x.shape[2], x.device, x.dtype),
+        )
 
 
 def _conv_map(conv: nn.Module, cin: int, T: int, device, dtype) -> tuple[Tensor, Tensor, int]:
