@@ -4,8 +4,8 @@ For the encoder, one denoising step (DiffPush's eps), the push-outcome model, th
 model and the whole 32-sample bidirectional DDIM request: the time at batch 1 and 32 on each
 backend (services/models/backend.py), the FLOPs each backend executes (FlopCounterMode), what
 that is of the machine's matmul ceiling, and the largest difference between the two outputs.
-The backends are timed alternately, repetition by repetition, so a load change on shared
-cores hits both alike.
+The backends are timed alternately, repetition by repetition (and in alternating order), so a
+load change on shared cores hits both alike.
 """
 
 from __future__ import annotations
@@ -112,8 +112,9 @@ def component_figures(
                 bundle.set_backend(b)
                 outs[b] = _tensors(case.run())  # warm: builds the fast forms, oneDNN kernels
                 flops[b] = _flops(case.run)
-            for _ in range(case.reps):
-                for b in BACKENDS:
+            for rep in range(case.reps):
+                # alternate which backend goes first: the second of a pair runs on warmer caches
+                for b in BACKENDS if rep % 2 == 0 else BACKENDS[::-1]:
                     bundle.set_backend(b)
                     _sync(bundle.device)
                     t0 = time.perf_counter()
