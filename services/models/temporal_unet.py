@@ -6,9 +6,9 @@ GroupNorm (per-sample, so batching never changes a row's output) and Mish activa
 Two backends compute the same function (docs/decisions/0017-dense-horizon-sampler.md):
 ``reference`` runs the modules as defined (training always does); ``fast`` (inference, the
 default) runs each convolution as one matmul by a dense map over the whole short horizon
-(T <= 8), built from the weights on first use. At T = 2 a 5-tap convolution's padded taps are
-60 % of oneDNN's work, and a [B, C*T] x [C*T, C'*T] matmul runs near the matmul ceiling where
-the small convolutions ran at a third of it.
+(8 steps here; the map grows with T^2), built from the weights on first use. At T = 2 a
+5-tap convolution's padded taps are 60 % of oneDNN's work, and a [B, C*T] x [C*T, C'*T]
+matmul runs near the matmul ceiling where the small convolutions ran at a third of it.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ _MISH_SMALL = 2048
 
 def fast_mish(x: Tensor) -> Tensor:
     """Mish, x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2): one exp2 instead of
-    aten::mish's exp, log1p and tanh (2-3x faster on a CPU at batch 32; within 2e-6 of it).
+    aten::mish's exp, log1p and tanh (about 2x faster on a CPU at batch 32; within 2e-6).
     Above 20, n / (n + 2) is 1 in float32, and the clamp keeps n finite. Constants are 0-d
     tensors: a Python scalar operand costs a conversion per call."""
     if x.numel() < _MISH_SMALL:
@@ -179,7 +179,9 @@ class TemporalUnet(nn.Module):
         )
 
 
-def _conv_map(conv: nn.Module, cin: int, T: int, device, dtype) -> tuple[Tensor, Tensor, int]:
+def _conv_map(
+    conv: nn.Module, cin: int, T: int, device: torch.device, dtype: torch.dtype
+) -> tuple[Tensor, Tensor, int]:
     """A 1-D (transposed) convolution over a horizon T as a dense map on [B, cin*T] (channel
     major, the [B, C, T] layout flattened): (matrix [cin*T, cout*T'], bias [cout*T'], T').
     Columns are the convolution of each one-hot input, so the entries are the weights
@@ -195,8 +197,9 @@ def _conv_map(conv: nn.Module, cin: int, T: int, device, dtype) -> tuple[Tensor,
     else:
         raise TypeError(f"no dense map for {type(conv).__name__}")
     t_out = out.shape[-1]
-    bias = conv.bias.to(dtype) if conv.bias is not None else torch.zeros(out.shape[1])
-    return out.reshape(cin * T, -1), bias.to(device)[:, None].expand(-1, t_out).reshape(-1), t_out
+    bias = conv.bias if conv.bias is not None else torch.zeros(out.shape[1])
+    bias = bias.to(device, dtype)[:, None].expand(-1, t_out).reshape(-1)
+    return out.reshape(cin * T, -1), bias, t_out
 
 
 def _time_major_rows(m: Tensor, cin: int, T: int) -> Tensor:
@@ -207,7 +210,9 @@ def _time_major_rows(m: Tensor, cin: int, T: int) -> Tensor:
 class _DenseBlock:
     """ResidualTemporalBlock on flattened [B, C*T]: b1 and the 1x1 residual share one matmul."""
 
-    def __init__(self, blk: ResidualTemporalBlock, cin: int, T: int, device, dtype) -> None:
+    def __init__(
+        self, blk: ResidualTemporalBlock, cin: int, T: int, device: torch.device, dtype: torch.dtype
+    ) -> None:
         conv1, gn1 = blk.b1.block[0], blk.b1.block[1]
         conv2, gn2 = blk.b2.block[0], blk.b2.block[1]
         m1, b1, _ = _conv_map(conv1, cin, T, device, dtype)
@@ -231,7 +236,7 @@ class _DenseBlock:
         return out.add_(y[:, n:] if self.res else h)
 
 
-def _flat_norm(gn: nn.GroupNorm, T: int, dtype) -> tuple[int, Tensor, Tensor, float]:
+def _flat_norm(gn: nn.GroupNorm, T: int, dtype: torch.dtype) -> tuple[int, Tensor, Tensor, float]:
     """A GroupNorm's groups and its affine repeated over the horizon, for _norm_mish."""
     w = gn.weight.to(dtype)[:, None].expand(-1, T).reshape(-1).contiguous()
     b = gn.bias.to(dtype)[:, None].expand(-1, T).reshape(-1).contiguous()
@@ -252,7 +257,9 @@ class _DensePlan:
     convolution (plus GroupNorm and Mish), the same function as the modules to float
     round-off. Built for one horizon, device and dtype."""
 
-    def __init__(self, net: TemporalUnet, T: int, cin: int, device, dtype) -> None:
+    def __init__(
+        self, net: TemporalUnet, T: int, cin: int, device: torch.device, dtype: torch.dtype
+    ) -> None:
         self.downs: list[tuple[_DenseBlock, _DenseBlock, tuple[Tensor, Tensor] | None]] = []
         embs: list[nn.Linear] = []
         c, t = cin, T
