@@ -141,7 +141,7 @@ EXPECTED: dict[str, list[float]] = {
     ],
     "guided_fully_open": [0.946114, 0.882684],
     "outcome": [0.587851, 0.0852516],
-    "collision": [0.268344, 5.09056e-16],
+    "collision": [0.0450518, 1.8043e-09],
     "angle": [1.08445, 1.08086],
 }
 

@@ -45,20 +45,20 @@ def test_the_way_in_is_clear_of_points_beside_it_and_blocked_by_points_on_it(sce
 
 
 def test_hand_boxes_hold_the_hand_where_the_robot_puts_it(scene) -> None:  # noqa: ANN001
-    """Each box, placed at the grasp target's world pose, contains its link's origin."""
-    from planner_client.domains.microwave.learned_collision import link_frame
+    """In some configuration, each hand link's surface points, taken to the world by the
+    link's pose and into the grasp target's frame, lie inside that link's hand box."""
+    from planner_client.domains.microwave.learned_collision import link_frame, link_points
     from planner_client.motion import preserved_configuration
     from sim.robot.panda import EE_LINK, HOME
 
     panda = scene.panda
     boxes = grasping.hand_boxes(panda, 0.03)
+    pts = link_points(panda, grasping.HAND_LINKS)
     with preserved_configuration(panda):
         panda.set_config(0.1, np.asarray(HOME) + 0.2, 0.03)
         t0, r0 = link_frame(panda.client, panda.body, panda.link[EE_LINK])
         for name, (centre, half, rot) in zip(grasping.HAND_LINKS, boxes, strict=True):
-            lo, hi = (np.asarray(v) for v in panda.client.getAABB(panda.body, panda.link[name]))
-            world_c = t0 + r0 @ centre
-            # the world AABB's centre is the box's centre turned into the world
-            assert np.allclose(world_c, (lo + hi) / 2, atol=0.01), name
-            assert np.all(half > 0)
-            assert np.allclose(rot @ rot.T, np.eye(3), atol=1e-6)
+            t, r = link_frame(panda.client, panda.body, panda.link[name])
+            local = ((t + pts[name] @ r.T - t0) @ r0 - centre) @ rot
+            assert np.all(np.abs(local) <= half + 1e-6), name
+            assert np.all(half < 0.15), name  # a link's own box, not the whole hand's
