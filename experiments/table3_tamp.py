@@ -3,7 +3,9 @@
 Rows are (task, sampling): the paper's Close, Close c*, Stow-Close, Stow-Close c*,
 Stow-Close-B c*, and the one it lacks, Stow-Close-B with rejection sampling. Per row:
 #actions (Move / Stow / Push, mean over solved runs), PSR (solved / runs), ESR (executions
-reaching the goal / solved runs), median and p90 planning time, stream and sampler calls.
+reaching the goal / solved runs: the first plan's, open loop as in the paper), the success
+after looking again and re-planning (closed loop, over solved runs), median and p90 planning
+time of the first plan, stream and sampler calls.
 Episodes only loop here: `experiments.tamp.run_episode` plans and executes each one.
 """
 
@@ -43,6 +45,7 @@ class Table3Config:
     rows: tuple[str, ...] = tuple(r[0] for r in ROWS)
     max_time: float = 120.0
     out: Path | None = None  # PNGs of one plan per task (and per-run rows as JSON)
+    replans: int = TampConfig.replans  # looks and re-plans after the first execution
 
     def __post_init__(self) -> None:
         known = [r[0] for r in ROWS]
@@ -57,6 +60,7 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     solved = [r for r in rows if r["planned"]]
     times = [r["plan"]["planning_time_s"] for r in rows]
     ok = [r for r in solved if r.get("executed")]
+    looped = [r for r in solved if r.get("success")]
     calls = [sum(r["plan"]["stats"]["stream_calls"].values()) for r in rows]
     sampler = [r["plan"]["sampler"]["requests"] for r in rows]
     return {
@@ -67,6 +71,10 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         else None,
         "psr": len(solved) / len(rows),
         "esr": len(ok) / len(solved) if solved else None,
+        "esr_replanning": len(looped) / len(solved) if solved else None,
+        "replans_mean": float(np.mean([r.get("closed_loop", {}).get("replans", 0) for r in solved]))
+        if solved
+        else None,
         "planning_s_median": float(np.median(times)),
         "planning_s_p90": float(np.percentile(times, 90)),
         "stream_calls_mean": float(np.mean(calls)),
@@ -78,9 +86,10 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "seed": r["seed"],
                 "status": r["plan"]["status"],
                 "judgement": r.get("execution", {}).get("judgement"),
+                "after_replanning": r.get("closed_loop", {}).get("judgement"),
             }
             for r in rows
-            if not r.get("executed")
+            if not r.get("success")
         ],  # fmt: skip
     }
 
@@ -107,26 +116,31 @@ def run(
                 gif = str(cfg.out / f"{task}_{sampling}_seed{cfg.seed + k}.gif")
             row = run_episode(client, TampConfig(task=task, seed=cfg.seed + k,
                                                  sampling=sampling, max_time=cfg.max_time,
-                                                 gif=gif))  # fmt: skip
+                                                 gif=gif, replans=cfg.replans))  # fmt: skip
             if gif is not None and row.get("execution", {}).get("gif"):
                 drawn.add(task)
             rows.append(row)
         episodes[name] = rows
         table.append(summarize(name, rows))
-    return {"config": {"runs": cfg.runs, "seed": cfg.seed, "max_time": cfg.max_time},
+    return {"config": {"runs": cfg.runs, "seed": cfg.seed, "max_time": cfg.max_time,
+                       "replans": cfg.replans},
             "table": table, "episodes": episodes}  # fmt: skip
 
 
 def markdown(result: dict[str, Any]) -> str:
-    head = ("| row | #actions | PSR | ESR | planning s, median / p90 | stream calls | sampler "
-            "requests | paper #actions / PSR / ESR |")  # fmt: skip
-    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    head = ("| row | #actions | PSR | ESR | ESR re-planning (re-plans) | planning s, median / "
+            "p90 | stream calls | sampler requests | paper #actions / PSR / ESR |")  # fmt: skip
+    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     for r in result["table"]:
         paper = "-" if r["paper"] is None else " / ".join(f"{v:.2f}" for v in r["paper"])
         act = "-" if r["actions"] is None else f"{r['actions']:.2f}"
         esr = "-" if r["esr"] is None else f"{r['esr']:.2f}"
+        loop = "-"
+        if r["esr_replanning"] is not None:
+            loop = f"{r['esr_replanning']:.2f} ({r['replans_mean']:.1f})"
         lines.append(
-            f"| {r['row']} | {act} | {r['psr']:.2f} | {esr} | {r['planning_s_median']:.0f} / "
+            f"| {r['row']} | {act} | {r['psr']:.2f} | {esr} | {loop} | "
+            f"{r['planning_s_median']:.0f} / "
             f"{r['planning_s_p90']:.0f} | {r['stream_calls_mean']:.0f} | "
             f"{r['sampler_requests_mean']:.0f} | {paper} |"
         )

@@ -4,12 +4,18 @@ the full arm in the same scene, and the judgement on ground truth.
 The planner gets what a robot would have (`sim.tasks.TaskInstance.known`: the boxes' sizes
 and poses, the robot's start; and the observed cloud); the asset and its door angle are used
 only to observe, to execute and to judge.
+
+After the first plan executes, the robot looks again and re-plans from what it sees (a new
+cloud of the door where it now is, the boxes where they now are, the goal less the boxes it
+saw land where its Stow put them), up to `replans` times; a plan with no actions means the
+planner finds the goal already holds. The first execution's judgement is the paper's ESR
+(open loop); the judgement after the re-plans is the closed-loop one.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +45,11 @@ class TampConfig:
     asset: str | None = None  # a door URDF (None: the seed's held-out procedural asset)
     gif: str | None = None
     execute: bool = True
+    replans: int = 2  # looks again and plans again after executing, at most this often
+
+    def __post_init__(self) -> None:
+        if self.replans < 0:
+            raise ValueError(f"replans must be >= 0, got {self.replans}")
 
     def planner(self) -> PlannerConfig:
         return PlannerConfig(sampling=self.sampling, seed=self.seed, max_time=self.max_time)
@@ -59,6 +70,41 @@ def problem_of(task: TaskInstance) -> MicrowaveProblem:
         goal_door=task.goal_door,
         goal_stowed=list(task.goal_stowed),
     )
+
+
+STOWED_TOL = 0.03  # m: a box this close to where its Stow put it counts as stowed
+
+
+def observed_again(
+    task: TaskInstance,
+    door_angle: float,
+    poses: dict[str, np.ndarray],
+    stowed: set[str],
+    look: int,
+) -> MicrowaveProblem | None:
+    """What the robot is told and sees after executing: a new cloud of the door at
+    `door_angle` (the same viewpoint, fresh sensor noise), the boxes at their `poses`, the
+    goal less the boxes in `stowed`; None when no goal is left."""
+    asset = ArticulatedAsset.from_dict(dict(task.scene.asset))
+    cloud = observe(asset, np.asarray(task.scene.object_pose), door_angle,
+                    viewpoint=task.viewpoint_seed, seed=task.seed + 7919 * look)  # fmt: skip
+    known = task.known()
+    boxes = {n: KnownBox.from_dict(n, {"size": d["size"], "pose": list(poses[n])})
+             for n, d in known.items()}  # fmt: skip
+    left = [b for b in task.goal_stowed if b not in stowed]
+    if task.goal_door is None and not left:
+        return None
+    return MicrowaveProblem(clouds=[cloud], boxes=boxes, rail_x=task.rail_x,
+                            goal_door=task.goal_door, goal_stowed=left)  # fmt: skip
+
+
+def seen_stowed(plan: MicrowavePlan, poses: dict[str, np.ndarray]) -> set[str]:
+    """The boxes the plan stowed that the robot sees where their Stow put them."""
+    return {
+        b
+        for b, target in plan.stow_targets.items()
+        if np.linalg.norm(np.asarray(poses[b][:3]) - target[:3]) < STOWED_TOL
+    }
 
 
 def load_asset(path: str | None) -> ArticulatedAsset | None:
@@ -87,12 +133,52 @@ def run_episode(client: SamplerClientBase, cfg: TampConfig) -> dict[str, Any]:
         "planned": plan.solved,
     }
     if plan.solved and cfg.execute:
-        from experiments.tamp_execution import execute_plan
+        from experiments.tamp_execution import SceneRun
 
-        row["execution"] = execute_plan(task, plan, gif=cfg.gif)
-        row["executed"] = bool(row["execution"]["judgement"]["success"])
+        with SceneRun(task, frames=cfg.gif is not None) as run:
+            row["execution"] = run.execute(plan)
+            row["executed"] = bool(row["execution"]["judgement"]["success"])
+            row["closed_loop"] = closed_loop(client, cfg, task, run, plan)
+            gif = run.save(cfg.gif) if cfg.gif else None
+        row["execution"]["gif"] = None if gif is None else str(gif)
+        row["success"] = row["closed_loop"]["success"]
     row["wall_s"] = round(time.perf_counter() - t0, 2)
     return row
+
+
+def closed_loop(
+    client: SamplerClientBase,
+    cfg: TampConfig,
+    task: TaskInstance,
+    run: Any,
+    plan: MicrowavePlan,
+) -> dict[str, Any]:
+    """Look again and re-plan after `plan` executed in `run`, up to cfg.replans times."""
+    stowed: set[str] = set()
+    attempts: list[dict[str, Any]] = []
+    last = plan
+    for look in range(1, cfg.replans + 1):
+        poses = run.box_poses()
+        stowed |= seen_stowed(last, poses)
+        problem = observed_again(task, run.door_angle(), poses, stowed, look)
+        if problem is None:
+            break
+        pcfg = replace(cfg.planner(), seed=cfg.seed + 100_003 * look)
+        again = plan_task(problem, client, pcfg)
+        attempt: dict[str, Any] = {"look": look, "plan": again.summary()}
+        attempts.append(attempt)
+        if not again.solved or not again.actions:
+            break  # nothing more the planner can do, or it sees the goal reached
+        attempt["execution"] = run.execute(again)
+        last = again
+    verdict = run.judge().to_dict()
+    return {
+        "replans": sum(1 for a in attempts if "execution" in a),
+        "looks": attempts,
+        "replanning_time_s": round(sum(a["plan"]["planning_time_s"] for a in attempts), 3),
+        "judgement": verdict,
+        "success": bool(verdict["success"]),
+    }
 
 
 __all__ = ["MicrowavePlan", "TampConfig", "problem_of", "run_episode"]

@@ -18,7 +18,7 @@ from planner_client.domains.microwave import MicrowavePlan
 from sim.perception.camera import Viewpoint, render
 from sim.robot.executor import SceneExecutor
 from sim.scene import build_scene
-from sim.tasks import TaskInstance, judge
+from sim.tasks import Judgement, TaskInstance, judge
 
 FRAME_EVERY_S = 0.6  # s of motion between GIF frames
 SETTLE_S = 0.5  # the boxes come to rest before the plan starts
@@ -77,19 +77,62 @@ def _chunks(path: np.ndarray, times: np.ndarray | None, every_s: float, ex: Scen
         yield path[a : b + 1], t[a : b + 1] - t[a]
 
 
-def execute_plan(task: TaskInstance, plan: MicrowavePlan, gif: str | None = None) -> dict:
-    """Run every step of `plan` in the task's scene; the judgement and what happened."""
-    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
-    try:
-        ex = SceneExecutor(built)
-        ex.settle(SETTLE_S)
-        frames = _Frames(task, built.client, gif is not None)
-        frames.grab("start")
+class SceneRun:
+    """The task's scene under physics for a whole episode: plans execute in it one after
+    another (a re-plan starts where the last execution left the world), and the robot can
+    look at it again between them.
+
+    ```python
+    with SceneRun(task, frames=True) as run:
+        record = run.execute(plan)
+        angle, poses = run.door_angle(), run.box_poses()
+        gif = run.save("out.gif")
+    ```
+    """
+
+    def __init__(self, task: TaskInstance, frames: bool = False) -> None:
+        self.task = task
+        self.built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+        try:
+            self.ex = SceneExecutor(self.built)
+            self.ex.settle(SETTLE_S)
+            self.frames = _Frames(task, self.built.client, frames)
+            self.frames.grab("start")
+        except BaseException:
+            self.built.client.disconnect()
+            raise
+        self.plans = 0
+
+    def __enter__(self) -> SceneRun:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.built.client.isConnected():
+            self.built.client.disconnect()
+
+    def door_angle(self) -> float:
+        return float(self.ex.door_angle())
+
+    def box_poses(self) -> dict[str, np.ndarray]:
+        return {n: self.ex.box_pose(n) for n in self.built.boxes}
+
+    def judge(self) -> Judgement:
+        return judge(self.task, self.door_angle(), self.box_poses())
+
+    def execute(self, plan: MicrowavePlan) -> dict[str, Any]:
+        """Run every step of `plan` from the world as it is; what happened, and the
+        judgement of the world after it."""
+        ex, frames = self.ex, self.frames
+        self.plans += 1
+        tag = f"plan {self.plans}: " if self.plans > 1 else ""
         events: list[dict[str, Any]] = []
         unexpected: set[str] = set()
         push_angles: list[float] = []
         for step in plan.steps:
-            caption = step.label
+            caption = tag + step.label
             if step.kind == "follow":
                 assert step.path is not None
                 err = 0.0
@@ -113,18 +156,27 @@ def execute_plan(task: TaskInstance, plan: MicrowavePlan, gif: str | None = None
                 events.append({"step": step.label})
                 frames.grab(caption)
         ex.settle(SETTLE_S)
-        poses = {n: ex.box_pose(n) for n in built.boxes}
-        verdict = judge(task, ex.door_angle(), poses)
-        frames.grab(f"end: {'success' if verdict.success else 'failure'}, door "
+        verdict = self.judge()
+        frames.grab(f"{tag}end: {'success' if verdict.success else 'failure'}, door "
                     f"{verdict.door_angle:.2f} rad")  # fmt: skip
-        out = frames.save(gif) if gif else None
         return {
             "judgement": verdict.to_dict(),
             "push_final_angles": [round(a, 4) for a in push_angles],
             "grasp_failures": sum(1 for e in events if e.get("success") is False),
             "unexpected_contacts": sorted(unexpected),
             "events": events,
-            "gif": None if out is None else str(out),
         }
-    finally:
-        built.client.disconnect()
+
+    def save(self, gif: str | Path) -> Path | None:
+        """The GIF of everything executed so far (and its PNG strip)."""
+        return self.frames.save(gif)
+
+
+def execute_plan(task: TaskInstance, plan: MicrowavePlan, gif: str | None = None) -> dict:
+    """Run every step of `plan` in the task's scene, from its start; the judgement and what
+    happened."""
+    with SceneRun(task, frames=gif is not None) as run:
+        out = run.execute(plan)
+        path = run.save(gif) if gif else None
+    out["gif"] = None if path is None else str(path)
+    return out

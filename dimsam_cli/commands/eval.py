@@ -535,6 +535,9 @@ def tamp(
         None, "--row", help="rows to run (repeat; default all): " + ", ".join(TAMP_ROWS)
     ),
     max_time: float = typer.Option(120.0, help="planning limit per run, s"),
+    replans: int = typer.Option(
+        2, min=0, help="after executing, look again and re-plan at most this often"
+    ),
     service: str | None = SERVICE,
     out: Path | None = typer.Option(None, help="folder for the GIFs and per-run JSON"),
     as_json: bool = typer.Option(False, "--json"),
@@ -549,7 +552,7 @@ def tamp(
 
     with clear_errors():
         cfg = Table3Config(runs=runs, seed=seed, rows=tuple(rows or TAMP_ROWS),
-                           max_time=max_time, out=out)  # fmt: skip
+                           max_time=max_time, out=out, replans=replans)  # fmt: skip
     with service_client(service) as client, clear_errors(), Progress(transient=True) as bar:
         task = bar.add_task("table III", total=runs * len(cfg.rows))
 

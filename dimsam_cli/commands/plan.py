@@ -151,5 +151,5 @@ def _plan_microwave(
             f"error: no plan within the {max_time:.0f} s limit ({row['plan']['status']})", err=True
         )
         raise typer.Exit(1)
-    if not row.get("executed", True):
-        raise typer.Exit(3)  # planned, but the execution missed the goal
+    if not row.get("success", True):
+        raise typer.Exit(3)  # planned, but the execution (and its re-plans) missed the goal

@@ -93,8 +93,26 @@ def plan_report(row: dict[str, Any]) -> str:
             f" rad, stowed {j['stowed']}, off the table {j['off_table']}, grasp failures "
             f"{ex['grasp_failures']})"
         )
-        if ex.get("gif"):
-            lines.append(f"wrote {ex['gif']}")
+    loop = row.get("closed_loop")
+    if loop is not None:
+        for a in loop["looks"]:
+            q = a["plan"]
+            seen = (
+                "the goal holds"
+                if q["status"] == "solved" and not q["actions"]
+                else (f"{q['status']} in {q['planning_time_s']:.1f} s: " + "; ".join(q["actions"]))
+            )
+            lines.append(f"look {a['look']}: {seen}")
+            if "execution" in a:
+                j = a["execution"]["judgement"]
+                lines.append(f"  executed: door {j['door_angle']:.3f} rad")
+        j = loop["judgement"]
+        lines.append(
+            f"after {loop['replans']} re-plans: {'SUCCESS' if loop['success'] else 'FAILURE'} "
+            f"(door {j['door_angle']:.3f} rad, stowed {j['stowed']})"
+        )
+    if ex is not None and ex.get("gif"):
+        lines.append(f"wrote {ex['gif']}")
     return "\n".join(lines)
 
 

@@ -13,8 +13,14 @@ import torch
 
 pytest.importorskip("pybullet")
 
-from experiments.tamp import problem_of  # noqa: E402
-from experiments.tamp_execution import execute_plan  # noqa: E402
+from experiments.tamp import (  # noqa: E402
+    TampConfig,
+    closed_loop,
+    observed_again,
+    problem_of,
+    seen_stowed,
+)
+from experiments.tamp_execution import SceneRun, execute_plan  # noqa: E402
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa: E402
 from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
 from planner_client.domains.microwave.planner import read_initial  # noqa: E402
@@ -92,6 +98,62 @@ def test_a_plan_that_misses_in_execution_is_reported_as_such(http_plan) -> None:
     )
     ex = execute_plan(wrong, plan)
     assert not ex["judgement"]["success"] and not ex["judgement"]["door_closed"]
+
+
+def test_looking_again_after_a_miss_replans_from_where_the_door_is(http, http_plan) -> None:  # noqa: ANN001
+    """The miss above, in closed loop: the robot observes the door where the wrong push left
+    it, plans again from that cloud and executes the new plan in the same world."""
+    task, plan = http_plan
+    wrong = replace(
+        task, scene=replace(task.scene, door_angle=min(1.55, task.scene.door_angle + 0.4))
+    )
+    cfg = TampConfig(task="close", seed=SEED, max_time=CFG.max_time, replans=1)
+    with SceneRun(wrong) as run:
+        run.execute(plan)
+        missed = run.door_angle()
+        loop = closed_loop(http, replace(cfg), wrong, run, plan)
+    assert missed > 0.2
+    (look,) = loop["looks"]
+    assert look["plan"]["status"] == "solved" and look["plan"]["actions"], look["plan"]
+    assert "execution" in look and loop["replans"] == 1
+    assert loop["judgement"] == look["execution"]["judgement"]  # judged on the same world
+    assert loop["success"] == loop["judgement"]["success"]
+
+
+def test_looking_again_at_a_reached_goal_plans_nothing(http, http_plan) -> None:  # noqa: ANN001
+    task, plan = http_plan
+    cfg = TampConfig(task="close", seed=SEED, max_time=CFG.max_time, replans=2)
+    with SceneRun(task) as run:
+        first = run.execute(plan)
+        loop = closed_loop(http, cfg, task, run, plan)
+    assert first["judgement"]["success"]
+    assert loop["replans"] == 0 and len(loop["looks"]) == 1  # one look: the goal holds
+    assert loop["looks"][0]["plan"]["actions"] == [] and loop["success"]
+
+
+def test_what_the_robot_is_told_after_executing() -> None:
+    task = sample_task("stow-close", 4)
+    poses = {n: np.asarray(d["pose"]) + 0.0 for n, d in task.known().items()}
+    (goal_box,) = task.goal_stowed
+    poses[goal_box][:3] += [0.0, 0.05, 0.0]
+    again = observed_again(task, 0.3, poses, set(), 1)
+    assert again is not None and again.goal_stowed == [goal_box]
+    assert np.allclose(again.boxes[goal_box].pose, poses[goal_box])  # where it is now
+    first = problem_of(task).clouds[0]
+    assert again.clouds[0].shape[1] == 3 and not np.array_equal(again.clouds[0], first)
+    assert observed_again(task, 0.3, poses, {goal_box}, 1).goal_stowed == []  # type: ignore[union-attr]
+    no_door = replace(task, goal_door=None)
+    assert observed_again(no_door, 0.3, poses, {goal_box}, 1) is None
+
+
+def test_a_stow_counts_where_the_robot_sees_the_box_it_put() -> None:
+    from planner_client.domains.microwave import MicrowavePlan
+
+    target = np.array([0.1, 0.8, 0.55, 0.0, 0.0, 0.0, 1.0])
+    plan = MicrowavePlan("solved", [], [], 1.0, {}, {}, stow_targets={"b": target})
+    near = {"b": target + np.array([0.01, 0.0, 0.0, 0, 0, 0, 0])}
+    away = {"b": target + np.array([0.0, -0.08, 0.0, 0, 0, 0, 0])}
+    assert seen_stowed(plan, near) == {"b"} and seen_stowed(plan, away) == set()
 
 
 def _execute_pick_place(task, t, box: str) -> np.ndarray:  # noqa: ANN001

@@ -101,6 +101,8 @@ class MicrowavePlan:
     stats: dict[str, Any]
     sampler: dict[str, Any]  # requests and seconds per service operation
     predicted: list[dict[str, Any]] = field(default_factory=list)  # per push: predictions
+    # box -> the pose its plan's last Stow puts it at (how a robot tells a stow it executed)
+    stow_targets: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def solved(self) -> bool:
@@ -163,8 +165,10 @@ def plan_task(
         stats = sol.stats.to_dict()
         if not sol.solved:
             return MicrowavePlan(sol.status, [], [], elapsed, stats, metered.summary())
-        actions, steps, predicted = plan_steps(sol.plan_values())
-        return MicrowavePlan("solved", actions, steps, elapsed, stats, metered.summary(), predicted)
+        values = sol.plan_values()
+        actions, steps, predicted = plan_steps(values)
+        return MicrowavePlan("solved", actions, steps, elapsed, stats, metered.summary(),
+                             predicted, stow_targets(values))  # fmt: skip
     finally:
         scene.close()
 
@@ -204,6 +208,17 @@ def plan_steps(
         else:  # pragma: no cover - the domain has no other actions
             raise ValueError(f"unknown action {name!r}")
     return actions, steps, predicted
+
+
+def stow_targets(plan: list[tuple[str, tuple[Any, ...]]]) -> dict[str, np.ndarray]:
+    """Box -> the pose the plan's Stow leaves it at (a later Move of the box undoes it)."""
+    out: dict[str, np.ndarray] = {}
+    for name, args in plan:
+        if name in ("move", "stow"):
+            out.pop(args[0].name, None)
+            if name == "stow":
+                out[args[0].name] = np.asarray(args[2].pose)
+    return out
 
 
 def step_dict(s: ExecStep) -> dict[str, Any]:
