@@ -32,7 +32,7 @@ approach planning wins.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -517,14 +517,16 @@ def plan_arm_push(
     start: Sequence[float] | np.ndarray | None = None,
     *,
     approach: bool | None = None,
+    accept: Callable[[np.ndarray], bool] | None = None,
 ) -> ArmPushPlan:
     """Joint path executing tool `waypoints` [K, 3] (world frame, positions of the push
     tool's tip, `push_tool_tip`) with the Panda, approaching from `start` (default: its
     current configuration) around `obstacles` (PyBullet body ids in the robot's client, e.g.
     the object at its current state). `approach` (default: `config.approach`) False returns
     the push alone: path[0] is the first waypoint's configuration (IK seeded from `start`),
-    push_start == 0, and no motion is planned. The robot's joints are restored before
-    returning."""
+    push_start == 0, and no motion is planned. `accept` (optional) vets an orientation's
+    push rows [n, 8] before its approach is planned (False: the next orientation). The
+    robot's joints are restored before returning."""
     cfg = config or PushMotionConfig()
     with_approach = cfg.approach if approach is None else bool(approach)
     wps = _check_waypoints(waypoints)
@@ -555,6 +557,12 @@ def plan_arm_push(
             fails[name] = err
             continue
         ik_time += time.perf_counter() - t0
+        with preserved_configuration(panda):
+            rejected = accept is not None and not accept(push)
+        if rejected:
+            fails[name] = _Fail("rejected", "the push's rows were not accepted")
+            tried[name] = fails[name].reason
+            continue
         path_in, kind, straight = push[:1], "none", 0
         if with_approach:
             t1 = time.perf_counter()

@@ -62,7 +62,7 @@ from planner_client.motion import (
     preserved_configuration,
     solve_ik,
 )
-from planner_client.motion.push import AUTO_ORDER, PushMotionConfig, plan_arm_push
+from planner_client.motion.push import PushMotionConfig, plan_arm_push
 from planner_client.samplers import PushSampler, Reading
 from planner_client.tamp import Stream, StreamInfo, stream
 from sim.dataset.labels import FULLY_CLOSED_MAX, FULLY_OPEN_MIN
@@ -239,20 +239,16 @@ class MicrowaveStreams:
         sd = None if cands.predicted_std is None else float(cands.predicted_std[i])
         z2 = LatentState(np.asarray(cands.z[i][-1]), plane=plane, predicted_angle=mu,
                          predicted_std=sd)  # fmt: skip
-        orientation = self._push_orientation(q, z1, z2)
-        if orientation is None:
-            return None
         with preserved_configuration(panda):
+            # the first orientation (AUTO_ORDER) whose push keeps the arm behind the tool
+            # off the object, with an approach from rest
             plan = plan_arm_push(
                 panda,
                 q,
                 self.state_obstacles(z1),
-                PushMotionConfig(
-                    orientation=orientation,
-                    seed=self.cfg.seed,
-                    approach_time_s=self.cfg.motion_time_s,
-                ),
+                PushMotionConfig(seed=self.cfg.seed, approach_time_s=self.cfg.motion_time_s),
                 start=home,
+                accept=lambda rows: self._arm_clear(rows, z1, z2),
             )
         if not plan.ok:
             return None
@@ -271,21 +267,6 @@ class MicrowaveStreams:
         tr = PushTraj(q, push, times, np.asarray(cands.z[i]), plane, goal, p_goal, mu,
                       to_start=to_start, to_rest=to_rest)  # fmt: skip
         return (tr, z2)
-
-    def _push_orientation(self, q: np.ndarray, z1: LatentState, z2: LatentState) -> str | None:
-        """The first hand orientation (`AUTO_ORDER`) whose push keeps the arm behind the tool
-        off the object: the tool touches the door by design, but the hand or wrist sunk in
-        the object at the push's start (its state z1) or end (z2) would be stopped by it."""
-        panda = self.scene.panda
-        for name in AUTO_ORDER:
-            with preserved_configuration(panda):
-                plan = plan_arm_push(
-                    panda, q, self.state_obstacles(z1),
-                    PushMotionConfig(orientation=name, seed=self.cfg.seed, approach=False),
-                )  # fmt: skip
-                if plan.ok and self._arm_clear(plan.path, z1, z2):
-                    return name
-        return None
 
     def _arm_clear(self, push: np.ndarray, z1: LatentState, z2: LatentState) -> bool:
         """The links behind the tool, along the first and the second half of the push, at

@@ -137,6 +137,27 @@ def test_push_alone_without_the_approach(scene: dict[str, Any], home: np.ndarray
     assert len(path_times(alone.path)) == len(alone.path)
 
 
+def test_a_rejected_orientation_passes_to_the_next(scene: dict[str, Any], home: np.ndarray) -> None:
+    """`accept` vets each orientation's push rows before its approach: rejecting the first
+    one the auto order finds gives the next feasible one, with the rows `accept` saw."""
+    panda, wps, la = scene["panda"], scene["wps"], scene["la"]
+    auto = PushMotionConfig(seed=0)
+    first = plan_arm_push(panda, wps, [la.body], auto, start=home)
+    assert first.ok
+    seen: list[np.ndarray] = []
+
+    def not_first(rows: np.ndarray) -> bool:
+        seen.append(rows)
+        return len(seen) > 1
+
+    other = plan_arm_push(panda, wps, [la.body], auto, start=home, accept=not_first)
+    assert other.ok and other.orientation != first.orientation, other.tried
+    assert other.tried[first.orientation].startswith("the push's rows were not accepted")
+    np.testing.assert_allclose(seen[-1][-1], other.path[-1])  # the push it vetted ends the path
+    none = plan_arm_push(panda, wps, [la.body], auto, start=home, accept=lambda rows: False)
+    assert not none.ok and none.failure == "rejected"
+
+
 def test_tool_orientations() -> None:
     """Every orientation is a rotation whose z (the tool) and x (the fingers) point as
     named; auto tries each one once."""
