@@ -43,6 +43,9 @@ def plan(
     ),
     asset: str | None = typer.Option(None, "--asset", help="Microwave: any door URDF."),
     gif: str | None = typer.Option(None, "--gif", help="Microwave: GIF of the execution."),
+    replans: int = typer.Option(
+        2, "--replans", min=0, help="Microwave: look again and re-plan after executing, at most."
+    ),
     problem: str = typer.Option("obstacle", "--problem", help="Named problem or path to a .json."),
     seed: int = typer.Option(0, "--seed", help="Seed for the samplers."),
     planner: str = typer.Option("pyperplan", "--planner", help="pyperplan | fast_downward"),
@@ -63,7 +66,7 @@ def plan(
         from experiments.tamp import TampConfig
 
         limit = TampConfig().max_time if max_time is None else max_time
-        _plan_microwave(task, seed, sampling, service, asset, gif, limit, as_json)
+        _plan_microwave(task, seed, sampling, service, asset, gif, limit, as_json, replans)
         return
     max_time = 60.0 if max_time is None else max_time
     if domain.lower() not in ("2d", "two_d"):
@@ -130,6 +133,7 @@ def _plan_microwave(
     gif: str | None,
     max_time: float,
     as_json: bool,
+    replans: int = 2,
 ) -> None:
     from dimsam_cli.commands.tamp import (
         check_inputs,
@@ -142,7 +146,7 @@ def _plan_microwave(
 
     check_inputs(task, sampling, asset)
     cfg = TampConfig(task=task, seed=seed, sampling=sampling, max_time=max_time, asset=asset,
-                     gif=gif)  # fmt: skip
+                     gif=gif, replans=replans)  # fmt: skip
     with service_client(service) as client, clear_errors():
         row = run_episode(client, cfg)
     dump(row, as_json, plan_report(row))
