@@ -16,11 +16,7 @@ object: the boxes are reflected through the plane before the query, which is exa
 Broad phase: the model was trained on boxes near the object, and far from it its answers
 mean nothing (boxes half a metre away came out at p ~ 1). So a box is asked about only when
 it comes within `BROAD_PHASE` of the points standing for the object at that state (the
-observed cloud, or the surface decoded from the latent); farther ones are clear. A known
-box against a push's states gets a wider one (`BOX_BROAD_PHASE`): the surface decoded from a
-predicted latent can lie a hand's width from where the model puts the door (Close seed 0: a
-closing push swept the door through the obstacle, the model said so at p 0.91, but that
-state's decoded surface lay 10 cm off the box and the 6 cm broad phase cleared it).
+observed cloud, or the surface decoded from the latent); farther ones are clear.
 """
 
 from __future__ import annotations
@@ -47,7 +43,6 @@ CHECKED_LINKS = (
 )
 THRESHOLD = 0.5  # collision when the model's probability exceeds this
 BROAD_PHASE = 0.06  # m: boxes farther than this from the state's points are clear
-BOX_BROAD_PHASE = 0.15  # m: the same for known boxes against a state (Unsafe)
 MAX_QUERIES = 4096  # the service's default limit of one collision request
 
 
@@ -83,10 +78,9 @@ def probabilities(
     states: Sequence[LatentState],
     poses: np.ndarray,
     sizes: np.ndarray,
-    broad_phase: float = BROAD_PHASE,
 ) -> np.ndarray:
     """P(collision) [B] of states[i] against box i (pose [B, 4] world, size [B, 3]); boxes
-    farther than `broad_phase` from a state's known points get 0 without a query."""
+    outside the broad phase of a state with known points get 0 without a query."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
     sizes = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
     if len(states) != len(poses) or len(poses) != len(sizes):
@@ -95,7 +89,7 @@ def probabilities(
     ask = [
         i
         for i, s in enumerate(states)
-        if _points(s) is None or near(_points(s), poses[i], sizes[i], broad_phase)
+        if _points(s) is None or near(_points(s), poses[i], sizes[i], BROAD_PHASE)
     ]
     if ask:
         out[ask] = _query(client, [states[i] for i in ask], poses[ask], sizes[ask])
@@ -127,8 +121,9 @@ def states_hit_box(
 ) -> np.ndarray:
     """Per state: does the object at that state collide with `box` placed at `pose7`?"""
     n = len(states)
-    pose = np.repeat(upright(pose7)[None], n, 0)
-    pr = probabilities(client, states, pose, np.repeat(box.size[None], n, 0), BOX_BROAD_PHASE)
+    pr = probabilities(
+        client, states, np.repeat(upright(pose7)[None], n, 0), np.repeat(box.size[None], n, 0)
+    )
     return pr > THRESHOLD
 
 

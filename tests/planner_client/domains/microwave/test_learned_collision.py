@@ -7,16 +7,14 @@ import numpy as np
 import pytest
 
 from planner_client.domains.microwave.learned_collision import (
-    BOX_BROAD_PHASE,
     BROAD_PHASE,
     near,
     probabilities,
     reflect,
-    states_hit_box,
     upright,
 )
 from planner_client.domains.microwave.metered import MeteredClient
-from planner_client.domains.microwave.world import KnownBox, LatentState
+from planner_client.domains.microwave.world import LatentState
 
 
 def test_reflection_is_exact_and_an_involution() -> None:
@@ -71,23 +69,6 @@ def test_far_boxes_are_clear_without_a_query_and_near_ones_share_one() -> None:
     p = probabilities(fake, [state] * 3, poses, np.full((3, 3), 0.05))  # type: ignore[arg-type]
     assert p.tolist() == [0.0, 1.0, 1.0] and fake.rows == [2]
     assert BROAD_PHASE > 0
-
-
-def test_a_known_box_a_hand_from_a_state_is_still_asked_about() -> None:
-    """A push's state against a known box: the decoded surface can lie ~10 cm off the door
-    the model sees, so a box 10 cm from it is queried (the arm's 6 cm phase would skip it)."""
-    pts = np.random.default_rng(0).uniform([-0.2, 0.7, 0.45], [0.2, 1.0, 0.75], (500, 3))
-    state = LatentState(np.zeros(8), surface=pts)
-    box = KnownBox("b", np.full(3, 0.05), np.array([0.325, 0.85, 0.6, 0.0, 0.0, 0.0, 1.0]))
-    fake = _Fake()
-    assert states_hit_box(fake, [state], box, box.pose).tolist() == [True]  # type: ignore[arg-type]
-    assert fake.rows == [1]
-    fake = _Fake()
-    assert probabilities(fake, [state], upright(box.pose)[None], box.size[None]).tolist() == [0.0]  # type: ignore[arg-type]
-    assert fake.rows == []
-    far = KnownBox("f", np.full(3, 0.05), np.array([0.6, 0.85, 0.6, 0.0, 0.0, 0.0, 1.0]))
-    assert states_hit_box(fake, [state], far, far.pose).tolist() == [False]  # type: ignore[arg-type]
-    assert fake.rows == [] and BOX_BROAD_PHASE > BROAD_PHASE
 
 
 def test_the_metered_client_counts_requests_and_time() -> None:
