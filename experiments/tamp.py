@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,6 +32,9 @@ from shared_schemas.client import SamplerClientBase
 from sim.objects.urdf_asset import ArticulatedAsset
 from sim.push.execute import observe
 from sim.tasks import TaskInstance, sample_task
+
+if TYPE_CHECKING:  # pybullet scenes load only when an episode executes
+    from experiments.tamp_execution import SceneRun
 
 
 @dataclass(frozen=True)
@@ -56,20 +59,9 @@ class TampConfig:
 
 
 def problem_of(task: TaskInstance) -> MicrowaveProblem:
-    """What the planner is told, and sees, of `task`."""
-    asset = ArticulatedAsset.from_dict(dict(task.scene.asset))
-    pose = np.asarray(task.scene.object_pose)
-    cloud = observe(
-        asset, pose, task.scene.door_angle, viewpoint=task.viewpoint_seed, seed=task.seed
-    )
-    boxes = {n: KnownBox.from_dict(n, d) for n, d in task.known().items()}
-    return MicrowaveProblem(
-        clouds=[cloud],
-        boxes=boxes,
-        rail_x=task.rail_x,
-        goal_door=task.goal_door,
-        goal_stowed=list(task.goal_stowed),
-    )
+    """What the planner is told, and sees, of `task` at its start."""
+    poses = {n: np.asarray(d["pose"]) for n, d in task.known().items()}
+    return _told(task, task.scene.door_angle, poses, list(task.goal_stowed), look=0)
 
 
 STOWED_TOL = 0.03  # m: a box this close to where its Stow put it counts as stowed
@@ -85,17 +77,28 @@ def observed_again(
     """What the robot is told and sees after executing: a new cloud of the door at
     `door_angle` (the same viewpoint, fresh sensor noise), the boxes at their `poses`, the
     goal less the boxes in `stowed`; None when no goal is left."""
-    asset = ArticulatedAsset.from_dict(dict(task.scene.asset))
-    cloud = observe(asset, np.asarray(task.scene.object_pose), door_angle,
-                    viewpoint=task.viewpoint_seed, seed=task.seed + 7919 * look)  # fmt: skip
-    known = task.known()
-    boxes = {n: KnownBox.from_dict(n, {"size": d["size"], "pose": list(poses[n])})
-             for n, d in known.items()}  # fmt: skip
     left = [b for b in task.goal_stowed if b not in stowed]
     if task.goal_door is None and not left:
         return None
+    return _told(task, door_angle, poses, left, look)
+
+
+def _told(
+    task: TaskInstance,
+    door_angle: float,
+    poses: dict[str, np.ndarray],
+    goal_stowed: list[str],
+    look: int,
+) -> MicrowaveProblem:
+    """The observation of look `look` (0: the first; each its own sensor noise) with the
+    boxes' sizes and `poses` and the task's goal."""
+    asset = ArticulatedAsset.from_dict(dict(task.scene.asset))
+    cloud = observe(asset, np.asarray(task.scene.object_pose), door_angle,
+                    viewpoint=task.viewpoint_seed, seed=task.seed + 7919 * look)  # fmt: skip
+    boxes = {n: KnownBox.from_dict(n, {"size": d["size"], "pose": list(poses[n])})
+             for n, d in task.known().items()}  # fmt: skip
     return MicrowaveProblem(clouds=[cloud], boxes=boxes, rail_x=task.rail_x,
-                            goal_door=task.goal_door, goal_stowed=left)  # fmt: skip
+                            goal_door=task.goal_door, goal_stowed=goal_stowed)  # fmt: skip
 
 
 def seen_stowed(plan: MicrowavePlan, poses: dict[str, np.ndarray]) -> set[str]:
@@ -150,7 +153,7 @@ def closed_loop(
     client: SamplerClientBase,
     cfg: TampConfig,
     task: TaskInstance,
-    run: Any,
+    run: SceneRun,
     plan: MicrowavePlan,
 ) -> dict[str, Any]:
     """Look again and re-plan after `plan` executed in `run`, up to cfg.replans times."""

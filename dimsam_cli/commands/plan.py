@@ -133,7 +133,7 @@ def _plan_microwave(
     gif: str | None,
     max_time: float,
     as_json: bool,
-    replans: int = 2,
+    replans: int,
 ) -> None:
     from dimsam_cli.commands.tamp import (
         check_inputs,

@@ -111,7 +111,7 @@ def test_looking_again_after_a_miss_replans_from_where_the_door_is(http, http_pl
     with SceneRun(wrong) as run:
         run.execute(plan)
         missed = run.door_angle()
-        loop = closed_loop(http, replace(cfg), wrong, run, plan)
+        loop = closed_loop(http, cfg, wrong, run, plan)
     assert missed > 0.2
     (look,) = loop["looks"]
     assert look["plan"]["status"] == "solved" and look["plan"]["actions"], look["plan"]
