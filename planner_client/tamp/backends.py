@@ -88,7 +88,10 @@ def _solve_pyperplan(task: StripsTask, weight: float, max_time: float) -> Search
 
         def get_successor_states(self, state):  # type: ignore[no-untyped-def]
             self.expanded += 1
-            if self.expanded % 64 == 0 and time.perf_counter() > deadline:
+            # every expansion: one evaluates hFF for each successor, which on a task of
+            # thousands of operators takes seconds (64 between checks overran a 150 s
+            # planning budget by 115 s)
+            if time.perf_counter() > deadline:
                 raise PlannerTimeout("pyperplan search timed out")
             out = [(o, o.apply(state)) for o in self.free if o.applicable(state)]
             for f in sorted(state):

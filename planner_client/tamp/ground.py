@@ -19,7 +19,10 @@ preconditions, so both back ends get the same compiled task):
 3. Negative fluent literals ``not F`` become a complement atom ``~F`` that every operator
    adding ``F`` deletes and every operator deleting ``F`` adds (standard compilation).
 4. The goal (which may be existential, e.g. ``exists z. AtLatentState(o,z) & DoorOpen(o,z)``)
-   becomes one ``__goal__`` operator per DNF term that adds the single goal atom.
+   becomes one ``__goal__`` operator per DNF term that adds the single goal atom. A
+   conjunctive goal is compiled part by part (its DNF is the product of its parts'): each
+   part's operators add that part's atom and end the plan (every action requires that no
+   part was checked yet), and one operator needs every part's atom.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from __future__ import annotations
 import itertools
 from collections import defaultdict
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from planner_client.tamp.pddl import (
     Action,
@@ -47,6 +50,7 @@ Literal = tuple[bool, Fact]
 Term = tuple[frozenset[Literal], frozenset[Fact]]  # (fluent literals, static supports)
 GOAL_ACTION = "__goal__"
 GOAL_FACT: Fact = ("__goal-reached__",)
+ENDING: Fact = ("__goal-checking__",)  # a part of a conjunctive goal was checked
 MAX_TERMS = 20000
 
 _TRUE: list[Term] = [(frozenset(), frozenset())]
@@ -99,18 +103,28 @@ class FactIndex:
         """The argument tuples of ``pred`` with ``arity`` arguments by their values at
         ``key_pos``, each list in index order; kept up to date as facts are added (an
         index only grows, so the new tuples are its last)."""
+        return self._entry(pred, arity, key_pos)[1]
+
+    def per_key(self, pred: str, arity: int, key_pos: tuple[int, ...]) -> float:
+        """The mean number of tuples per key of `lookup(pred, arity, key_pos)`."""
+        entry = self._entry(pred, arity, key_pos)
+        return entry[2] / max(1, len(entry[1]))
+
+    def _entry(self, pred: str, arity: int, key_pos: tuple[int, ...]) -> list:  # type: ignore[type-arg]
+        # [tuples of pred looked at, {key: tuples}, tuples of this arity indexed]
         k = (pred, arity, key_pos)
         entry = self._tables.get(k)
         if entry is None:
-            entry = self._tables[k] = [0, defaultdict(list)]
+            entry = self._tables[k] = [0, defaultdict(list), 0]
         idx = self.by_pred.get(pred, {})
         if entry[0] < len(idx):
             table = entry[1]
             for tup in itertools.islice(idx, entry[0], None):
                 if len(tup) == arity:
                     table[tuple(tup[j] for j in key_pos)].append(tup)
+                    entry[2] += 1
             entry[0] = len(idx)
-        return entry[1]
+        return entry
 
     def add(self, f: Fact) -> bool:
         if f in self.all:
@@ -123,21 +137,43 @@ class FactIndex:
         return f in self.all
 
 
+def _join_order(
+    atoms: list[tuple[tuple[str, ...], str, FactIndex]], bound: set[str]
+) -> list[tuple[tuple[str, ...], dict[tuple[str, ...], list[tuple[str, ...]]], tuple[int, ...]]]:
+    """Greedy join order of `atoms` ((args, predicate, index) each) given the variables
+    `bound` already: next the atom with the fewest tuples per key of its bound positions
+    (an atom sharing a bound variable before a large unconstrained one, so a join of
+    tablepose(b,p2) atlatent(o,z) atpose(b,p1) pickplace(b,p1,p2,t,o,z) does not enumerate
+    every pose times every state before pickplace ties them). Returns (args, lookup
+    table, key positions) per step, in order; ties keep the input order."""
+    bound = set(bound)
+    left = list(atoms)
+    steps = []
+    while left:
+        best = None
+        for i, (args, pred, idx) in enumerate(left):
+            key_pos = tuple(j for j, x in enumerate(args) if not x.startswith("?") or x in bound)
+            n = idx.per_key(pred, len(args), key_pos) if len(left) > 1 else 0.0
+            if best is None or n < best[0]:
+                best = (n, i, key_pos)
+        assert best is not None
+        args, pred, idx = left.pop(best[1])
+        steps.append((args, idx.lookup(pred, len(args), best[2]), best[2]))
+        bound.update(x for x in args if x.startswith("?"))
+    return steps
+
+
 def join(
     atoms: list[Fact], index: FactIndex, sub: dict[str, str] | None = None
 ) -> Iterator[dict[str, str]]:
     """Every extension of ``sub`` under which all ``atoms`` (facts whose ``?x`` arguments are
-    variables) are in ``index``: smallest predicate first, each atom looking up only the
-    tuples that agree with what is bound so far, so the bindings come in the order a scan of
-    every tuple would give them."""
-    order = sorted(atoms, key=lambda a: index.size(a[0]))
+    variables) are in ``index``: in `_join_order`, each atom looking up only the tuples that
+    agree with what is bound so far, in index order (so the order is deterministic)."""
     bound = set(sub or ())
     steps = []
-    for a in order:
-        args = a[1:]
-        key_pos = tuple(j for j, x in enumerate(args) if not x.startswith("?") or x in bound)
+    for args, table, key_pos in _join_order([(a[1:], a[0], index) for a in atoms], bound):
         free = tuple((j, x) for j, x in enumerate(args) if x.startswith("?") and x not in bound)
-        steps.append((args, index.lookup(a[0], len(args), key_pos), key_pos, free))
+        steps.append((args, table, key_pos, free))
         bound.update(x for x in args if x.startswith("?"))
 
     def rec(i: int, cur: dict[str, str]) -> Iterator[dict[str, str]]:
@@ -270,9 +306,9 @@ class Grounder:
     ) -> Iterator[dict[str, str]]:
         """All extensions of ``sub`` to ``params`` under which every atom may hold.
 
-        A join: atoms are taken smallest index first, and each looks up only the tuples that
+        A join: atoms are taken in `_join_order`, and each looks up only the tuples that
         agree with what is bound so far (a hash index on those positions), in index order,
-        so the bindings come in the same order as a scan of every tuple would give."""
+        so the order is deterministic."""
         pvars = {v for v, _ in params}
         usable = []
         for a in atoms:
@@ -281,16 +317,14 @@ class Grounder:
                 continue
             if all((not x.startswith("?")) or x in pvars or x in sub for x in a.args):
                 usable.append((a, idx))
-        usable.sort(key=lambda ai: ai[1].size(ai[0].pred))
         ptypes = dict(params)
         bound = set(sub)
         steps = []
-        for a, idx in usable:
-            is_var = [x.startswith("?") for x in a.args]
-            key_pos = tuple(j for j, x in enumerate(a.args) if not is_var[j] or x in bound)
-            free = tuple((j, x) for j, x in enumerate(a.args) if is_var[j] and x not in bound)
-            steps.append((a.args, idx.lookup(a.pred, len(a.args), key_pos), key_pos, free))
-            bound.update(x for j, x in enumerate(a.args) if is_var[j])
+        order = _join_order([(a.args, a.pred, idx) for a, idx in usable], bound)
+        for args, table, key_pos in order:
+            free = tuple((j, x) for j, x in enumerate(args) if x.startswith("?") and x not in bound)
+            steps.append((args, table, key_pos, free))
+            bound.update(x for x in args if x.startswith("?"))
 
         def rec(i: int, cur: dict[str, str]) -> Iterator[dict[str, str]]:
             if i == len(steps):
@@ -497,18 +531,32 @@ def ground_task(
             for k, (lits, sups) in enumerate(g.dnf(act.precondition, b, True)):
                 name = f"{act.name}({','.join(args)})" + (f"#{k}" if k else "")
                 raw.append(GroundOp(name, act.name, args, lits, add, delete, sups))
-    for k, (lits, sups) in enumerate(g.dnf(goal, {}, True)):
-        raw.append(
-            GroundOp(
-                f"{GOAL_ACTION}#{k}",
-                GOAL_ACTION,
-                (),
-                lits,
-                frozenset([GOAL_FACT]),
-                frozenset(),
-                sups,
-            )
-        )
+    parts = goal.args if isinstance(goal, And) and len(goal.args) > 1 else (goal,)
+    if len(parts) == 1:
+        for k, (lits, sups) in enumerate(g.dnf(goal, {}, True)):
+            raw.append(GroundOp(f"{GOAL_ACTION}#{k}", GOAL_ACTION, (), lits,
+                                frozenset([GOAL_FACT]), frozenset(), sups))  # fmt: skip
+    else:
+        # a conjunctive goal's DNF is the product of its parts' (doorclosed(z) for every
+        # state times stowed(b) for every stow pose ran past 20000 terms): each part gets
+        # its own operators, which end the plan (no action applies after one) and add the
+        # part's fact; one more needs every part's fact
+        raw = [replace(op, pre=op.pre | {(False, ENDING)}) for op in raw]
+        done, checks = [], []
+        for i, part in enumerate(parts):
+            fact = (f"{GOAL_FACT[0]}-{i}",)
+            done.append(fact)
+            terms = g.dnf(part, {}, True)
+            if not terms:
+                checks = []  # a part that can never hold: no goal operator at all
+                break
+            for k, (lits, sups) in enumerate(terms):
+                checks.append(GroundOp(f"{GOAL_ACTION}#{i}.{k}", GOAL_ACTION, (), lits,
+                                       frozenset([fact, ENDING]), frozenset(), sups))  # fmt: skip
+        if checks:
+            raw += checks
+            raw.append(GroundOp(GOAL_ACTION, GOAL_ACTION, (), frozenset((True, f) for f in done),
+                                frozenset([GOAL_FACT]), frozenset(), frozenset()))  # fmt: skip
 
     negated = {f for op in raw for p, f in op.pre if not p}
     s_init = set(init) | {complement(f) for f in negated if f not in init}

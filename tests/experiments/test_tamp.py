@@ -254,7 +254,7 @@ def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  
         )
         box = problem.boxes[problem.goal_stowed[0]]
         p1 = BoxPose(box.name, box.pose, "initial")
-        poses = streams.stow_pose_gen(box, p1, "mw")
+        poses = streams.stow_pose_gen(box, p1, "mw", z0)
         motion = None
         for _ in range(6):
             out = next(poses)

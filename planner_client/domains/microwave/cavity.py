@@ -80,19 +80,23 @@ def sample_stow_poses(
     toward: np.ndarray | None = None,
     pool: int = 6,
     accept: Callable[[np.ndarray], bool] | None = None,
+    rejects: int | None = None,
 ) -> Iterator[np.ndarray | None]:
     """Box centre poses (xyz + quat xyzw) inside the cavity, as a stream: each `next` makes
     up to `tries` draws and yields a pose, or None when none fitted. `yaws` (rad, world):
     the range the box's yaw is drawn from. `toward` (unit xy, world): each `next` draws up
     to `pool` fits and yields the one furthest that way (the cavity's front, where the arm
     reaching in keeps its wrist and forearm outside). `accept`: a further test a fit must
-    pass to count (the caller's, e.g. that the hand's way in is free)."""
+    pass to count (the caller's, e.g. that the hand's way in is free); `rejects`: a `next`
+    gives up (None) after this many fits in a row failed it (a door shut in front of the
+    cavity fails every one, and each test costs milliseconds)."""
     pts = np.asarray(points, dtype=np.float64)
     size = np.asarray(size, dtype=np.float64)
     lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
     want = 1 if toward is None else pool
     while True:
         fits = []
+        refused = 0
         for _ in range(tries):
             xy = rng.uniform(lo, hi)
             yaw = float(rng.uniform(*yaws))
@@ -102,7 +106,12 @@ def sample_stow_poses(
             pose = np.array([xy[0], xy[1], z, 0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
             if accept is None or accept(pose):
                 fits.append(pose)
+                refused = 0
                 if len(fits) == want:
+                    break
+            else:
+                refused += 1
+                if rejects is not None and refused >= rejects:
                     break
         if not fits:
             yield None

@@ -12,11 +12,17 @@
                  :existential-preconditions)
   (:predicates
     ; static, certified by streams or given
-    (articulated ?o) (box ?b) (latent ?o ?z) (pose ?b ?p) (tablepose ?b ?p) (stowpose ?b ?p)
+    (articulated ?o) (box ?b) (other ?b ?b2) (latent ?o ?z) (pose ?b ?p) (tablepose ?b ?p)
+    (stowpose ?b ?p)
+    (pickable ?b ?p)                       ; b picked up at p: on the table (initial or placed)
+    (stowfor ?b ?p1 ?p ?o ?z)              ; stow pose p of b picked at p1: the way in clear
+                                           ; with o at state z
+    (stowat ?b ?p ?o ?z)                   ; stow pose p of b sampled with o at state z
     (traj ?t) (pushtraj ?tr)
     (diffpush ?o ?z1 ?tr ?z2)              ; DiffPush: a push of o from z1 to z2, with the
                                            ; arm's motions to its start and back
     (pickplace ?b ?p1 ?p2 ?t ?o ?z)        ; pick b at p1, carry, place at p2, o at state z
+    (carries ?t ?b)                        ; the motion t carries box b
     (doorclosed ?o ?z) (dooropen ?o ?z)    ; learned door classifiers on z
     (cfreepose ?b ?p ?b2 ?p2)              ; boxes apart (true geometry)
     (cfreetraj ?t ?b2 ?p2)                 ; arm (and held box) clear of b2 at p2 (true geometry)
@@ -26,14 +32,14 @@
     ; fluents
     (atpose ?b ?p) (atlatent ?o ?z)
     ; derived
-    (unsafepose ?b ?p) (unsafetraj ?t) (unsafepush ?tr) (stowed ?b))
+    (unsafepose ?b ?p) (unsafetraj ?t ?b) (unsafepush ?tr) (stowed ?b))
 
   ; pick b at p1 and place it at p2 on the table
   (:action move
     :parameters (?b ?p1 ?p2 ?t ?o ?z)
     :precondition (and (tablepose ?b ?p2) (pickplace ?b ?p1 ?p2 ?t ?o ?z) (atpose ?b ?p1)
                        (atlatent ?o ?z) (cfreeplace ?b ?p2 ?o ?z)
-                       (not (unsafepose ?b ?p2)) (not (unsafetraj ?t)))
+                       (not (unsafepose ?b ?p2)) (not (unsafetraj ?t ?b)))
     :effect (and (atpose ?b ?p2) (not (atpose ?b ?p1))))
 
   ; pick b at p1 and place it at p2 inside the articulated object's cavity
@@ -41,7 +47,7 @@
     :parameters (?b ?p1 ?p2 ?t ?o ?z)
     :precondition (and (stowpose ?b ?p2) (pickplace ?b ?p1 ?p2 ?t ?o ?z) (atpose ?b ?p1)
                        (atlatent ?o ?z) (cfreeplace ?b ?p2 ?o ?z)
-                       (not (unsafepose ?b ?p2)) (not (unsafetraj ?t)))
+                       (not (unsafepose ?b ?p2)) (not (unsafetraj ?t ?b)))
     :effect (and (atpose ?b ?p2) (not (atpose ?b ?p1))))
 
   ; the paper's Push: DiffPush(o, z_1, q_1, ..., z_T, q_T), not Unsafe(o, z_t) for every t
@@ -53,8 +59,9 @@
   (:derived (unsafepose ?b ?p)
     (exists (?b2 ?p2) (and (atpose ?b2 ?p2) (not (= ?b ?b2)) (not (cfreepose ?b ?p ?b2 ?p2)))))
 
-  (:derived (unsafetraj ?t)
-    (exists (?b2 ?p2) (and (atpose ?b2 ?p2) (not (cfreetraj ?t ?b2 ?p2)))))
+  ; the arm carrying b along t against every other placed box (b moves with the arm)
+  (:derived (unsafetraj ?t ?b)
+    (exists (?b2 ?p2) (and (atpose ?b2 ?p2) (not (= ?b ?b2)) (not (cfreetraj ?t ?b2 ?p2)))))
 
   ; Unsafe(o, z_t) of the paper, for every state of the push, against every placed box
   (:derived (unsafepush ?tr)

@@ -39,7 +39,9 @@ def pddl_problem(problem: MicrowaveProblem) -> str:
     for b in sorted(problem.boxes):
         p = initial_pose_name(b)
         objs += [b, p]
-        init += [f"(box {b})", f"(pose {b} {p})", f"(atpose {b} {p})"]
+        init += [f"(box {b})", f"(pose {b} {p})", f"(pickable {b} {p})", f"(atpose {b} {p})"]
+        # distinct boxes: a motion is checked only against the boxes it does not carry
+        init += [f"(other {b} {b2})" for b2 in sorted(problem.boxes) if b2 != b]
     return "\n".join(
         [
             "(define (problem microwave-task)",

@@ -75,7 +75,11 @@ OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the objec
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
 GRASP_ROUND = 16  # grasps one stow-pose call looks through for one that reaches the box
 STOW_TRIES = 6  # cavity poses with a clear way in one stow-pose call tests for the arm
-FALLBACK_TRIES = 2  # then poses tested past the table and boxes alone
+TABLE_TRIES = 4  # table poses one table-pose call tests for the arm
+TABLE_GRASPS = 8  # grasps tested per table pose
+# cavity fits in a row whose way in is blocked before a stow-pose call gives up: 14-24 of
+# 40 fits pass at a predicted wide-open door, 0 of 40 at a door ajar
+LANE_REJECTS = 30
 TOWARD_ROBOT = np.array([0.0, -1.0])  # the robot faces the table along +y
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
@@ -359,8 +363,11 @@ class MicrowaveStreams:
         yaw0 = float(upright(b.pose)[3])
         if b.name in self.scene.problem.goal_stowed:  # put down where its stow grasp reaches
             yaw0 = grasping.facing_yaw(b.size, yaw0)
+        grasps = grasping.grasps(b.size, self.rng)
+        yaw_now = float(upright(b.pose)[3])
         while True:
             out = None
+            reached = 0
             for _ in range(200):
                 xy = self.rng.uniform([x0, y0], [x1, y1])
                 if np.min(np.linalg.norm(obj - xy, axis=1)) < reach:
@@ -370,57 +377,82 @@ class MicrowaveStreams:
                 yaw = float(yaw0 + self.rng.uniform(-0.3, 0.3))
                 z = TABLE_TOP_Z + b.size[2] / 2 + 1e-3
                 pose = np.array([xy[0], xy[1], z, 0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
-                out = (BoxPose(b.name, pose, "table"),)
-                break
+                p = BoxPose(b.name, pose, "table")
+                # a placement the arm can put the box down at, with a grasp that reaches
+                # it where it stands too: of 9 poses drawn on the table alone, the arm
+                # placed the Stow-Close-B box at none (seed 1)
+                ok = any(
+                    grasping.reaches_ahead(g, yaw_now) and grasping.reaches_ahead(g, yaw)
+                    and self._conf(b, p, g, None)
+                    for g in itertools.islice(grasps, TABLE_GRASPS)
+                )  # fmt: skip
+                if ok:
+                    out = (p,)
+                    break
+                reached += 1
+                if reached >= TABLE_TRIES:
+                    break
             yield out
 
-    def stow_pose_gen(self, b: KnownBox, p1: BoxPose, o: str) -> Iterator[tuple[BoxPose] | None]:
-        """Cavity placements for box b picked up at p1, each with the grasp that reaches in
-        (a side grasp faces into the cavity, away from the robot)."""
+    def stow_pose_gen(
+        self, b: KnownBox, p1: BoxPose, o: str, z: LatentState
+    ) -> Iterator[tuple[BoxPose] | None]:
+        """Cavity placements for box b picked up at p1 with the object at state z, each with
+        the grasp that reaches in (a side grasp faces into the cavity, away from the robot).
+        The way in must be clear at z: a door standing in front of the cavity fails the call
+        in a fraction of a second, before any IK, so the planner learns a stow there is out
+        of reach and looks for a state that admits it (a push opening the door)."""
         del o
         grasps = grasping.grasps(b.size, self.rng, grasping.STOW_GRASPS)
         yaw0 = float(upright(p1.pose)[3])
         while True:
-            # the same grasp must pick the box up first: the first of a round of grasps
-            # that reaches it from the robot's side and picks it up around the object as
-            # observed (a call fails when none does)
-            g = next(
-                (g for g in itertools.islice(grasps, GRASP_ROUND)
-                 if grasping.reaches_ahead(g, yaw0) and self._conf(b, p1, g, self.z0)),
-                None,
-            )  # fmt: skip
+            # side grasps that reach the box at p1 from the robot's side; every one of them
+            # reaches into the cavity the same way (away from the robot), so the first
+            # one's way in at z decides the call before any IK
+            round_ = [g for g in itertools.islice(grasps, GRASP_ROUND)
+                      if grasping.reaches_ahead(g, yaw0)]  # fmt: skip
+            clear = None
+            if round_:
+                clear = self._cavity_poses(b, round_[0], z)
+                first = next(clear)
+            if clear is None or first is None:
+                yield None  # the way in is blocked at z (or no grasp reaches the box)
+                continue
+            # the same grasp must pick the box up first: the first of the round that picks
+            # it up around the object as observed
+            g = next((g for g in round_ if self._conf(b, p1, g, self.z0)), None)
             if g is None:
                 yield None
                 continue
-            kw = {"floor_min": TABLE_TOP_Z + 0.004, "yaws": grasping.stow_yaws(g),
-                  "toward": TOWARD_ROBOT}  # fmt: skip
-            clear = sample_stow_poses(self.object_points, b.size, self.rng,
-                                      accept=lambda pose, g=g: self._lane_clear(b, pose, g),
-                                      **kw)  # fmt: skip
-            anywhere = sample_stow_poses(self.object_points, b.size, self.rng, **kw)
-            yield self._reachable_stow(b, g, clear, anywhere)
+            if g is not round_[0]:  # its own yaws: the cavity poses drawn for it
+                clear = self._cavity_poses(b, g, z)
+            else:
+                clear = itertools.chain([first], clear)
+            yield self._reachable_stow(b, g, clear, z)
 
-    def _lane_clear(self, b: KnownBox, pose: np.ndarray, g: Any) -> bool:
-        """`grasping.stow_lane_clear` against the object as observed."""
-        kept, _ = self.scene.stow_points(self.z0, pose, b.size, grasping.slide_out(pose, g))
+    def _cavity_poses(self, b: KnownBox, g: Any, z: LatentState) -> Iterator[np.ndarray | None]:
+        """Cavity poses of b (`cavity.sample_stow_poses`, nearest the front) at the yaws
+        grasp g stows at, whose way in is clear at z."""
+        return sample_stow_poses(
+            self.object_points, b.size, self.rng, floor_min=TABLE_TOP_Z + 0.004,
+            yaws=grasping.stow_yaws(g), toward=TOWARD_ROBOT, rejects=LANE_REJECTS,
+            accept=lambda pose: self._lane_clear(b, pose, g, z),
+        )  # fmt: skip
+
+    def _lane_clear(self, b: KnownBox, pose: np.ndarray, g: Any, z: LatentState) -> bool:
+        """`grasping.stow_lane_clear` against the object at state z (observed: its cloud;
+        predicted: its decoded surface)."""
+        kept, _ = self.scene.stow_points(z, pose, b.size, grasping.slide_out(pose, g))
         return grasping.stow_lane_clear(self.scene, kept, b, pose, g)
 
-    def _reachable_stow(self, b, g, clear, anywhere):  # type: ignore[no-untyped-def]
-        """The first of a few cavity poses whose way in is clear (`clear`) that the arm can
-        stow b at with grasp g around the object as observed; else the first of a few
-        (`anywhere`) it reaches past the table and boxes alone: the door may stand where a
-        later push moves it. None when none is found."""
+    def _reachable_stow(self, b, g, clear, z):  # type: ignore[no-untyped-def]
+        """The first of a few cavity poses whose way in is clear at z (`clear`) that the arm
+        can stow b at with grasp g around the object at z; None when none is found."""
         for pose in itertools.islice(clear, STOW_TRIES):
             if pose is None:
                 break  # no fit passes: the way in is blocked everywhere
             p2 = BoxPose(b.name, pose, "stow", grasp=g)
-            if self._conf(b, p2, g, self.z0):
-                return (p2,)
-        for pose in itertools.islice(anywhere, FALLBACK_TRIES):
-            if pose is None:
-                break
-            p2 = BoxPose(b.name, pose, "stow", grasp=g)
-            if self._conf(b, p2, g, None):
+            if self._conf(b, p2, g, z):
                 return (p2,)
         return None
 
@@ -431,10 +463,13 @@ class MicrowaveStreams:
         configuration a stow pose was chosen for is the one its pick-and-place uses."""
         if p.kind == "stow" and z is not None and not z.observed:
             # the body stands where it was observed, only the door moves: a predicted state
-            # takes the configuration found around the observed one (else past the table
-            # and boxes), and the learned check certifies its slide against the state
-            # (`_pick_place`), as the paper checks every predicted state
-            return self._conf(b, p, g, self.z0) or self._conf(b, p, g, None)
+            # takes the configuration found around the observed one where the observed door
+            # leaves the way in clear (else past the table and boxes), and the learned check
+            # certifies its slide against the state (`_pick_place`), as the paper checks
+            # every predicted state
+            if self._lane_clear(b, p.pose, g, self.z0):
+                return self._conf(b, p, g, self.z0) or self._conf(b, p, g, None)
+            return self._conf(b, p, g, None)
         key = (p, id(g), z)
         if key not in self._confs:
             with preserved_configuration(self.scene.panda):
@@ -464,8 +499,7 @@ class MicrowaveStreams:
         return grasping.stow_conf(self.scene, b, pose, g, self.rng, inside, outside, restarts)
 
     def cfree_pose(self, b: KnownBox, p: BoxPose, b2: KnownBox, p2: BoxPose) -> bool:
-        if b.name == b2.name:
-            return True
+        """Box b at p and another box b2 at p2 apart (true geometry)."""
         c = self.scene.client
         a, d = self.scene.box_probe(b.size), self.scene.box_probe(b2.size, second=True)
         c.resetBasePositionAndOrientation(a, p.pose[:3].tolist(), p.pose[3:].tolist())
@@ -482,12 +516,17 @@ class MicrowaveStreams:
         home = self.scene.problem.home
         yaw1, yaw2 = float(upright(p1.pose)[3]), float(upright(p2.pose)[3])
         while True:
-            g = p2.grasp if p2.grasp is not None else next(grasps, None)
+            if p2.grasp is not None:
+                g = p2.grasp
+            else:  # a call plans the next grasp that reaches both ends from the robot's side
+                g = next((g for g in itertools.islice(grasps, GRASP_ROUND)
+                          if grasping.reaches_ahead(g, yaw1)
+                          and grasping.reaches_ahead(g, yaw2)), None)  # fmt: skip
             if g is None:
-                return
-            if not (grasping.reaches_ahead(g, yaw1) and grasping.reaches_ahead(g, yaw2)):
                 yield None
                 continue
+            if not (grasping.reaches_ahead(g, yaw1) and grasping.reaches_ahead(g, yaw2)):
+                return  # the stow pose's one grasp does not reach the box at p1
             if p2.grasp is not None and not (self._conf(b, p1, g, z) and self._conf(b, p2, g, z)):
                 return  # the stow pose's one grasp picks or places nowhere around z
             yield self._pick_place(b, p1, p2, g, z, home)
@@ -589,10 +628,9 @@ class MicrowaveStreams:
                     return True
         return False
 
-    def cfree_traj(self, t: Motion, b2: KnownBox, p2: BoxPose) -> bool:
-        """The motion (every segment, with the box it carries) clear of box b2 at p2."""
-        if t.held is not None and t.held[0] == b2.name:
-            return True
+    def cfree_traj(self, t: Motion, b: KnownBox, b2: KnownBox, p2: BoxPose) -> bool:
+        """The motion carrying b (every segment, with the box) clear of box b2 at p2."""
+        del b  # in the domain only: a motion is tested against the boxes it does not carry
         for _, path, held_name in t.segments or [("path", t.path, None)]:
             att = None
             if held_name is not None and t.held is not None:
@@ -621,6 +659,10 @@ class MicrowaveStreams:
     def streams(self) -> list[Stream]:
         cheap = StreamInfo(p_success=0.95, overhead=0.05, eager=True)
         learned_test = StreamInfo(p_success=0.8, overhead=0.3)
+        # a door test is one classifier call on an observed state, arithmetic on a
+        # predicted one: decided as soon as a state is real, so no plan relies on a door
+        # predicate its state is known not to hold
+        door_test = StreamInfo(p_success=0.5, overhead=0.05, eager=True)
         push_specs = (
             [("diffpush-closed", "fully_closed"), ("diffpush-open", "fully_open")]
             if self.cfg.sampling == "conditional"
@@ -647,7 +689,7 @@ class MicrowaveStreams:
                 ["(doorclosed ?o ?z)"],
                 self.door_test("fully_closed"),
                 kind="test",
-                info=learned_test,
+                info=door_test,
             ),
             stream(
                 "door-open",
@@ -657,39 +699,55 @@ class MicrowaveStreams:
                 ["(dooropen ?o ?z)"],
                 self.door_test("fully_open"),
                 kind="test",
-                info=learned_test,
+                info=door_test,
             ),
             stream(
                 "sample-table-pose",
                 ["?b"],
                 ["(box ?b)"],
                 ["?p"],
-                ["(pose ?b ?p)", "(tablepose ?b ?p)"],
+                ["(pose ?b ?p)", "(tablepose ?b ?p)", "(pickable ?b ?p)"],
                 self.table_pose_gen,
                 info=StreamInfo(p_success=0.9, overhead=0.1),
             ),
             stream(
                 "sample-stow-pose",
-                ["?b", "?p1", "?o"],
-                ["(box ?b)", "(pose ?b ?p1)", "(articulated ?o)"],
+                ["?b", "?p1", "?o", "?z"],
+                ["(pickable ?b ?p1)", "(latent ?o ?z)"],
                 ["?p"],
-                ["(pose ?b ?p)", "(stowpose ?b ?p)"],
+                [
+                    "(pose ?b ?p)",
+                    "(stowpose ?b ?p)",
+                    "(stowat ?b ?p ?o ?z)",
+                    "(stowfor ?b ?p1 ?p ?o ?z)",
+                ],
                 self.stow_pose_gen,
                 info=StreamInfo(p_success=0.7, overhead=0.3),
             ),
+            # picking and placing on the table, and stowing at a pose sampled for the same
+            # pick and state (the way in clear there): one generator, two domains
             stream(
                 "plan-pick-place",
                 ["?b", "?p1", "?p2", "?o", "?z"],
-                ["(pose ?b ?p1)", "(pose ?b ?p2)", "(latent ?o ?z)"],
+                ["(pickable ?b ?p1)", "(tablepose ?b ?p2)", "(latent ?o ?z)"],
                 ["?t"],
-                ["(traj ?t)", "(pickplace ?b ?p1 ?p2 ?t ?o ?z)"],
+                ["(traj ?t)", "(carries ?t ?b)", "(pickplace ?b ?p1 ?p2 ?t ?o ?z)"],
+                self.pick_place_gen,
+                info=StreamInfo(p_success=0.5, overhead=2.0),
+            ),
+            stream(
+                "plan-stow",
+                ["?b", "?p1", "?p2", "?o", "?z"],
+                ["(stowfor ?b ?p1 ?p2 ?o ?z)"],
+                ["?t"],
+                ["(traj ?t)", "(carries ?t ?b)", "(pickplace ?b ?p1 ?p2 ?t ?o ?z)"],
                 self.pick_place_gen,
                 info=StreamInfo(p_success=0.5, overhead=2.0),
             ),
             stream(
                 "cfree-pose",
                 ["?b", "?p", "?b2", "?p2"],
-                ["(pose ?b ?p)", "(pose ?b2 ?p2)"],
+                ["(pose ?b ?p)", "(other ?b ?b2)", "(pose ?b2 ?p2)"],
                 [],
                 ["(cfreepose ?b ?p ?b2 ?p2)"],
                 self.cfree_pose,
@@ -698,8 +756,8 @@ class MicrowaveStreams:
             ),
             stream(
                 "cfree-traj",
-                ["?t", "?b2", "?p2"],
-                ["(traj ?t)", "(pose ?b2 ?p2)"],
+                ["?t", "?b", "?b2", "?p2"],
+                ["(carries ?t ?b)", "(other ?b ?b2)", "(pose ?b2 ?p2)"],
                 [],
                 ["(cfreetraj ?t ?b2 ?p2)"],
                 self.cfree_traj,
@@ -716,10 +774,22 @@ class MicrowaveStreams:
                 kind="test",
                 info=learned_test,
             ),
+            # the object at z clear of a box placed there: a table pose at any state, a stow
+            # pose at the state it was sampled for
             stream(
                 "cfree-place",
                 ["?b", "?p", "?o", "?z"],
-                ["(pose ?b ?p)", "(latent ?o ?z)"],
+                ["(tablepose ?b ?p)", "(latent ?o ?z)"],
+                [],
+                ["(cfreeplace ?b ?p ?o ?z)"],
+                self.cfree_place,
+                kind="test",
+                info=learned_test,
+            ),
+            stream(
+                "cfree-stow",
+                ["?b", "?p", "?o", "?z"],
+                ["(stowat ?b ?p ?o ?z)"],
                 [],
                 ["(cfreeplace ?b ?p ?o ?z)"],
                 self.cfree_place,
