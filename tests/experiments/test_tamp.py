@@ -271,3 +271,33 @@ def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  
     end = _execute_pick_place(task, t, box.name)
     bounds = closed_bounds(ArticulatedAsset.from_dict(dict(task.scene.asset)))
     assert box_inside(np.asarray(task.scene.object_pose), bounds, end, box.size)
+
+
+def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa: ANN001
+    """Stow-Close-B seed 1 (door ajar at 0.67 rad, the box only passes a wide-open door):
+    with the door as observed the stow-pose stream finds no cavity pose (the door blocks
+    the way in, found before any IK); at a state a DiffPush towards DoorOpen predicts, it
+    does."""
+    task = sample_task("stow-close-b", 1)
+    problem = problem_of(task)
+    scene = PlanningScene(problem)
+    try:
+        sampler = PushSampler(http, CFG.sampling_protocol())
+        z0, reading = read_initial(sampler, problem)
+        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
+        streams = MicrowaveStreams(
+            scene, sampler, (z0, reading), replace(CFG, seed=1).stream_config()
+        )
+        box = problem.boxes[problem.goal_stowed[0]]
+        table = next(p for p in streams.table_pose_gen(box) if p is not None)[0]
+        ajar = streams.stow_pose_gen(box, table, "mw", z0)
+        assert [next(ajar) for _ in range(3)] == [None, None, None]
+        pushes = streams.push_gen("fully_open")("mw", z0)
+        opened = next(out for out in pushes if out is not None)[1]
+        assert opened.predicted_angle > 1.4
+        wide = streams.stow_pose_gen(box, table, "mw", opened)
+        poses = [next(wide) for _ in range(3)]
+    finally:
+        scene.close()
+    assert any(p is not None for p in poses)
+    assert all(p[0].kind == "stow" for p in poses if p is not None)

@@ -12,7 +12,7 @@ from planner_client.tamp import (
     solve_strips,
     validate_plan,
 )
-from planner_client.tamp.ground import GOAL_ACTION, Grounder
+from planner_client.tamp.ground import GOAL_ACTION, Grounder, join
 from planner_client.tamp.pddl import And, Atom, Exists, Not
 from tests.planner_client.tamp.toy_domains import CORRIDOR_DOMAIN, corridor_problem
 
@@ -135,8 +135,8 @@ JOIN_DOMAIN = """
 """
 
 
-def test_bindings_are_the_join_a_scan_gives_in_its_order():
-    """The hash-indexed join yields exactly the bindings (and in the order) that scanning
+def test_bindings_are_the_join_a_scan_gives():
+    """The hash-indexed join yields exactly the bindings (in a deterministic order) that scanning
     every tuple of every atom's index gives: a shared variable, a repeated variable within
     one atom, a constant argument and a pre-bound variable."""
     import itertools
@@ -171,9 +171,13 @@ def test_bindings_are_the_join_a_scan_gives_in_its_order():
             out = nxt
         return out
 
+    def items(bs):
+        return sorted(tuple(sorted(b.items())) for b in bs)
+
     for sub in ({}, {"?x": "o1"}, {"?y": "o2"}):
         got = list(g.bindings(params, atoms, sub))
-        assert got == scan(sub)
+        assert items(got) == items(scan(sub))
+        assert got == list(g.bindings(params, atoms, sub))  # deterministic order
     assert list(g.bindings(params, atoms, {})), "the random facts should give some join"
     const = [Atom("r", ("o3", "?y")), Atom("s", ("?y", "?z"))]
     want = [
@@ -211,3 +215,76 @@ def test_join_new_gives_every_binding_that_uses_a_new_fact():
     for b in map(dict, found):
         used = {(a[0], *(b.get(x, x) for x in a[1:])) for a in atoms}
         assert used & new_set
+
+
+def test_join_order_ties_a_connected_atom_before_a_large_unconnected_one():
+    """After a small atom binds ?x, the atom sharing ?x comes before the large one that
+    shares nothing yet (size order alone would enumerate small x big first)."""
+    from planner_client.tamp.ground import FactIndex, _join_order
+
+    facts = [("small", f"a{i}") for i in range(2)] + [("big", f"b{i}") for i in range(50)]
+    facts += [("link", "a0", "b3"), ("link", "a1", "b7"), ("link", "a1", "b9")]
+    facts += [("link", f"c{i}", "b1") for i in range(20)]
+    idx = FactIndex(facts)
+    atoms = [(("?x",), "small", idx), (("?y",), "big", idx), (("?x", "?y"), "link", idx)]
+    order = [args for args, _, _ in _join_order(atoms, set())]
+    assert order == [("?x",), ("?x", "?y"), ("?y",)]
+    got = {tuple(sorted(b.items())) for b in join([("small", "?x"), ("big", "?y"),
+                                                   ("link", "?x", "?y")], idx)}  # fmt: skip
+    assert got == {(("?x", "a0"), ("?y", "b3")), (("?x", "a1"), ("?y", "b7")),
+                   (("?x", "a1"), ("?y", "b9"))}  # fmt: skip
+
+
+PARTS_DOMAIN = """
+(define (domain parts)
+  (:requirements :strips :existential-preconditions)
+  (:predicates (cand ?z) (good ?z) (spot ?p) (nice ?p) (atz ?z) (atp ?p) (on) (lit))
+  (:action setz :parameters (?z) :precondition (cand ?z) :effect (atz ?z))
+  (:action setp :parameters (?p) :precondition (spot ?p) :effect (atp ?p))
+  (:action turn-on :parameters () :precondition (and) :effect (on))
+  (:action light :parameters () :precondition (and) :effect (and (lit) (not (on)))))
+"""
+
+
+def _parts(goal: str, n: int = 30):
+    dom = parse_domain(PARTS_DOMAIN)
+    objs = " ".join([f"z{i}" for i in range(n)] + [f"p{i}" for i in range(n)])
+    init = " ".join([f"(cand z{i}) (good z{i})" for i in range(n)]
+                    + [f"(spot p{i}) (nice p{i})" for i in range(n)])  # fmt: skip
+    prob = parse_problem(
+        f"(define (problem q) (:domain parts) (:objects {objs}) (:init {init}) (:goal {goal}))"
+    )
+    return dom, prob, {**dom.constants, **prob.objects}
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_conjunctive_goal_grounds_part_by_part_and_holds_at_the_end(backend):
+    """Each part of a conjunctive goal gets its own operators (30 + 30 + 1, not the product
+    30 x 30), and every part holds in the final state: a plan that checks `on`, then
+    lights (which switches it off), is not a plan."""
+    goal = ("(and (exists (?z) (and (atz ?z) (good ?z))) "
+            "(exists (?p) (and (atp ?p) (nice ?p))))")  # fmt: skip
+    dom, prob, objects = _parts(goal)
+    task = ground_task(dom, objects, prob.init, prob.goal)
+    assert sum(op.action == GOAL_ACTION for op in task.ops) == 30 + 30 + 1
+    res = solve_strips(task, backend)
+    plan = [(op.action, op.args) for op in res.plan if op.action != GOAL_ACTION]
+    assert validate_plan(dom, objects, prob.init, plan, prob.goal) == (True, "ok")
+
+    dom, prob, objects = _parts("(and (on) (lit))", n=1)
+    res = solve_strips(ground_task(dom, objects, prob.init, prob.goal), backend)
+    plan = [(op.action, op.args) for op in res.plan if op.action != GOAL_ACTION]
+    assert plan == [("light", ()), ("turn-on", ())]
+    assert validate_plan(dom, objects, prob.init, plan, prob.goal) == (True, "ok")
+
+
+def test_the_search_stops_at_its_deadline():
+    """pyperplan's search checks its deadline at every expansion (every 64 let one search
+    on a task of thousands of operators run two minutes past its budget)."""
+    from planner_client.tamp.backends import PlannerTimeout
+
+    dom, prob, objects = _parts("(and (on) (lit))", n=3)
+    task = ground_task(dom, objects, prob.init, prob.goal)
+    assert solve_strips(task, "pyperplan", max_time=60.0).plan is not None
+    with pytest.raises(PlannerTimeout):
+        solve_strips(task, "pyperplan", max_time=1e-9)
