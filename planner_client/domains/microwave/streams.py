@@ -9,15 +9,17 @@ grasps, placements, IK and motions through the planner's own PyBullet client.
   decide post hoc (rejection sampling).
 - door-closed / door-open (tests): the served door classifiers on z (closed < 0.2 rad, open
   > 1.4 rad).
-- sample-table-pose / sample-stow-pose (generators): table placements; cavity placements
-  (with the grasp that reaches in) from the observed cloud and the decoded surface
-  (`cavity.py`).
-- plan-pick-place (generator): a grasp, checked IK of its pre-grasp, straight approach and
-  lift at both ends, and RRTConnect motions (rest -> pick, carrying, place -> rest) around
-  the object at its state.
-- cfree-pose / cfree-traj (tests): true geometry against the known boxes.
-- cfree-push / cfree-place (tests): Unsafe(o, z), the learned PairwiseCollision of the
-  push's states / of the object at a state against a box.
+- sample-table-pose / sample-stow-pose (generators): table placements the arm reaches;
+  cavity placements (with the grasp that reaches in) from the observed cloud and the
+  decoded surface (`cavity.py`), for a pick at p1 with the object at state z, the way in
+  clear at z.
+- plan-pick-place / plan-stow (generators): a grasp, checked IK of its pre-grasp, straight
+  approach and lift at both ends, and RRTConnect motions (rest -> pick, carrying, place ->
+  rest) around the object at its state; to a table pose, or to a stow pose at its state.
+- cfree-pose / cfree-traj (tests): true geometry against the other known boxes.
+- cfree-push / cfree-place / cfree-stow (tests): Unsafe(o, z), the learned
+  PairwiseCollision of the push's states / of the object at a state against a box (placed
+  on the table, or stowed at its own state).
 
 Every motion is planned around the object as the planner knows it at that state: the
 observed cloud for the initial state; for a predicted state the decoded surface guides
