@@ -80,7 +80,8 @@ AUTO_ORDER = (
 
 @dataclass(frozen=True)
 class PushMotionConfig:
-    orientation: str = "auto"  # one of ORIENTATIONS or "auto" (AUTO_ORDER in order)
+    orientation: str = "auto"  # one of ORIENTATIONS or "auto" (`order` in order)
+    order: tuple[str, ...] = AUTO_ORDER  # the orientations "auto" tries, first to last
     # False: the push alone, from the first waypoint's configuration (the caller plans how
     # the robot gets there; that configuration still clears the obstacles by approach_margin)
     approach: bool = True
@@ -130,6 +131,9 @@ class PushMotionConfig:
             raise ValueError(
                 f"orientation must be one of {(*ORIENTATIONS, 'auto')}, got {self.orientation!r}"
             )
+        bad = [o for o in self.order if o not in ORIENTATIONS]
+        if bad or not self.order or len(set(self.order)) != len(self.order):
+            raise ValueError(f"order must name distinct orientations of {ORIENTATIONS}, got {bad}")
         for name in (
             "pos_tol",
             "orn_tol",
@@ -535,7 +539,7 @@ def plan_arm_push(
     q0 = panda.config() if start is None else np.asarray(start, dtype=np.float64)
     if q0.shape != (DOF,) or not np.all(np.isfinite(q0)):
         raise ValueError(f"start must be {DOF} finite numbers, got {q0!r}")
-    names = AUTO_ORDER if cfg.orientation == "auto" else (cfg.orientation,)
+    names = cfg.order if cfg.orientation == "auto" else (cfg.orientation,)
     u = push_direction(wps)
     top = None
     if cfg.descent_clearance is not None and obs:

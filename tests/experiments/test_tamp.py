@@ -277,7 +277,7 @@ def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa:
     """Stow-Close-B seed 1 (door ajar at 0.67 rad, the box only passes a wide-open door):
     with the door as observed the stow-pose stream finds no cavity pose (the door blocks
     the way in, found before any IK); at a state a DiffPush towards DoorOpen predicts, it
-    does."""
+    does; at a predicted state read as fully closed it does not."""
     task = sample_task("stow-close-b", 1)
     problem = problem_of(task)
     scene = PlanningScene(problem)
@@ -297,6 +297,9 @@ def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa:
         assert opened.predicted_angle > 1.4
         wide = streams.stow_pose_gen(box, table, "mw", opened)
         poses = [next(wide) for _ in range(3)]
+        # a state the door test reads as fully closed admits none, whatever z_T decodes to
+        shut = replace(opened, predicted_angle=0.05, surface=opened.surface)
+        assert next(streams.stow_pose_gen(box, table, "mw", shut)) is None
     finally:
         scene.close()
     assert any(p is not None for p in poses)

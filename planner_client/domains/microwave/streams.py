@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import Counter, defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -64,7 +65,7 @@ from planner_client.motion import (
     preserved_configuration,
     solve_ik,
 )
-from planner_client.motion.push import PushMotionConfig, plan_arm_push
+from planner_client.motion.push import AUTO_ORDER, PushMotionConfig, plan_arm_push
 from planner_client.samplers import PushSampler, Reading
 from planner_client.tamp import Stream, StreamInfo, stream
 from sim.dataset.labels import FULLY_CLOSED_MAX, FULLY_OPEN_MIN
@@ -134,6 +135,7 @@ class MicrowaveStreams:
         self.z0, self.reading0 = initial
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x57EA]))
         self._push_seed = itertools.count(1)
+        self._orientation_wins: dict[str | None, Counter[str]] = defaultdict(Counter)
         self._motion_seed = itertools.count(1)
         # (box pose, grasp, state) -> the checked configuration found for it, or None
         # keyed by the pose and state objects (compared by identity) and the grasp's id, the
@@ -252,12 +254,17 @@ class MicrowaveStreams:
                 panda,
                 q,
                 self.state_obstacles(z1),
-                PushMotionConfig(seed=self.cfg.seed, approach_time_s=self.cfg.motion_time_s),
+                PushMotionConfig(
+                    seed=self.cfg.seed,
+                    approach_time_s=self.cfg.motion_time_s,
+                    order=self._orientations(goal),
+                ),  # fmt: skip
                 start=home,
                 accept=lambda rows: self._arm_clear(rows, z1, z2),
             )
         if not plan.ok:
             return None
+        self._orientation_wins[goal][plan.orientation] += 1
         k = plan.push_start
         to_start, push, times = plan.path[: k + 1], plan.path[k:], plan.times[k:] - plan.times[k]
         if not z1.observed and self._learned_hits(to_start, z1, None, (False, True)):
@@ -273,6 +280,12 @@ class MicrowaveStreams:
         tr = PushTraj(q, push, times, np.asarray(cands.z[i]), plane, goal, p_goal, mu,
                       to_start=to_start, to_rest=to_rest)  # fmt: skip
         return (tr, z2)
+
+    def _orientations(self, goal: str | None) -> tuple[str, ...]:
+        """AUTO_ORDER with the orientations that carried this goal's pushes so far first
+        (most often first): a push towards one goal tends to want the same hand."""
+        wins = self._orientation_wins[goal]
+        return tuple(sorted(AUTO_ORDER, key=lambda o: -wins[o]))
 
     def _arm_clear(self, push: np.ndarray, z1: LatentState, z2: LatentState) -> bool:
         """The links behind the tool, along the first and the second half of the push, at
@@ -404,10 +417,16 @@ class MicrowaveStreams:
         The way in must be clear at z: a door standing in front of the cavity fails the call
         in a fraction of a second, before any IK, so the planner learns a stow there is out
         of reach and looks for a state that admits it (a push opening the door)."""
-        del o
+        # a predicted state the planner believes fully closed (the door test's reading of
+        # it) admits no stow: a sampled z_T can decode to a door its push does not leave,
+        # and a Stow-Close plan stowed behind a door its last push had closed
+        shut = not z.observed and self.door_test("fully_closed")(o, z)
         grasps = grasping.grasps(b.size, self.rng, grasping.STOW_GRASPS)
         yaw0 = float(upright(p1.pose)[3])
         while True:
+            if shut:
+                yield None
+                continue
             # side grasps that reach the box at p1 from the robot's side; every one of them
             # reaches into the cavity the same way (away from the robot), so the first
             # one's way in at z decides the call before any IK

@@ -158,6 +158,25 @@ def test_a_rejected_orientation_passes_to_the_next(scene: dict[str, Any], home: 
     assert not none.ok and none.failure == "rejected"
 
 
+def test_auto_tries_the_given_order(scene: dict[str, Any], home: np.ndarray) -> None:
+    """`order` is the sequence "auto" tries: the orientation that wins in AUTO_ORDER, put
+    last behind another feasible one, loses to it; a bad order is named."""
+    panda, wps, la = scene["panda"], scene["wps"], scene["la"]
+    first = plan_arm_push(panda, wps, [la.body], PushMotionConfig(seed=0), start=home)
+    assert first.ok
+    rest = tuple(o for o in AUTO_ORDER if o != first.orientation)
+    later = plan_arm_push(
+        panda, wps, [la.body], PushMotionConfig(seed=0, order=(*rest, first.orientation)),
+        start=home,
+    )  # fmt: skip
+    assert later.ok and later.orientation != first.orientation, later.tried
+    assert next(iter(later.tried)) == rest[0]
+    with pytest.raises(ValueError, match="order"):
+        PushMotionConfig(order=("push/down", "push/down"))
+    with pytest.raises(ValueError, match="order"):
+        PushMotionConfig(order=("sideways/down",))
+
+
 def test_tool_orientations() -> None:
     """Every orientation is a rotation whose z (the tool) and x (the fingers) point as
     named; auto tries each one once."""
