@@ -5,6 +5,7 @@ the plans execute with the full arm in PyBullet, and ground truth judges them.""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 
 import numpy as np
@@ -39,6 +40,22 @@ from tests.service_fixtures import make_settings  # noqa: E402
 # small and quick: 4 candidates of 10 DDIM steps per push decision
 CFG = PlannerConfig(seed=0, max_time=150.0, push_candidates=4, push_steps=10)
 SEED = 1
+
+
+@contextmanager
+def _streams(http, task, seed: int = CFG.seed):  # noqa: ANN001, ANN202
+    """The planner's problem, streams and observed state for `task` (its scene closed
+    after)."""
+    problem = problem_of(task)
+    scene = PlanningScene(problem)
+    try:
+        sampler = PushSampler(http, CFG.sampling_protocol())
+        z0, reading = read_initial(sampler, problem)
+        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
+        cfg = replace(CFG, seed=seed).stream_config()
+        yield problem, MicrowaveStreams(scene, sampler, (z0, reading), cfg), z0
+    finally:
+        scene.close()
 
 
 @pytest.fixture(scope="module")
@@ -177,16 +194,10 @@ def _execute_pick_place(task, t, box: str) -> np.ndarray:  # noqa: ANN001
 
 def test_the_pick_and_place_stream_moves_the_box_in_the_simulator(http) -> None:  # noqa: ANN001
     task = sample_task("close", SEED)
-    problem = problem_of(task)
-    scene = PlanningScene(problem)
-    try:
-        sampler = PushSampler(http, CFG.sampling_protocol())
-        z0, reading = read_initial(sampler, problem)
-        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
-        streams = MicrowaveStreams(scene, sampler, (z0, reading), CFG.stream_config())
+    with _streams(http, task) as (problem, streams, z0):
         box = problem.boxes["obstacle_0"]
         p1 = BoxPose(box.name, box.pose, "initial")
-        poses = streams.table_pose_gen(box)
+        poses = (p for p in streams.table_pose_gen(box) if p is not None)
         motion = None
         for _ in range(8):  # a few placements, a few grasps each
             (p2,) = next(poses)
@@ -194,8 +205,6 @@ def test_the_pick_and_place_stream_moves_the_box_in_the_simulator(http) -> None:
             motion = next((m for m in (next(gen) for _ in range(4)) if m is not None), None)
             if motion is not None:
                 break
-    finally:
-        scene.close()
     assert motion is not None
     (t,) = motion
     end = _execute_pick_place(task, t, box.name)
@@ -243,15 +252,7 @@ def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  
     from sim.tasks import box_inside, closed_bounds
 
     task = sample_task("stow-close", 4)
-    problem = problem_of(task)
-    scene = PlanningScene(problem)
-    try:
-        sampler = PushSampler(http, CFG.sampling_protocol())
-        z0, reading = read_initial(sampler, problem)
-        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
-        streams = MicrowaveStreams(
-            scene, sampler, (z0, reading), replace(CFG, seed=4).stream_config()
-        )
+    with _streams(http, task, seed=4) as (problem, streams, z0):
         box = problem.boxes[problem.goal_stowed[0]]
         p1 = BoxPose(box.name, box.pose, "initial")
         poses = streams.stow_pose_gen(box, p1, "mw", z0)
@@ -263,8 +264,6 @@ def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  
             motion = next(streams.pick_place_gen(box, p1, out[0], "mw", z0), None)
             if motion is not None:
                 break
-    finally:
-        scene.close()
     assert motion is not None, "no stow of the box was planned"
     (t,) = motion
     assert [s[0] for s in t.segments][3:6] == ["carry", "insert", "lower"]
@@ -279,15 +278,7 @@ def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa:
     the way in, found before any IK); at a state a DiffPush towards DoorOpen predicts, it
     does; at a predicted state read as fully closed it does not."""
     task = sample_task("stow-close-b", 1)
-    problem = problem_of(task)
-    scene = PlanningScene(problem)
-    try:
-        sampler = PushSampler(http, CFG.sampling_protocol())
-        z0, reading = read_initial(sampler, problem)
-        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
-        streams = MicrowaveStreams(
-            scene, sampler, (z0, reading), replace(CFG, seed=1).stream_config()
-        )
+    with _streams(http, task, seed=1) as (problem, streams, z0):
         box = problem.boxes[problem.goal_stowed[0]]
         table = next(p for p in streams.table_pose_gen(box) if p is not None)[0]
         ajar = streams.stow_pose_gen(box, table, "mw", z0)
@@ -300,7 +291,5 @@ def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa:
         # a state the door test reads as fully closed admits none, whatever z_T decodes to
         shut = replace(opened, predicted_angle=0.05, surface=opened.surface)
         assert next(streams.stow_pose_gen(box, table, "mw", shut)) is None
-    finally:
-        scene.close()
     assert any(p is not None for p in poses)
     assert all(p[0].kind == "stow" for p in poses if p is not None)
