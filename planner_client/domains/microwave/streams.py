@@ -477,12 +477,15 @@ class MicrowaveStreams:
                 return (p2,)
         return None
 
-    def _conf(self, b: KnownBox, p: BoxPose, g: Any, z: LatentState | None):  # type: ignore[no-untyped-def]
+    def _conf(  # type: ignore[no-untyped-def]
+        self, b: KnownBox, p: BoxPose, g: Any, z: LatentState | None, predicted: bool = False
+    ):
         """The checked configuration of grasp g on box b at p around the object at z (None:
         past the table and the other boxes alone): a stow pose's `grasping.stow_conf`, else
         the pick (or table placing) `grasping.grasp_conf`. Made once per (p, g, z), so a
-        configuration a stow pose was chosen for is the one its pick-and-place uses."""
-        if p.kind == "stow" and z is not None and not z.observed:
+        configuration a stow pose was chosen for is the one its pick-and-place uses.
+        `predicted`: a stow pose at a predicted z around z's own decoded surface."""
+        if p.kind == "stow" and z is not None and not z.observed and not predicted:
             # the body stands where it was observed, only the door moves: a predicted state
             # takes the configuration found around the observed one where the observed door
             # leaves the way in clear (else past the table and boxes), and the learned check
@@ -490,7 +493,10 @@ class MicrowaveStreams:
             # every predicted state
             if self._lane_clear(b, p.pose, g, self.z0):
                 return self._conf(b, p, g, self.z0) or self._conf(b, p, g, None)
-            return self._conf(b, p, g, None)
+            # the observed door stands in the way: an arm clear of the state's own decoded
+            # surface (one past the table alone put the forearm into the open door, and the
+            # carry to it never planned)
+            return self._conf(b, p, g, z, predicted=True)
         key = (p, id(g), z)
         if key not in self._confs:
             with preserved_configuration(self.scene.panda):
