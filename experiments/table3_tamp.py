@@ -56,6 +56,14 @@ class Table3Config:
             raise ValueError(f"runs must be >= 1, got {self.runs}")
 
 
+def stream_seconds_mean(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Each stream's mean wall time over the runs (s), the slowest first."""
+    per = [r["plan"]["stats"].get("stream_seconds", {}) for r in rows]
+    names = {k for p in per for k in p}
+    means = {k: round(float(np.mean([p.get(k, 0.0) for p in per])), 2) for k in names}
+    return dict(sorted(means.items(), key=lambda kv: -kv[1]))
+
+
 def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     solved = [r for r in rows if r["planned"]]
     times = [r["plan"]["planning_time_s"] for r in rows]
@@ -80,6 +88,7 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         "stream_calls_mean": float(np.mean(calls)),
         "sampler_requests_mean": float(np.mean(sampler)),
         "sampler_s_mean": float(np.mean([r["plan"]["sampler"]["seconds"] for r in rows])),
+        "stream_s_mean": stream_seconds_mean(rows),
         "paper": PAPER.get(name),
         "failures": [
             {

@@ -123,6 +123,7 @@ class Stats:
     planner: str = ""
     stream_calls: dict[str, int] = field(default_factory=dict)
     stream_successes: dict[str, int] = field(default_factory=dict)
+    stream_seconds: dict[str, float] = field(default_factory=dict)  # wall time per stream
     search_time: float = 0.0
     sample_time: float = 0.0
     total_time: float = 0.0
@@ -141,6 +142,7 @@ class Stats:
         d["search_time"] = round(self.search_time, 4)
         d["sample_time"] = round(self.sample_time, 4)
         d["total_time"] = round(self.total_time, 4)
+        d["stream_seconds"] = {k: round(v, 4) for k, v in self.stream_seconds.items()}
         return d
 
 
@@ -216,6 +218,7 @@ class _Engine:
         for s in self.streams:
             self.stats.stream_calls[s.name] = 0
             self.stats.stream_successes[s.name] = 0
+            self.stats.stream_seconds[s.name] = 0.0
         fluents = self.domain.fluent_predicates()
         for s in self.streams:
             bad = {f[0] for f in s.certified} & (fluents | set(self.domain.axioms))
@@ -269,7 +272,9 @@ class _Engine:
         s = inst.stream
         t = time.perf_counter()
         new = inst.call()
-        self.stats.sample_time += time.perf_counter() - t
+        spent = time.perf_counter() - t
+        self.stats.sample_time += spent
+        self.stats.stream_seconds[s.name] += spent
         self.sample_units += s.info.overhead
         self.stats.stream_calls[s.name] += 1
         if new:

@@ -16,7 +16,10 @@ def _run(seed: int, planned: bool, first: bool = False, final: bool = False, rep
             "status": "solved" if planned else "timeout",
             "high_level_actions": 2 if planned else 0,
             "planning_time_s": 10.0 * (seed + 1),
-            "stats": {"stream_calls": {"a": 3, "b": seed}},
+            "stats": {
+                "stream_calls": {"a": 3, "b": seed},
+                "stream_seconds": {"a": 1.0, "b": float(seed)},
+            },
             "sampler": {"requests": 5, "seconds": 0.5},
         },
     }
@@ -39,6 +42,8 @@ def test_a_row_counts_open_loop_and_replanned_successes_apart() -> None:
     assert r["esr"] == pytest.approx(1 / 3) and r["esr_replanning"] == pytest.approx(2 / 3)
     assert r["replans_mean"] == 1.0 and r["planning_s_median"] == 25.0
     assert [f["seed"] for f in r["failures"]] == [2, 3]
+    assert r["stream_s_mean"] == {"b": 1.5, "a": 1.0}  # the slowest stream first
+    assert list(r["stream_s_mean"]) == ["b", "a"]
     line = markdown({"table": [r]}).splitlines()[-1]
     assert line.startswith("| Close c* | 2.00 | 0.75 | 0.33 | 0.67 (1.0) | 25 / ")
 

@@ -1,5 +1,7 @@
 """The Adaptive algorithm on small numeric domains: binding, replanning, unsolvable, back ends."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -82,6 +84,19 @@ def test_placeholders_bound_to_real_values(backend):
     assert st.stream_calls["step"] >= 2 and st.stream_successes["step"] == st.stream_calls["step"]
     assert st.stream_calls["far"] >= 3  # eager tests on every real value
     assert st.search_iterations >= 2 and st.skeletons >= 1 and st.plan_cost == len(sol.plan)
+
+
+def test_stream_seconds_per_stream():
+    def slow_steps(x):
+        while True:
+            time.sleep(0.01)  # each call takes at least this long
+            yield [(x + 1,), (x + 2,)]
+
+    sol = solve(walk_problem(), walk_streams(slow_steps), AdaptiveConfig(max_time=30))
+    st = sol.stats
+    assert st.stream_seconds["step"] >= 0.01 * st.stream_calls["step"] > 0
+    assert sum(st.stream_seconds.values()) == pytest.approx(st.sample_time)
+    assert st.to_dict()["stream_seconds"].keys() == st.stream_calls.keys()
 
 
 def test_replans_after_sampler_failure():
