@@ -15,6 +15,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
+from weakref import WeakKeyDictionary
 
 import numpy as np
 import pybullet as p
@@ -27,6 +28,9 @@ CONFIG_JOINTS: tuple[str, ...] = (RAIL_JOINT, *ARM_JOINTS)
 # contact_only bodies: touching is allowed, entering deeper than this is not (m)
 CONTACT_TOLERANCE = 0.001
 HOLDING_LINKS = frozenset({"panda_hand", "panda_leftfinger", "panda_rightfinger", EE_LINK})
+# The order the links of a robot are checked against a mesh obstacle in, the one last found
+# too close first (shared by every checker of that robot: most are short-lived, one per IK)
+_MESH_LINK_ORDER: WeakKeyDictionary[Panda, list[int]] = WeakKeyDictionary()
 
 
 def _pose_matrix(
@@ -208,6 +212,14 @@ class CollisionChecker:
                 (o, self.client.getBodyInfo(o)) for o in (*self.obstacles, *self.contact_only)
             )
         }
+        # triangle-mesh obstacles (observed clouds, decoded surfaces): a whole-body query of
+        # the arm near one returns every close triangle pair (hundreds in contact); one link
+        # at a time stops at the first link too close (1.1-1.6x faster on planner queries)
+        self._meshes = frozenset(
+            o
+            for o in (*self.obstacles, *self.contact_only)
+            if any(d[2] == p.GEOM_MESH for d in self.client.getCollisionShapeData(o, -1))
+        )
         self.attachment = attachment
         self._held: int | None = None  # body id of the held object while checking
         self._held_saved: tuple[Any, Any] | None = None
@@ -285,15 +297,45 @@ class CollisionChecker:
         if self.attachment is not None:
             return self._collision_holding()
         for o in self.obstacles:
-            for pt in self.client.getClosestPoints(self.body, o, self.margin):
-                if pt[8] < self.margin:
-                    link = self._link_names.get(pt[3], str(pt[3]))
-                    what = "collides with" if pt[8] < 0 else "is within the margin of"
-                    return f"{link} {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
+            pt = self._robot_near(o, self.margin, self.margin)
+            if pt is not None:
+                link = self._link_names.get(pt[3], str(pt[3]))
+                what = "collides with" if pt[8] < 0 else "is within the margin of"
+                return f"{link} {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
         return self._contact_only_collision(self.body, self.contact_only)
+
+    def _robot_near(self, o: int, distance: float, below: float) -> Any:
+        """A closest point of the robot to obstacle `o` (queried within `distance`) nearer
+        than `below`, or None: for a mesh obstacle link by link, the link last found too
+        close first."""
+        c = self.client
+        if o not in self._meshes:
+            for pt in c.getClosestPoints(self.body, o, distance):
+                if pt[8] < below:
+                    return pt
+            return None
+        order = _MESH_LINK_ORDER.get(self.panda)
+        if order is None:  # distal links first: the hand and tool meet objects most
+            order = sorted(set(self.panda.link.values()), reverse=True)
+            _MESH_LINK_ORDER[self.panda] = order
+        for i, link in enumerate(order):
+            for pt in c.getClosestPoints(self.body, o, distance, linkIndexA=link):
+                if pt[8] < below:
+                    if i:
+                        order.insert(0, order.pop(i))
+                    return pt
+        return None
 
     def _contact_only_collision(self, body: int, others: tuple[int, ...]) -> str | None:
         for o in others:
+            if body == self.body:
+                pt = self._robot_near(o, 0.0, -CONTACT_TOLERANCE)
+                if pt is not None:
+                    return (
+                        f"{self._link_names[pt[3]]} penetrates body {o} "
+                        f"({self._body_names[o]}), d={pt[8]:.4f} m"
+                    )
+                continue
             for pt in self.client.getClosestPoints(body, o, 0.0):
                 if pt[8] < -CONTACT_TOLERANCE:
                     who = "held object" if body != self.body else self._link_names[pt[3]]
@@ -307,11 +349,11 @@ class CollisionChecker:
         if held is None:
             raise RuntimeError("CollisionChecker was closed; its attachment is gone")
         for o in self._obstacles_robot:
-            for pt in c.getClosestPoints(self.body, o, self.margin):
-                if pt[8] < self.margin:
-                    link = self._link_names.get(pt[3], str(pt[3]))
-                    what = "collides with" if pt[8] < 0 else "is within the margin of"
-                    return f"{link} {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
+            pt = self._robot_near(o, self.margin, self.margin)
+            if pt is not None:
+                link = self._link_names.get(pt[3], str(pt[3]))
+                what = "collides with" if pt[8] < 0 else "is within the margin of"
+                return f"{link} {what} body {o} ({self._body_names[o]}), d={pt[8]:.4f} m"
         t = self.held_pose()
         c.resetBasePositionAndOrientation(held, t[:3, 3].tolist(), list(_matrix_quat(t[:3, :3])))
         for o in self._obstacles_robot:

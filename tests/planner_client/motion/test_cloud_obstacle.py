@@ -18,6 +18,7 @@ from planner_client.motion.cloud_obstacle import (
     voxel_centres,
 )
 from planner_client.motion.planner import path_is_valid
+from sim.robot.panda import panda_in_new_client
 from tests.planner_client.motion.conftest import BOX_CENTER, BOX_HALF
 
 
@@ -121,3 +122,33 @@ def test_a_plan_around_a_wall_seen_as_points_clears_the_wall(scene: dict[str, An
         assert plan.solved, plan.reason
         assert path_is_valid(panda, plan.path, [cloud])
     assert path_is_valid(panda, plan.path, [scene["box"]])
+
+
+def test_a_mesh_obstacle_checked_link_by_link_agrees_with_the_whole_body() -> None:
+    """The checker queries a cloud body one link at a time (the link last found too close
+    first): on random configurations it must agree with one whole-body query, whichever
+    link is the one too close."""
+    panda = panda_in_new_client()
+    try:
+        wall = cloud_obstacle(panda.client, _box_surface([0.0, 0.45, 0.55], [0.3, 0.03, 0.3]))
+        margin = 0.01
+        free = CollisionChecker(panda)  # limits and self-collision alone
+        checker = CollisionChecker(panda, [wall], margin=margin)
+        rng = np.random.default_rng(3)
+        links: set[str] = set()
+        verdicts = []
+        for _ in range(300):
+            q = rng.uniform(checker.lower, checker.upper)
+            if not free.is_valid(q):
+                continue
+            reason = checker.collision(q)
+            whole = panda.client.getClosestPoints(panda.body, wall, margin)
+            expected_clear = not any(pt[8] < margin for pt in whole)
+            assert (reason is None) == expected_clear, reason
+            verdicts.append(expected_clear)
+            if reason is not None:
+                links.add(reason.split()[0])
+        assert any(verdicts) and not all(verdicts)
+        assert len(links) >= 3  # the hand, the forearm, the upper arm ... each found
+    finally:
+        panda.client.disconnect()
