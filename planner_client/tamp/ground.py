@@ -256,6 +256,7 @@ class Grounder:
         self.eval_mode = state is not None
         self.reach = FactIndex(state or ())  # fluent + derived atoms that may hold
         self._memo: dict[tuple[Fact, bool], list[Term]] = {}
+        self._cheap: dict[int, tuple[int, ...]] = {}  # id(And/Or) -> its static parts
         self._universe: dict[str, list[str]] = {}
         self.prunable = self._prunable_derived()
 
@@ -366,12 +367,8 @@ class Grounder:
             return self._atom(fact, pol)
         if isinstance(f, Not):
             return self.dnf(f.arg, sub, not pol)
-        if isinstance(f, And):
-            parts = [self.dnf(x, sub, pol) for x in f.args]
-            return _conj(parts) if pol else _disj(parts)
-        if isinstance(f, Or):
-            parts = [self.dnf(x, sub, pol) for x in f.args]
-            return _disj(parts) if pol else _conj(parts)
+        if isinstance(f, And | Or):
+            return self._junction(f, sub, pol)
         # Exists: a disjunction over bindings (its negation a conjunction)
         inner = {k: v for k, v in sub.items() if k not in {p for p, _ in f.params}}
         req = required_atoms(f.body, True)
@@ -384,6 +381,36 @@ class Grounder:
                 return _FALSE
             parts.append(part)
         return _disj(parts) if pol else _conj(parts)
+
+    def _junction(self, f: And | Or, sub: dict[str, str], pol: bool) -> list[Term]:
+        """An And / Or: its static parts (equality, facts no action changes) first, since
+        one of them often decides it (a certified cfreetraj under "not unsafetraj", for
+        every placed box), then the rest in order; the terms are those of all parts."""
+        conj = isinstance(f, And) == pol
+        cheap = self._cheap.get(id(f))
+        if cheap is None:
+            cheap = tuple(i for i, x in enumerate(f.args) if self._is_static(x))
+            self._cheap[id(f)] = cheap
+        parts: list[list[Term] | None] = [None] * len(f.args)
+        for i in cheap:
+            part = self.dnf(f.args[i], sub, pol)
+            if conj and not part:
+                return _FALSE
+            if not conj and part and not part[0][0] and not part[0][1]:
+                return _TRUE
+            parts[i] = part
+        done = [
+            p if p is not None else self.dnf(x, sub, pol)
+            for p, x in zip(parts, f.args, strict=True)
+        ]
+        return _conj(done) if conj else _disj(done)
+
+    def _is_static(self, f: Formula) -> bool:
+        while isinstance(f, Not):
+            f = f.arg
+        return isinstance(f, Atom) and (
+            f.pred == "=" or (f.pred not in self.fluent_preds and f.pred not in self.derived_preds)
+        )
 
     def _atom(self, fact: Fact, pol: bool) -> list[Term]:
         pred = fact[0]

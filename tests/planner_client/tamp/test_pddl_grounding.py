@@ -288,3 +288,51 @@ def test_the_search_stops_at_its_deadline():
     assert solve_strips(task, "pyperplan", max_time=60.0).plan is not None
     with pytest.raises(PlannerTimeout):
         solve_strips(task, "pyperplan", max_time=1e-9)
+
+
+SAFE_DOMAIN = """
+(define (domain safe)
+  (:requirements :strips :negative-preconditions :derived-predicates)
+  (:predicates (traj ?t) (place ?p) (at ?p) (cfree ?t ?p) (done ?t) (unsafe ?t))
+  (:derived (unsafe ?t) (exists (?p) (and (at ?p) (not (cfree ?t ?p)))))
+  (:action go :parameters (?t) :precondition (and (traj ?t) (not (unsafe ?t)))
+   :effect (done ?t))
+  (:action put :parameters (?p) :precondition (place ?p) :effect (at ?p)))
+"""
+
+
+def test_static_parts_decide_a_junction_first_with_the_same_operators(monkeypatch):
+    """A negated derived predicate over every place: a certified `cfree` decides its
+    junction before the fluent part is compiled. The operators are exactly those of
+    compiling every part, with fewer DNF calls."""
+    dom = parse_domain(SAFE_DOMAIN)
+    n = 12
+    objs = " ".join([f"t{i}" for i in range(n)] + [f"p{i}" for i in range(n)])
+    init = [f"(traj t{i}) (place p{i})" for i in range(n)]
+    init += [f"(cfree t{i} p{j})" for i in range(n) for j in range(n) if (i + j) % 5]
+    prob = parse_problem(f"(define (problem q) (:domain safe) (:objects {objs}) "
+                         f"(:init {' '.join(init)}) (:goal (done t0)))")  # fmt: skip
+    objects = {**dom.constants, **prob.objects}
+
+    def grounded():
+        calls = 0
+        dnf = Grounder.dnf
+
+        def counted(self, *a, **k):
+            nonlocal calls
+            calls += 1
+            return dnf(self, *a, **k)
+
+        monkeypatch.setattr(Grounder, "dnf", counted)
+        task = ground_task(dom, objects, prob.init, prob.goal)
+        monkeypatch.setattr(Grounder, "dnf", dnf)
+        ops = sorted(
+            (op.name, sorted(op.pre), sorted(op.add), sorted(op.delete)) for op in task.ops
+        )
+        return ops, calls
+
+    fast, fast_calls = grounded()
+    monkeypatch.setattr(Grounder, "_is_static", lambda self, f: False)
+    full, full_calls = grounded()
+    assert fast == full and len(fast) > n
+    assert fast_calls < 0.9 * full_calls
