@@ -222,15 +222,47 @@ def collect(
         False, help="Collision labels only, no push trajectories (minutes, not hours)."
     ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    shard: str | None = typer.Option(
+        None,
+        "--shard",
+        metavar="K/N",
+        help="Collect only part K of N (K from 0; one per machine, same other options): the "
+        "file shards k with k % N == K. Parts written to one directory merge when the last "
+        "finishes; see --merge for parts collected elsewhere.",
+    ),
+    merge: list[Path] = typer.Option(
+        [],
+        "--merge",
+        metavar="ROOT",
+        help="Merge the --shard parts under ROOT/<split>/ (repeatable) into OUT/<split>/, "
+        "copying their files; the result is the dataset one run writes. Collects nothing.",
+    ),
 ) -> None:
     """Collect scripted push trajectories + collision labels (sharded npz, resumable)."""
-    from sim.dataset.collect import CollectConfig
+    from sim.dataset.collect import CollectConfig, ShardPart, merge_parts
     from sim.dataset.collect import collect as run
     from sim.dataset.labels import COLLISION_KINDS
     from sim.objects.urdf_asset import load_urdf_asset
     from sim.perception.camera import CameraConfig
     from sim.push.scripted import PushConfig
 
+    if merge:
+        if shard is not None:
+            raise typer.BadParameter("--merge collects nothing; drop --shard", param_hint="--merge")
+        try:
+            merged = merge_parts(out / split, [root / split for root in merge])
+        except (ValueError, FileNotFoundError) as e:
+            raise typer.BadParameter(str(e), param_hint="--merge") from e
+        c = merged["manifest"]["counts"]
+        typer.echo(
+            f"merged into {merged['path']}: {c['trajectories']} trajectories, "
+            f"{c['collision']} collision samples"
+        )
+        return
+    try:
+        part = ShardPart.parse(shard) if shard is not None else None
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--shard") from e
     mix = dict.fromkeys(COLLISION_KINDS, 0.0)
     for item in filter(None, collision_mix.split(",")):
         k, _, v = item.partition("=")
@@ -256,7 +288,12 @@ def collect(
     assets = [load_urdf_asset(str(u), door_joint=door_joint) for u in asset_urdf] or None
     if assets is None and split not in ("train", "heldout"):
         raise typer.BadParameter("split must be train or heldout unless --asset-urdf is given")
-    m = run(out, cfg, assets=assets, progress=progress)
+    try:
+        m = run(out, cfg, assets=assets, progress=progress, part=part)
+    except ValueError as e:
+        if part is None:
+            raise
+        raise typer.BadParameter(str(e), param_hint="--shard") from e
     c = m["counts"]
     typer.echo(
         f"{out / split}: {c['trajectories']} valid trajectories from {c['attempts']} attempts "
@@ -267,3 +304,14 @@ def collect(
     )
     kinds = [f"{k} {v['n']} ({v['positive_rate']:.0%})" for k, v in c["collision_kinds"].items()]
     typer.echo("collision samples by kind: " + ", ".join(kinds))
+    if part is not None:
+        from sim.dataset.collect import missing_parts
+
+        if m["merged"]:
+            typer.echo(f"part {part} done; all {part.count} parts here, merged: {m['merged']}")
+        else:
+            left = missing_parts(out / split, part.count, m["config_hash"])
+            typer.echo(
+                f"part {part} done; parts still to collect or copy here: "
+                + ", ".join(f"{k}/{part.count}" for k in left)
+            )

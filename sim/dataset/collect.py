@@ -12,6 +12,8 @@ import hashlib
 import json
 import multiprocessing as mp
 import platform
+import re
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,7 +23,10 @@ import numpy as np
 
 from sim.dataset.format import (
     FORMAT_VERSION,
+    MANIFEST,
+    PART_MANIFEST_GLOB,
     collision_name,
+    part_manifest_name,
     read_npz,
     save_npz_atomic,
     shard_name,
@@ -116,6 +121,43 @@ def slot_seed(seed: int, split: str, slot: int, attempt: int) -> int:
     code = SPLIT_CODE.get(split, int(hashlib.sha1(split.encode()).hexdigest()[:6], 16))
     ss = np.random.SeedSequence([int(seed), code, int(slot), int(attempt)])
     return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass(frozen=True)
+class ShardPart:
+    """Part `index` of `count` of one collection split across machines (`--shard K/N`).
+
+    A part collects the file shards k (blocks of `shard_size` slots) with
+    k % count == index: a file shard is the unit whose contents depend only on the config
+    and its slots (each slot seeds itself from `slot_seed`, each shard runs in a fresh
+    world), so a part writes exactly the files a single run writes, and the parts merge
+    into that run's dataset (`merge_parts`). It is kept out of `CollectConfig` on purpose:
+    the merged manifest's config and hash must be a single run's.
+    """
+
+    index: int
+    count: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.index < self.count:
+            raise ValueError(
+                f"shard part must be K/N with 0 <= K < N (K counts from 0), "
+                f"got {self.index}/{self.count}"
+            )
+
+    @classmethod
+    def parse(cls, spec: str) -> ShardPart:
+        """`"K/N"` -> ShardPart(K, N); a ValueError saying what is wrong otherwise."""
+        m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", spec)
+        if m is None:
+            raise ValueError(f"shard part must be K/N, e.g. 0/4 (K counts from 0), got {spec!r}")
+        return cls(int(m[1]), int(m[2]))
+
+    def shards(self, n_shards: int) -> list[int]:
+        return list(range(self.index, n_shards, self.count))
+
+    def __str__(self) -> str:
+        return f"{self.index}/{self.count}"
 
 
 def check_valid(
@@ -424,13 +466,79 @@ def _run_shard(args: tuple[Any, ...]) -> dict[str, Any]:
     return collect_shard(*args)
 
 
+def _build_manifest(
+    cfg: dict[str, Any],
+    chash: str,
+    assets: list[dict[str, Any]],
+    entries: dict[int, dict[str, Any]],
+    n_shards: int,
+    final: bool,
+    seconds: float,
+) -> dict[str, Any]:
+    """The split's manifest from its shards' entries (`cfg` as `CollectConfig.to_dict`,
+    `assets` as recorded). `merge_parts` builds a single run's manifest with it."""
+    sh = [entries[k] for k in sorted(entries)]
+    n_traj = sum(e["n_trajectories"] for e in sh)
+    n_att = sum(e["attempts"] for e in sh)
+    n_col = sum(e["n_collision"] for e in sh)
+    n_pos = sum(e["n_collision_positive"] for e in sh)
+    reasons: dict[str, int] = {}
+    for e in sh:
+        for r, c in e["reject_reasons"].items():
+            reasons[r] = reasons.get(r, 0) + c
+    kinds = {}
+    for k in COLLISION_KINDS:
+        n_k = sum(e.get("n_collision_by_kind", {}).get(k, 0) for e in sh)
+        p_k = sum(e.get("n_collision_positive_by_kind", {}).get(k, 0) for e in sh)
+        kinds[k] = {"n": n_k, "positive_rate": round(p_k / max(n_k, 1), 4)}
+    return {
+        "format_version": FORMAT_VERSION,
+        "split": cfg["split"],
+        "complete": final and len(sh) == n_shards,
+        "config_hash": chash,
+        "config": cfg,
+        "seeds": {
+            "seed": cfg["seed"],
+            "slot_seed": "SeedSequence([seed, split_code, slot, attempt])",
+            "split_code": SPLIT_CODE.get(cfg["split"]),
+        },
+        "assets": assets,
+        "counts": {
+            "slots": sum(e["slots"][1] - e["slots"][0] for e in sh),
+            "trajectories": n_traj,
+            "attempts": n_att,
+            "valid_rate": round(n_traj / max(n_att, 1), 4),
+            "open": sum(e["n_open"] for e in sh),
+            "close": n_traj - sum(e["n_open"] for e in sh),
+            "handle": sum(e.get("n_handle", 0) for e in sh),
+            "collision": n_col,
+            "collision_positive_rate": round(n_pos / max(n_col, 1), 4),
+            "collision_kinds": kinds,
+            "reject_reasons": reasons,
+        },
+        "shards": sh,
+        "timing": {
+            "this_run_seconds": round(seconds, 2),
+            "shard_seconds_total": round(sum(e["seconds"] for e in sh), 2),
+            "workers": cfg["workers"],
+        },
+        "environment": {"python": platform.python_version(), "platform": platform.platform()},
+    }
+
+
 def collect(
     out_dir: str | Path,
     cfg: CollectConfig,
     assets: list[ArticulatedAsset] | None = None,
     progress: bool = True,
+    part: ShardPart | None = None,
 ) -> dict[str, Any]:
-    """Collect `cfg.trajectories` slots of `cfg.split` into `out_dir/<split>/`; resumable."""
+    """Collect `cfg.trajectories` slots of `cfg.split` into `out_dir/<split>/`; resumable.
+
+    With `part`, only that part's file shards are collected and its manifest is
+    `part_manifest_name(...)` (manifest.json is left to `merge_parts`); when every part's
+    manifest is then in the directory and complete, they are merged there (parts written to
+    one shared directory need no merge step)."""
     from tqdm import tqdm
 
     from sim.objects.assets import get_assets
@@ -447,14 +555,21 @@ def collect(
     if cfg.collision_only and cfg.collision_per_traj == 0:
         raise ValueError("collision_only with collision_per_traj = 0 collects nothing")
     collision_kind(0, cfg.collision_mix)  # validates the mix
+    n_shards = (cfg.trajectories + cfg.shard_size - 1) // cfg.shard_size
+    owned = part.shards(n_shards) if part else list(range(n_shards))
+    if not owned:
+        raise ValueError(
+            f"shard part {part} has no file shards: {cfg.trajectories} trajectories make "
+            f"{n_shards} shards of {cfg.shard_size}; use fewer parts or a smaller shard_size"
+        )
     if assets is None:
         assets = get_assets(cfg.split, cfg.n_assets)
     split_dir = Path(out_dir) / cfg.split
     split_dir.mkdir(parents=True, exist_ok=True)
     chash = cfg.content_hash(assets)
-    n_shards = (cfg.trajectories + cfg.shard_size - 1) // cfg.shard_size
     prev_entries: dict[int, dict[str, Any]] = {}
-    mpath = split_dir / "manifest.json"
+    mname = part_manifest_name(part.index, part.count) if part else MANIFEST
+    mpath = split_dir / mname
     if mpath.is_file():
         try:
             old = json.loads(mpath.read_text())
@@ -462,76 +577,37 @@ def collect(
                 prev_entries = {e["shard"]: e for e in old.get("shards", [])}
         except (json.JSONDecodeError, KeyError):
             pass
-    todo = [
-        k for k in range(n_shards) if not (_shard_done(split_dir, k, chash) and k in prev_entries)
-    ]
+    todo = [k for k in owned if not (_shard_done(split_dir, k, chash) and k in prev_entries)]
     # a shard whose last slot range changed (different --trajectories) must be redone
     todo += [
         k
-        for k in range(n_shards)
+        for k in owned
         if k not in todo
         and prev_entries[k]["slots"]
         != [k * cfg.shard_size, min((k + 1) * cfg.shard_size, cfg.trajectories)]
     ]
-    entries = {k: prev_entries[k] for k in range(n_shards) if k not in todo}
+    entries = {k: prev_entries[k] for k in owned if k not in todo}
     t0 = time.time()
     done_slots = sum(e["slots"][1] - e["slots"][0] for e in entries.values())
     bar = tqdm(
-        total=cfg.trajectories,
+        total=sum(min(cfg.shard_size, cfg.trajectories - k * cfg.shard_size) for k in owned),
         initial=done_slots,
-        desc=f"collect {cfg.split}",
+        desc=f"collect {cfg.split}" + (f" part {part}" if part else ""),
         unit="traj",
         disable=not progress,
     )
+    asset_dicts = [{"index": i, **a.to_dict()} for i, a in enumerate(assets)]
 
     def manifest(final: bool) -> dict[str, Any]:
-        sh = [entries[k] for k in sorted(entries)]
-        n_traj = sum(e["n_trajectories"] for e in sh)
-        n_att = sum(e["attempts"] for e in sh)
-        n_col = sum(e["n_collision"] for e in sh)
-        n_pos = sum(e["n_collision_positive"] for e in sh)
-        reasons: dict[str, int] = {}
-        for e in sh:
-            for r, c in e["reject_reasons"].items():
-                reasons[r] = reasons.get(r, 0) + c
-        kinds = {}
-        for k in COLLISION_KINDS:
-            n_k = sum(e.get("n_collision_by_kind", {}).get(k, 0) for e in sh)
-            p_k = sum(e.get("n_collision_positive_by_kind", {}).get(k, 0) for e in sh)
-            kinds[k] = {"n": n_k, "positive_rate": round(p_k / max(n_k, 1), 4)}
-        return {
-            "format_version": FORMAT_VERSION,
-            "split": cfg.split,
-            "complete": final and len(sh) == n_shards,
-            "config_hash": chash,
-            "config": cfg.to_dict(),
-            "seeds": {
-                "seed": cfg.seed,
-                "slot_seed": "SeedSequence([seed, split_code, slot, attempt])",
-                "split_code": SPLIT_CODE.get(cfg.split),
-            },
-            "assets": [{"index": i, **a.to_dict()} for i, a in enumerate(assets)],
-            "counts": {
-                "slots": sum(e["slots"][1] - e["slots"][0] for e in sh),
-                "trajectories": n_traj,
-                "attempts": n_att,
-                "valid_rate": round(n_traj / max(n_att, 1), 4),
-                "open": sum(e["n_open"] for e in sh),
-                "close": n_traj - sum(e["n_open"] for e in sh),
-                "handle": sum(e.get("n_handle", 0) for e in sh),
-                "collision": n_col,
-                "collision_positive_rate": round(n_pos / max(n_col, 1), 4),
-                "collision_kinds": kinds,
-                "reject_reasons": reasons,
-            },
-            "shards": sh,
-            "timing": {
-                "this_run_seconds": round(time.time() - t0, 2),
-                "shard_seconds_total": round(sum(e["seconds"] for e in sh), 2),
-                "workers": cfg.workers,
-            },
-            "environment": {"python": platform.python_version(), "platform": platform.platform()},
-        }
+        m = _build_manifest(
+            cfg.to_dict(), chash, asset_dicts, entries, len(owned), final, time.time() - t0
+        )
+        if part:
+            m["part"] = {"index": part.index, "count": part.count, "shards": owned}
+        return m
+
+    def write(m: dict[str, Any]) -> None:
+        write_manifest(split_dir, m, mname)
 
     jobs = [(cfg, assets, k, split_dir, chash) for k in todo]
     if cfg.workers <= 1 or len(jobs) <= 1:
@@ -539,7 +615,7 @@ def collect(
             e = collect_shard(*job)
             entries[e["shard"]] = e
             bar.update(e["slots"][1] - e["slots"][0])
-            write_manifest(split_dir, manifest(False))
+            write(manifest(False))
     else:
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
@@ -553,7 +629,7 @@ def collect(
                     if r.ready():
                         e = r.get()
                         entries[e["shard"]] = e
-                        write_manifest(split_dir, manifest(False))
+                        write(manifest(False))
                     else:
                         still.append(r)
                 pending = still
@@ -562,5 +638,98 @@ def collect(
                 bar.update(q.get())
     bar.close()
     m = manifest(True)
-    write_manifest(split_dir, m)
+    write(m)
+    if part:
+        m["merged"] = None
+        if not missing_parts(split_dir, part.count, chash):
+            m["merged"] = str(merge_parts(split_dir)["path"])
     return m
+
+
+def _part_manifests(split_dir: Path) -> list[dict[str, Any]]:
+    out = []
+    for p in sorted(split_dir.glob(PART_MANIFEST_GLOB)):
+        try:
+            out.append({**json.loads(p.read_text()), "_file": p.name})
+        except json.JSONDecodeError:
+            continue  # being written by another part (writes are atomic): treated as missing
+    return out
+
+
+def missing_parts(split_dir: Path, count: int, chash: str) -> list[int]:
+    """Indices of the `count` parts with no complete manifest of config `chash` here."""
+    done = {
+        m["part"]["index"]
+        for m in _part_manifests(split_dir)
+        if m.get("complete") and m.get("config_hash") == chash and m["part"]["count"] == count
+    }
+    return [k for k in range(count) if k not in done]
+
+
+def merge_parts(split_dir: str | Path, sources: list[str | Path] | None = None) -> dict[str, Any]:
+    """Merge the parts of a `--shard K/N` collection into `split_dir/manifest.json`, the
+    manifest a single run writes (its `timing` and per-shard `seconds` aside); the shard
+    files are already a single run's. `sources` are other split directories holding parts
+    (collected on other machines): their files are copied into `split_dir` first.
+
+    Returns {"path": manifest path, "manifest": it}; a ValueError names what is missing or
+    inconsistent (parts of two collections, a missing part, a missing file)."""
+    split_dir = Path(split_dir)
+    split_dir.mkdir(parents=True, exist_ok=True)
+    for src in map(Path, sources or []):
+        if src.resolve() == split_dir.resolve():
+            continue
+        found = _part_manifests(src)
+        if not found:
+            raise ValueError(f"{src}: no part manifests ({PART_MANIFEST_GLOB}) to merge")
+        for m in found:
+            for e in m["shards"]:
+                for name in (e["file"], e["collision_file"]):
+                    shutil.copy2(src / name, split_dir / name)
+            shutil.copy2(src / m["_file"], split_dir / m["_file"])
+    parts = _part_manifests(split_dir)
+    if not parts:
+        raise ValueError(f"{split_dir}: no part manifests ({PART_MANIFEST_GLOB}) to merge")
+    first = parts[0]
+    count = first["part"]["count"]
+    for m in parts[1:]:
+        same = (m["config_hash"], m["part"]["count"], m["config"]["trajectories"]) == (
+            first["config_hash"],
+            count,
+            first["config"]["trajectories"],
+        )
+        if not same:
+            raise ValueError(
+                f"{split_dir}: {m['_file']} and {first['_file']} are parts of different "
+                "collections (config hash, part count or trajectories differ)"
+            )
+    missing = missing_parts(split_dir, count, first["config_hash"])
+    if missing:
+        raise ValueError(
+            f"{split_dir}: parts {', '.join(f'{k}/{count}' for k in missing)} missing or "
+            f"incomplete; run `dimsam collect --shard K/{count}` for each with the same options"
+        )
+    cfg = first["config"]
+    n_shards = (cfg["trajectories"] + cfg["shard_size"] - 1) // cfg["shard_size"]
+    entries: dict[int, dict[str, Any]] = {}
+    for m in parts:
+        for e in m["shards"]:
+            if e["shard"] in entries:
+                raise ValueError(f"{split_dir}: shard {e['shard']} is in two parts")
+            entries[e["shard"]] = e
+    absent = [
+        n
+        for e in entries.values()
+        for n in (e["file"], e["collision_file"])
+        if not (split_dir / n).is_file()
+    ]
+    if sorted(entries) != list(range(n_shards)) or absent:
+        raise ValueError(f"{split_dir}: the parts do not hold every shard (missing: {absent})")
+    seconds = max(m["timing"]["this_run_seconds"] for m in parts)
+    # the config of part 0: parts may differ only in `workers`, which changes no array
+    cfg = next(m for m in parts if m["part"]["index"] == 0)["config"]
+    merged = _build_manifest(
+        cfg, first["config_hash"], first["assets"], entries, n_shards, True, seconds
+    )
+    write_manifest(split_dir, merged)
+    return {"path": split_dir / MANIFEST, "manifest": merged}

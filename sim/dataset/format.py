@@ -14,6 +14,14 @@ FORMAT_VERSION = 2
 # v2 added hinge_origin / hinge_basis; v1 datasets still load (without those arrays)
 READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
+# a part of a collection split across machines (`dimsam collect --shard K/N`) writes its own
+# manifest beside the shards; `merge_parts` (sim/dataset/collect.py) joins them as MANIFEST
+PART_MANIFEST_GLOB = "manifest.part-*-of-*.json"
+
+
+def part_manifest_name(index: int, count: int) -> str:
+    return f"manifest.part-{index:03d}-of-{count:03d}.json"
+
 
 # Arrays every trajectory shard holds (name -> (dtype, shape description)).
 TRAJ_ARRAYS: dict[str, tuple[str, str]] = {
@@ -86,16 +94,24 @@ def read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     return arrays, meta
 
 
-def write_manifest(split_dir: Path, manifest: dict[str, Any]) -> None:
+def write_manifest(split_dir: Path, manifest: dict[str, Any], name: str = MANIFEST) -> None:
     fd, tmp = tempfile.mkstemp(dir=split_dir, suffix=".json.tmp")
     with os.fdopen(fd, "w") as f:
         json.dump(manifest, f, indent=2, sort_keys=False)
     os.chmod(tmp, 0o644)
-    os.replace(tmp, split_dir / MANIFEST)
+    os.replace(tmp, split_dir / name)
 
 
 def load_manifest(root: str | Path, split: str) -> dict[str, Any]:
     path = Path(root) / split / MANIFEST
+    parts = sorted(p.name for p in path.parent.glob(PART_MANIFEST_GLOB))
+    if not path.is_file() and parts:
+        raise ValueError(
+            f"{path.parent} holds parts of a sharded collection ({', '.join(parts)}) but no "
+            f"merged {MANIFEST}: collect the missing parts (`dimsam collect --shard K/N`), or "
+            f"merge parts collected elsewhere with `dimsam collect --out {root} --split {split} "
+            "--merge OTHER_ROOT`"
+        )
     if not path.is_file():
         raise ValueError(
             f"no manifest at {path}; run `dimsam collect --out {root} --split {split}`"
