@@ -3,6 +3,10 @@
 
 Stages are resumable (re-run the same command) and write safetensors + JSON under --out.
 The encoder is trained first; its frozen latents feed every other stage.
+
+`torchrun --nproc-per-node N $(which dimsam) train STAGE ...` trains data-parallel (gloo on
+CPU, nccl on GPU; DIMSAM_DIST_BACKEND overrides): the batch sizes stay the global ones, so
+the result is one process's up to float rounding (services/training/distributed.py).
 """
 
 from __future__ import annotations
@@ -33,14 +37,17 @@ def _run(
     budget: str | None = None,
     rollouts: str | None = None,
 ) -> None:
+    from services.training import distributed
     from services.training.config import TrainConfig
     from services.training.pipeline import train
 
-    if synthetic:
+    dist = distributed.init_from_env()
+    if synthetic and dist.is_main:
         from services.training.data import write_synthetic_dataset
 
         write_synthetic_dataset(data, "train", synthetic, seed=seed)
         write_synthetic_dataset(data, "heldout", max(2, synthetic // 5), seed=seed + 1)
+    distributed.barrier()
     # outside the checkpoint dir (it gets committed); one per output path, so two checkpoints
     # of the same name never share resume state
     key = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:8]
@@ -60,7 +67,12 @@ def _run(
         cfg.time_budgets_s[k] = float(v)
     if rollouts:
         cfg.outcome_rollouts = tuple(r.strip() for r in rollouts.split(",") if r.strip())
-    res = train(stage, data, out, cfg)
+    try:
+        res = train(stage, data, out, cfg)
+    finally:
+        distributed.shutdown()
+    if not dist.is_main:
+        return
     if as_json:
         typer.echo(json.dumps(res, indent=2, default=str))
     else:

@@ -84,10 +84,17 @@ class PretrainedMixin:
     saved_config: dict[str, Any] | None = None
 
     def save_pretrained(self, path: str | Path, extra: dict[str, Any] | None = None) -> str:
-        """Write config.json + model.safetensors under ``path``; returns the weights sha256."""
+        """Write config.json + model.safetensors under ``path``; returns the weights sha256.
+
+        In a torch.distributed group only rank 0 writes (the ranks hold the same weights);
+        the others return the sha256 the file has."""
         path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
         assert isinstance(self, torch.nn.Module)
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            if torch.distributed.get_rank() != 0:
+                self.saved_config = config_to_dict(self.cfg)
+                return state_sha256(self)
+        path.mkdir(parents=True, exist_ok=True)
         save_file(_clean_state(self), str(path / WEIGHTS_NAME))
         digest = sha256_file(path / WEIGHTS_NAME)
         # what the bundle version's config digest reads (as saved, see ModelBundle)

@@ -242,14 +242,33 @@ class DiffPush(nn.Module, PretrainedMixin):
     ) -> Tensor:
         """Denoising loss on a batch of trajectories (data units; q in the model's q_frame, see
         `door_q`); random conditioning patterns."""
+        num, den = self.loss_terms(z, q, generator, obj)
+        return num / den.clamp_min(1)
+
+    def loss_terms(
+        self,
+        z: Tensor,
+        q: Tensor,
+        generator: torch.Generator | None = None,
+        obj: Tensor | None = None,
+        rows: slice | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """`loss`'s weighted squared-error sum and weight sum over the batch rows `rows` only
+        (all by default). The noise, steps and conditioning patterns are drawn for the whole
+        batch first, so that the rows of a data-parallel rank (`distributed.batch_rows`) get
+        exactly the draws one process gives them; only those rows go through the network."""
         x0 = self.normalize(z, q)
         b, T, c = x0.shape
         dev = x0.device
         t = torch.randint(0, self.cfg.n_steps, (b,), generator=generator).to(dev)
         noise = torch.randn(x0.shape, generator=generator).to(dev)
-        xt = self.schedule.q_sample(x0, t, noise)
         # conditioning pattern per row: none / z1 / zT / both, equally likely
         pat = torch.randint(0, 4, (b,), generator=generator).to(dev)
+        r = rows if rows is not None else slice(None)
+        x0, t, noise, pat = x0[r], t[r], noise[r], pat[r]
+        obj = obj[r] if obj is not None else None
+        b = x0.shape[0]
+        xt = self.schedule.q_sample(x0, t, noise)
         g1, gT = (pat % 2 == 1), (pat >= 2)
         cm = self.z_mask(b, g1, gT, dev)
         known = torch.zeros_like(x0, dtype=torch.bool)
@@ -266,7 +285,7 @@ class DiffPush(nn.Module, PretrainedMixin):
         w[:k] = self.cfg.z_loss_weight
         w[k:] = self.cfg.q_loss_weight
         err = ((pred - target) ** 2) * w * (~known)
-        return err.sum() / ((~known).float() * w).sum().clamp_min(1)
+        return err.sum(), ((~known).float() * w).sum()
 
     # --- sampling ---------------------------------------------------------------------
     @torch.no_grad()

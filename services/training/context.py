@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from services.models.checkpoint import sha256_file
 from services.models.encoder import PointNet2Encoder
+from services.training import distributed
 from services.training.config import RunConfig
 from services.training.data import TrajectoryData, data_manifest_sha256, load_trajectories
 from services.training.loop import fit, pick_device, to_tensor
@@ -87,7 +88,8 @@ class StageContext:
         **kw: Any,
     ) -> dict:
         """`fit` with a stage's plumbing: resume state under the work dir, progress label and
-        wall-clock cap (cfg.time_budgets_s) all named `name`; `kw` goes to `fit`. `state_key`
+        wall-clock cap (cfg.time_budgets_s) all named `name` (progress on rank 0 only under
+        torchrun); `kw` goes to `fit`. `state_key`
         names inputs beyond the training data (the work dir's key) that the state belongs to."""
         return fit(
             model,
@@ -112,11 +114,16 @@ class StageContext:
         and the encoder's sha256 (a retrained encoder never reads stale latents)."""
         enc_sha = sha256_file(self.out / "encoder" / "model.safetensors")
         cache = self.work / "cache" / f"{key}_{enc_sha[:12]}.npz"
-        if cache.exists():
-            with np.load(cache) as f:
-                return f["z"]
-        enc = PointNet2Encoder.from_pretrained(self.out / "encoder", pick_device())
-        z = encode_clouds(enc, clouds, progress=self.cfg.progress)
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(cache, z=z)
-        return z
+        # under torchrun rank 0 encodes and writes, the others wait and read: rank 0 decides
+        # whether the cache is there, or a rank seeing the new file would skip the barrier
+        if not distributed.agree(float(cache.exists())):
+            if distributed.is_main():
+                enc = PointNet2Encoder.from_pretrained(self.out / "encoder", pick_device())
+                z = encode_clouds(enc, clouds, progress=self.cfg.progress)
+                cache.parent.mkdir(parents=True, exist_ok=True)
+                tmp = cache.with_suffix(".tmp.npz")
+                np.savez(tmp, z=z)
+                tmp.replace(cache)
+            distributed.barrier()
+        with np.load(cache) as f:
+            return f["z"]

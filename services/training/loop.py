@@ -2,6 +2,7 @@
 
 Resume state (weights, optimiser moments, step, RNG) is written as safetensors + JSON under
 ``state_dir`` every ``save_every`` steps; re-running the same command continues from there.
+Under torchrun the same loop runs data-parallel (services/training/distributed.py).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 from tqdm import tqdm
+
+from services.training import distributed
 
 
 def pick_device() -> torch.device:
@@ -95,7 +98,7 @@ def _load_state(
 
 def fit(
     model: nn.Module,
-    loss_fn: Callable[[torch.Generator], Tensor],
+    loss_fn: Callable[[torch.Generator], Tensor | distributed.LossTerms],
     steps: int,
     lr: float = 1e-3,
     seed: int = 0,
@@ -113,7 +116,12 @@ def fit(
     With ``ema_decay`` an exponential moving average of the parameters is kept (warmed up as
     min(decay, (1 + s) / (10 + s))) and copied into the model at the end, as Diffuser samples
     with its EMA weights.
+
+    Under a process group (`distributed.init_from_env`) the model trains data-parallel: a
+    `LossTerms` loss evaluates this rank's block of the global batch, gradients are
+    averaged, and only rank 0 writes resume state and shows progress.
     """
+    dinfo = distributed.info()
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     named = dict(model.named_parameters())
@@ -135,6 +143,12 @@ def fit(
         else:
             # e.g. left over from a run with other network sizes: start over, never crash
             tqdm.write(f"{desc}: ignoring resume state of another architecture in {sd}")
+    if distributed.agree(start) != start:
+        raise RuntimeError(
+            f"{desc}: rank {dinfo.rank} resumes at step {start}, rank 0 elsewhere: every rank "
+            f"must see the same resume state ({sd}; a shared filesystem)"
+        )
+    step_fn = distributed.loss_step(model)
     model.train()
     t0 = time.time()
     ema = None
@@ -143,14 +157,14 @@ def fit(
         desc=desc,
         initial=start,
         total=steps,
-        disable=not progress,
+        disable=not (progress and dinfo.is_main),
         mininterval=2.0,
     )
     step = start
     for step in bar:
         for g in opt.param_groups:
             g["lr"] = lr_at(step)
-        loss = loss_fn(gen)
+        loss, value = step_fn(loss_fn, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -160,17 +174,18 @@ def fit(
             with torch.no_grad():
                 for k, p in named.items():
                     ema_w[k].lerp_(p.detach(), 1 - dec)
-        v = float(loss.detach())
+        v = float(value)
         ema = v if ema is None else 0.98 * ema + 0.02 * v
         if step % 50 == 0:
             bar.set_postfix(loss=f"{ema:.4f}")
             extra["losses"].append([step, ema])
-        if sd and (step + 1) % save_every == 0:
+        if sd and dinfo.is_main and (step + 1) % save_every == 0:
             _save_state(sd, model, opt, step + 1, gen, extra, ema_w)
-        if time_budget_s is not None and time.time() - t0 > time_budget_s:
+        # rank 0's clock decides, or the ranks would stop at different steps and hang
+        if time_budget_s is not None and distributed.agree(time.time() - t0 > time_budget_s):
             break
     done = step + 1 if start < steps else start
-    if sd:
+    if sd and dinfo.is_main:
         _save_state(sd, model, opt, done, gen, extra, ema_w)
     if ema_w is not None:
         with torch.no_grad():

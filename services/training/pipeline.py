@@ -4,6 +4,10 @@ Every stage writes its component directory under ``out`` (safetensors + config.j
 ``extra`` holds the stage's metrics) and the manifest is refreshed after each one, so a
 partially trained directory is still inspectable and every stage can be re-run alone. Each
 run appends its stage, data, config and timings to ``out/train_log.json``.
+
+Under torchrun (services/training/distributed.py) every rank runs the stages, rank 0 alone
+writes the manifest and the log, and the ranks meet after each stage, so that a stage
+reads the components an earlier one wrote.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from typing import Any
 
 import torch
 
+from services.training import distributed
 from services.training.config import RunConfig, TrainConfig
 from services.training.context import StageContext, work_root
 from services.training.data import data_manifest_sha256, load_trajectories
@@ -48,7 +53,12 @@ def train(
         t0 = time.time()
         results[s.name] = s.run(ctx, cfg)
         timings[s.name] = round(time.time() - t0, 1)
-        write_manifest(out, ctx.dims, data_sha)
+        if distributed.is_main():
+            write_manifest(out, ctx.dims, data_sha)
+        distributed.barrier()
+    results["timings_s"] = timings
+    if not distributed.is_main():
+        return results
     log = out / "train_log.json"
     prev = json.loads(log.read_text()) if log.exists() else []
     prev.append(
@@ -58,9 +68,9 @@ def train(
             "data_manifest_sha256": data_sha,
             "config": dataclasses.asdict(cfg),
             "timings_s": timings,
+            "world_size": distributed.info().world_size,
             "time": time.time(),
         }
     )
     log.write_text(json.dumps(prev, indent=2))
-    results["timings_s"] = timings
     return results

@@ -4,11 +4,11 @@ door frame its own frame head predicts."""
 from __future__ import annotations
 
 import torch
-from torch import Tensor
 
 from services.models.diffpush import DiffPush
 from services.training.config import DiffPushStageConfig
 from services.training.context import StageContext
+from services.training.distributed import LossTerms, batch_rows
 from services.training.frame_heads import door_coordinates, fit_frame_head
 from services.training.loop import pick_device, to_tensor
 
@@ -26,9 +26,11 @@ def run(ctx: StageContext, cfg: DiffPushStageConfig) -> dict:
     model.set_normalizer(Z, Q)
     n = Z.shape[0]
 
-    def loss_fn(g: torch.Generator) -> Tensor:
+    def loss_fn(g: torch.Generator) -> LossTerms:
+        # the global batch (the same on every rank), of which this rank trains its rows
         idx = torch.randint(0, n, (cfg.diffpush_batch,), generator=g).to(dev)
-        return model.loss(Z[idx], Q[idx], generator=g)
+        rows = batch_rows(cfg.diffpush_batch)
+        return LossTerms(*model.loss_terms(Z[idx], Q[idx], generator=g, rows=rows))
 
     m = ctx.fit(
         "diffpush",
