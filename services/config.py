@@ -24,6 +24,7 @@ from shared_schemas import Limits, ModelDims
 ENV_PREFIX = "DIMSAM_"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CHECKPOINTS = REPO_ROOT / "checkpoints"
+DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def _default_replica_id() -> str:
@@ -47,7 +48,11 @@ class ServiceSettings(BaseModel):
     # --- Zenoh ---
     zenoh_enabled: bool = True
     zenoh_mode: Literal["peer", "client"] = "peer"
-    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    zenoh_listen: list[str] | None = Field(
+        None,
+        description="endpoints to listen on; unset: tcp/127.0.0.1:7447 for a peer, none for a "
+        "client (see zenoh_listen_endpoints)",
+    )
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_config: Path | None = Field(
         None, description="a zenoh json5 config file; listen/connect above still override"
@@ -101,6 +106,16 @@ class ServiceSettings(BaseModel):
         if isinstance(v, str):
             return [s.strip() for s in v.split(",") if s.strip()]
         return v
+
+    @property
+    def zenoh_listen_endpoints(self) -> list[str]:
+        """What the session listens on: the explicit list, else the mode's default.
+
+        A client reaches the network through the router it connects to; listening too would
+        make a second replica on the same host fail to bind the same default port."""
+        if self.zenoh_listen is not None:
+            return list(self.zenoh_listen)
+        return [DEFAULT_PEER_LISTEN] if self.zenoh_mode == "peer" else []
 
     @property
     def token(self) -> str | None:

@@ -8,6 +8,7 @@ each other."""
 from __future__ import annotations
 
 import json
+import random
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -39,6 +40,7 @@ class SamplerError(RuntimeError):
         message: str,
         field: str | None = None,
         status: int | None = None,
+        retry_after_s: float | None = None,
     ) -> None:
         try:
             self.code: ErrorCode | str = ErrorCode(code)
@@ -47,6 +49,8 @@ class SamplerError(RuntimeError):
         self.message = message
         self.field = field
         self.status = status
+        # the service's hint (HTTP Retry-After, Zenoh error encoding) for retryable codes
+        self.retry_after_s = retry_after_s
         where = f" [{field}]" if field else ""
         super().__init__(f"{self.code}: {message}{where}")
 
@@ -56,7 +60,10 @@ class SamplerError(RuntimeError):
 
     @classmethod
     def from_envelope(
-        cls, payload: bytes | str | dict[str, Any], status: int | None = None
+        cls,
+        payload: bytes | str | dict[str, Any],
+        status: int | None = None,
+        retry_after_s: float | None = None,
     ) -> SamplerError:
         """Parse an envelope; anything else becomes an INTERNAL error quoting the payload."""
         try:
@@ -67,8 +74,8 @@ class SamplerError(RuntimeError):
             code = (
                 ErrorCode.TIMEOUT if text.strip().strip("b'\"") == "Timeout" else ErrorCode.INTERNAL
             )
-            return cls(code, f"unexpected error reply: {text}", None, status)
-        return cls(env.error.code, env.error.message, env.error.field, status)
+            return cls(code, f"unexpected error reply: {text}", None, status, retry_after_s)
+        return cls(env.error.code, env.error.message, env.error.field, status, retry_after_s)
 
     @classmethod
     def from_validation(cls, exc: ValidationError) -> SamplerError:
@@ -77,6 +84,21 @@ class SamplerError(RuntimeError):
 
 
 M = TypeVar("M", bound=BaseModel)
+R = TypeVar("R", bound=BaseModel)
+
+
+def seeded(request: R, rng: random.Random | None = None) -> R:
+    """``request`` with a seed drawn now if it has a seed field left empty (None).
+
+    A client that may send one request twice (a retry on another replica) seeds it first, so
+    every replica draws the same samples: a retry can never change the answer."""
+    if "seed" not in type(request).model_fields or getattr(request, "seed", None) is not None:
+        return request
+    seed = (rng or _SEEDS).randrange(2**63)
+    return request.model_copy(update={"seed": seed})
+
+
+_SEEDS = random.SystemRandom()
 ArrayLike = npt.ArrayLike
 GuidanceLike = GuidanceTerm | tuple[str, float] | dict[str, Any] | str
 

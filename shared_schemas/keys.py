@@ -61,3 +61,29 @@ def replica_id_from_key(key: str) -> str:
     if not key.startswith(prefix) or "/" in key[len(prefix) :]:
         raise ValueError(f"not a replica key: {key!r}")
     return _check_id(key[len(prefix) :], "replica_id")
+
+
+# Error replies carry the JSON envelope; a retry-after hint travels in the encoding's schema
+# (``application/json;retry_after_ms=350``), beside the body as HTTP's Retry-After header is,
+# so the envelope stays one shape on both transports.
+ERROR_ENCODING = "application/json"
+_RETRY_AFTER = "retry_after_ms="
+
+
+def error_encoding(retry_after_s: float | None = None) -> str:
+    """The encoding of an error reply, with the retry-after hint if there is one."""
+    if retry_after_s is None:
+        return ERROR_ENCODING
+    return f"{ERROR_ENCODING};{_RETRY_AFTER}{max(0, round(retry_after_s * 1000))}"
+
+
+def retry_after_from_encoding(encoding: str) -> float | None:
+    """Inverse of ``error_encoding``: the hint in seconds, None if absent or unreadable."""
+    _, _, schema = encoding.partition(";")
+    if not schema.startswith(_RETRY_AFTER):
+        return None
+    try:
+        ms = float(schema[len(_RETRY_AFTER) :])
+    except ValueError:
+        return None
+    return ms / 1000.0 if ms >= 0 else None

@@ -1,17 +1,32 @@
-"""Zenoh sampler client: queries with the binary codec, replica discovery by liveliness.
+"""Zenoh sampler client: queries with the binary codec, replicas found by liveliness, failover.
 
-Queryables don't load-balance, so the client discovers ready replicas through their
-liveliness tokens and sends each call to one of them in turn (``replica_sampler_key``);
-with none discovered it queries the shared key. Zero replies are an error, never silence.
+Queryables don't load-balance, so the client follows the replicas' liveliness tokens
+(``keys.REPLICA_WILDCARD``, a subscription kept for the client's life) and sends each call to
+one replica's own key (``replica_sampler_key``), the one with the least expected wait: its
+outstanding requests from this client times its recent latency for that operation. A call is
+retried on another replica (the same seed: see ``shared_schemas.client.seeded``) until its
+deadline, the client's ``timeout``, when
+
+- the replica vanishes: its token's deletion cancels the queries in flight to it at once
+  (a killed replica's calls move on within a second, not after the timeout);
+- a query gets zero replies (the route is gone; treated as an error, never as silence);
+- an attempt gets no reply within ``FailoverPolicy.attempt_timeout_s`` (a hung replica): the
+  replica is skipped for ``unhealthy_s``;
+- the reply is ``overloaded``, ``not_ready`` or ``timeout``: that replica is left alone for
+  the retry-after hint of its error reply (``keys.retry_after_from_encoding``).
+
+With no replica discovered, calls go to the shared key ``sampler_key(op)`` (any replica).
+Other errors (invalid arguments, auth) are raised at once.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
+import random
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -27,7 +42,10 @@ from shared_schemas import (
     keys,
     to_wire,
 )
-from shared_schemas.client import M, SamplerClientBase, SamplerError
+from shared_schemas.client import M, SamplerClientBase, SamplerError, seeded
+
+# Zenoh's own error reply when a query's timeout passes before any queryable answered.
+_ZENOH_TIMEOUT = "Timeout"
 
 
 def client_config(endpoint: str | list[str], mode: str = "client") -> zenoh.Config:
@@ -39,8 +57,76 @@ def client_config(endpoint: str | list[str], mode: str = "client") -> zenoh.Conf
     return conf
 
 
+@dataclass(frozen=True)
+class FailoverPolicy:
+    """How a call finds a replica that answers within its deadline (the client's timeout)."""
+
+    # An attempt with another replica to fall back on is given up after this long, or
+    # `slow_factor` times the operation's recent latency if that is longer (long requests are
+    # not cut short); the last replica standing gets the rest of the deadline.
+    attempt_timeout_s: float = 10.0
+    slow_factor: float = 4.0
+    # a replica that let an attempt time out without a word is skipped this long (hung)
+    unhealthy_s: float = 10.0
+    # a replica whose key got zero replies is skipped this long unless its token comes back
+    vanished_s: float = 2.0
+    # overloaded / not_ready / timeout replies: the hint, or this default, capped
+    default_retry_after_s: float = 0.25
+    max_retry_after_s: float = 5.0
+    # latency estimates fade with this half-life, so a replica once slow gets probed again
+    latency_halflife_s: float = 10.0
+    # with nothing discovered, the pause between tries of the shared key
+    idle_poll_s: float = 0.25
+
+
+@dataclass
+class FailoverStats:
+    """Counts over the client's life (what the fault tests and `dimsam bench cluster` read)."""
+
+    calls: int = 0
+    attempts: int = 0
+    retries: int = 0
+    vanished: int = 0  # attempts cancelled by their replica's liveliness deletion
+    zero_replies: int = 0
+    hung: int = 0  # attempts that timed out without a reply
+    backoffs: int = 0  # overloaded / not_ready / timeout replies
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class _Attempt:
+    """One query in flight to one replica; the liveliness callback cancels it."""
+
+    __slots__ = ("outcome", "token", "vanished")
+
+    def __init__(self) -> None:
+        self.token = zenoh.CancellationToken()
+        self.vanished = False
+        # why it ended without an answer: "silent" (no reply in time) or "zero" (no route)
+        self.outcome: str | None = None
+
+
+@dataclass
+class _Replica:
+    rid: str
+    outstanding: int = 0
+    latency: dict[str, tuple[float, float]] = field(default_factory=dict)  # op -> (ewma, at)
+    unhealthy_until: float = 0.0
+    backoff_until: float = 0.0
+    gone_until: float = 0.0
+    attempts: set[_Attempt] = field(default_factory=set)
+
+    def expected_s(self, op: str, now: float, halflife: float) -> float:
+        ewma, at = self.latency.get(op, (0.0, now))
+        return ewma * 0.5 ** ((now - at) / halflife)
+
+
 class ZenohSamplerClient(SamplerClientBase):
-    """``ZenohSamplerClient("tcp/127.0.0.1:7447", token=...)``; raises ``SamplerError``."""
+    """``ZenohSamplerClient("tcp/127.0.0.1:7447", token=...)``; raises ``SamplerError``.
+
+    ``timeout`` is each call's deadline, retries included; ``balance=False`` sends every call
+    to the shared key (no discovery)."""
 
     def __init__(
         self,
@@ -50,15 +136,19 @@ class ZenohSamplerClient(SamplerClientBase):
         object_type: str = "microwave",
         mode: str = "client",
         balance: bool = True,
-        discovery_ttl_s: float = 5.0,
         session: zenoh.Session | None = None,
+        policy: FailoverPolicy | None = None,
+        seed: int | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.token = token
         self.timeout = timeout
         self.object_type = object_type
         self.balance = balance
-        self.discovery_ttl_s = discovery_ttl_s
+        self.policy = policy or FailoverPolicy()
+        self.stats = FailoverStats()
+        # ties between equally good replicas, and the seeds of unseeded requests
+        self._rng = random.Random(seed)
         self._own_session = session is None
         if session is None:
             try:
@@ -66,18 +156,28 @@ class ZenohSamplerClient(SamplerClientBase):
             except zenoh.ZError as exc:  # client mode fails fast when nothing listens
                 raise SamplerError(ErrorCode.NOT_READY, f"cannot reach {endpoint}: {exc}") from exc
         self.session = session
-        self._replicas: list[str] = []
-        self._discovered_at = -1e9
-        self._rr = itertools.count()
-        self._lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._reps: dict[str, _Replica] = {}
+        self._live: set[str] = set()
+        self._live_events = 0
+        self._op_latency: dict[str, float] = {}
+        self._discover_lock = threading.Lock()
         self._subs: list[Any] = []
-        # attachment of the last successful reply: model_ms, queue_ms, batch_requests, batch_rows
+        self._live_sub: Any = None
+        if balance:
+            self._live_sub = self.session.liveliness().declare_subscriber(
+                keys.REPLICA_WILDCARD, self._on_liveliness, history=True
+            )
+        # attachment of the last successful reply: model_ms, queue_ms, batch_requests,
+        # batch_rows, and the replica that answered ("replica", None for the shared key)
         self.last_reply_meta: dict[str, Any] = {}
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        for s in [*self._subs, self._live_sub]:
+            if s is not None:
+                s.undeclare()
         self._subs.clear()
+        self._live_sub = None
         if self._own_session:
             self.session.close()
 
@@ -89,45 +189,136 @@ class ZenohSamplerClient(SamplerClientBase):
 
     # --- discovery --------------------------------------------------------------------------
 
-    def replicas(self, refresh: bool = False, timeout: float = 1.0) -> list[str]:
-        """Ready replicas (their liveliness tokens), cached for ``discovery_ttl_s``."""
-        with self._lock:
-            fresh = time.monotonic() - self._discovered_at < self.discovery_ttl_s
-            if fresh and not refresh:
-                return list(self._replicas)
-        found: list[str] = []
-        for reply in self.session.liveliness().get(keys.REPLICA_WILDCARD, timeout=timeout):
-            if reply.ok is not None:
-                try:
-                    found.append(keys.replica_id_from_key(str(reply.ok.key_expr)))
-                except ValueError:
-                    continue
-        with self._lock:
-            self._replicas = sorted(set(found))
-            self._discovered_at = time.monotonic()
-            return list(self._replicas)
+    def _replica(self, rid: str) -> _Replica:
+        rep = self._reps.get(rid)
+        if rep is None:
+            rep = self._reps[rid] = _Replica(rid)
+        return rep
 
-    def _key(self, op: Operation) -> tuple[str, str | None]:
-        if self.balance:
-            reps = self.replicas()
-            if reps:
-                rid = reps[next(self._rr) % len(reps)]
-                return keys.replica_sampler_key(rid, op.value), rid
-        return keys.sampler_key(op.value), None
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            rid = keys.replica_id_from_key(str(sample.key_expr))
+        except ValueError:
+            return
+        doomed: list[_Attempt] = []
+        with self._cond:
+            self._live_events += 1
+            rep = self._replica(rid)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._live.add(rid)
+                # a token declared again is a replica back (restarted, or its link restored)
+                rep.gone_until = rep.unhealthy_until = 0.0
+            else:
+                self._live.discard(rid)
+                doomed = list(rep.attempts)
+                for a in doomed:
+                    a.vanished = True
+            self._cond.notify_all()
+        for a in doomed:
+            a.token.cancel()
+
+    def replicas(self, refresh: bool = False, timeout: float = 1.0) -> list[str]:
+        """Ready replicas (their liveliness tokens); ``refresh`` asks the network again."""
+        if refresh or not self.balance:
+            with self._discover_lock:
+                with self._cond:
+                    events = self._live_events
+                found: set[str] = set()
+                for reply in self.session.liveliness().get(keys.REPLICA_WILDCARD, timeout=timeout):
+                    if reply.ok is not None:
+                        try:
+                            found.add(keys.replica_id_from_key(str(reply.ok.key_expr)))
+                        except ValueError:
+                            continue
+                with self._cond:
+                    for rid in found - self._live:
+                        self._replica(rid)
+                    # a token event during the get is newer than the get's answer: keep it
+                    self._live = found if events == self._live_events else self._live | found
+                    self._cond.notify_all()
+        with self._cond:
+            return sorted(self._live)
+
+    def unhealthy(self) -> list[str]:
+        """Replicas skipped now because an attempt on them timed out without a reply."""
+        now = time.monotonic()
+        with self._cond:
+            return sorted(r.rid for r in self._reps.values() if r.unhealthy_until > now)
+
+    def outstanding(self) -> dict[str, int]:
+        """Requests this client has in flight, per replica."""
+        with self._cond:
+            return {r.rid: r.outstanding for r in self._reps.values() if r.outstanding}
+
+    def _pick(self, op: str, tried: set[str], deadline: float) -> _Replica | None:
+        """The replica for the next attempt (its outstanding count taken), or None for the
+        shared key; waits while every live replica asked us to back off."""
+        with self._cond:
+            while True:
+                now = time.monotonic()
+                usable = [self._reps[r] for r in self._live if self._reps[r].gone_until <= now]
+                healthy = [r for r in usable if r.unhealthy_until <= now]
+                ready = [r for r in healthy if r.backoff_until <= now]
+                pool = [r for r in ready if r.rid not in tried] or ready
+                if not pool and not healthy and usable:
+                    # every one of them hung lately: the least recently marked is the best bet
+                    pool = [min(usable, key=lambda r: r.unhealthy_until)]
+                if pool:
+                    best = min(pool, key=lambda r: self._score(r, op, now))
+                    best.outstanding += 1
+                    return best
+                if not healthy:
+                    return None
+                # every healthy replica is backing off: wait for the first to be free again
+                wake = min(r.backoff_until for r in healthy)
+                if wake >= deadline:  # no time to wait it out: one last try on the soonest
+                    last = min(healthy, key=lambda r: r.backoff_until)
+                    last.outstanding += 1
+                    return last
+                self._cond.wait(wake - now)
+
+    def _score(self, rep: _Replica, op: str, now: float) -> tuple[float, float]:
+        """Expected wait on `rep`: (its outstanding calls + this one) x its recent latency.
+        An unknown latency counts as 1 ms, so least outstanding decides and it gets probed;
+        the random second key breaks ties."""
+        expected = rep.expected_s(op, now, self.policy.latency_halflife_s) + 1e-3
+        return (rep.outstanding + 1) * expected, self._rng.random()
+
+    def _has_alternative(self, rep: _Replica) -> bool:
+        now = time.monotonic()
+        with self._cond:
+            return any(
+                r is not rep and r.gone_until <= now and r.unhealthy_until <= now
+                for r in (self._reps[x] for x in self._live)
+            )
 
     # --- calls ------------------------------------------------------------------------------
 
-    def _attachment(self) -> bytes:
-        att: dict[str, Any] = {"timeout_ms": int(self.timeout * 1000)}
+    def _attachment(self, timeout_s: float) -> bytes:
+        # the replica drops work still queued when this attempt gives up on it
+        att: dict[str, Any] = {"timeout_ms": max(1, int(timeout_s * 1000))}
         if self.token:
             att["token"] = self.token
         return json.dumps(att).encode()
 
-    def query(self, key: str, payload: bytes | None) -> tuple[bytes, dict[str, Any]]:
-        """One query; the first reply's payload and attachment, or SamplerError."""
+    def query(
+        self,
+        key: str,
+        payload: bytes | None,
+        timeout: float | None = None,
+        cancel: _Attempt | None = None,
+    ) -> tuple[bytes, dict[str, Any]]:
+        """One query, no retry: the first reply's payload and attachment, or SamplerError
+        (TIMEOUT when nothing answered in time, NOT_READY on zero replies)."""
+        timeout = self.timeout if timeout is None else timeout
         t0 = time.monotonic()
+        timed_out = False
         replies = self.session.get(
-            key, payload=payload, attachment=self._attachment(), timeout=self.timeout
+            key,
+            payload=payload,
+            attachment=self._attachment(timeout),
+            timeout=timeout,
+            cancellation_token=cancel.token if cancel is not None else None,
         )
         for reply in replies:
             ok = reply.ok
@@ -141,29 +332,129 @@ class ZenohSamplerClient(SamplerClientBase):
                 return ok.payload.to_bytes(), meta
             err = reply.err
             if err is not None:
-                raise SamplerError.from_envelope(err.payload.to_bytes())
-        if time.monotonic() - t0 >= self.timeout * 0.99:
-            raise SamplerError(ErrorCode.TIMEOUT, f"no reply on {key} within {self.timeout}s")
+                body = err.payload.to_bytes()
+                if body.decode("utf-8", "replace").strip() == _ZENOH_TIMEOUT:
+                    timed_out = True
+                    break
+                hint = keys.retry_after_from_encoding(str(err.encoding))
+                raise SamplerError.from_envelope(body, retry_after_s=hint)
+        if cancel is not None and cancel.vanished:
+            raise SamplerError(ErrorCode.NOT_READY, f"the replica behind {key} vanished")
+        if timed_out or time.monotonic() - t0 >= timeout * 0.99:
+            if cancel is not None:
+                cancel.outcome = "silent"
+            raise SamplerError(ErrorCode.TIMEOUT, f"no reply on {key} within {timeout:.3g}s")
+        if cancel is not None:
+            cancel.outcome = "zero"
         raise SamplerError(
             ErrorCode.NOT_READY, f"no sampler replica answered on {key} (zero replies)"
         )
 
     def call(self, op: Operation, request: BaseModel | None, response: type[M]) -> M:
+        if request is not None:
+            with self._cond:  # random.Random is not thread-safe
+                request = seeded(request, self._rng)
         payload = to_wire(request) if request is not None else None
-        key, rid = self._key(op)
-        try:
-            body, self.last_reply_meta = self.query(key, payload)
-        except SamplerError as exc:
-            if rid is None or exc.code is not ErrorCode.NOT_READY:
-                raise
-            # that replica vanished since discovery: rediscover and retry once.
-            self.replicas(refresh=True)
-            key, _ = self._key(op)
-            body, self.last_reply_meta = self.query(key, payload)
+        body = self._deliver(op.value, payload)
         try:
             return from_wire(response, body)
         except (ContractError, ValidationError) as exc:
             raise SamplerError(ErrorCode.MALFORMED_PAYLOAD, f"bad reply: {exc}") from exc
+
+    def _deliver(self, op: str, payload: bytes | None) -> bytes:
+        """The first good reply from any replica within the deadline (see the module doc)."""
+        p = self.policy
+        deadline = time.monotonic() + self.timeout
+        tried: set[str] = set()
+        last: SamplerError | None = None
+        with self._cond:
+            self.stats.calls += 1
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise last or SamplerError(ErrorCode.TIMEOUT, f"{op}: no reply in {self.timeout}s")
+            rep = self._pick(op, tried, deadline) if self.balance else None
+            if rep is None:
+                key = keys.sampler_key(op)
+                attempt_s = remaining
+            else:
+                key = keys.replica_sampler_key(rep.rid, op)
+                attempt_s = remaining
+                if self._has_alternative(rep):
+                    typical = p.slow_factor * self._op_latency.get(op, 0.0)
+                    attempt_s = min(remaining, max(p.attempt_timeout_s, typical))
+                tried.add(rep.rid)
+            attempt = _Attempt()
+            t0 = time.monotonic()
+            with self._cond:
+                self.stats.attempts += 1
+                if last is not None:
+                    self.stats.retries += 1
+                if rep is not None:
+                    if rep.rid not in self._live:  # deleted between the pick and now
+                        attempt.vanished = True
+                        attempt.token.cancel()
+                    rep.attempts.add(attempt)
+            try:
+                body, meta = self.query(key, payload, attempt_s, attempt)
+                self._record(op, rep, time.monotonic() - t0)
+                meta["replica"] = rep.rid if rep is not None else None
+                self.last_reply_meta = meta
+                return body
+            except SamplerError as exc:
+                if not exc.retryable:
+                    raise
+                last = exc
+                self._after_failure(rep, exc, attempt)
+            finally:
+                if rep is not None:
+                    with self._cond:
+                        rep.outstanding -= 1
+                        rep.attempts.discard(attempt)
+                        self._cond.notify_all()
+
+    def _record(self, op: str, rep: _Replica | None, elapsed: float) -> None:
+        with self._cond:
+            old = self._op_latency.get(op)
+            self._op_latency[op] = elapsed if old is None else 0.8 * old + 0.2 * elapsed
+            if rep is not None:
+                now = time.monotonic()
+                prev = rep.latency.get(op)
+                est = (
+                    elapsed if prev is None else 0.7 * rep.expected_s(op, now, 1e9) + 0.3 * elapsed
+                )
+                rep.latency[op] = (est, now)
+
+    def _after_failure(self, rep: _Replica | None, exc: SamplerError, attempt: _Attempt) -> None:
+        p = self.policy
+        now = time.monotonic()
+        rediscover = False
+        with self._cond:
+            if attempt.vanished:
+                self.stats.vanished += 1
+            elif attempt.outcome == "zero":
+                self.stats.zero_replies += 1
+                rediscover = True
+                if rep is not None:
+                    rep.gone_until = now + p.vanished_s
+            elif attempt.outcome == "silent":
+                self.stats.hung += 1
+                if rep is not None:
+                    rep.unhealthy_until = now + p.unhealthy_s
+            else:  # overloaded / not_ready / the replica's own timeout: back off from it
+                self.stats.backoffs += 1
+                wait = (
+                    exc.retry_after_s if exc.retry_after_s is not None else p.default_retry_after_s
+                )
+                if rep is not None:
+                    rep.backoff_until = now + min(p.max_retry_after_s, wait)
+        if rediscover and self.balance:
+            self.replicas(refresh=True, timeout=0.5)
+        if rep is None:
+            # the shared key reached nobody (or a busy replica): pause before asking again
+            with self._cond:
+                pause = exc.retry_after_s if exc.retry_after_s is not None else p.idle_poll_s
+                self._cond.wait(min(p.max_retry_after_s, pause))
 
     def wait_ready(self, timeout: float = 120.0, interval: float = 0.2) -> list[str]:
         """Block until at least one ready replica is discovered; returns their ids."""
@@ -172,7 +463,8 @@ class ZenohSamplerClient(SamplerClientBase):
             reps = self.replicas(refresh=True, timeout=min(1.0, max(0.05, interval)))
             if reps:
                 return reps
-            time.sleep(interval)
+            with self._cond:
+                self._cond.wait(interval)
         raise SamplerError(ErrorCode.NOT_READY, f"no sampler replica after {timeout}s")
 
     # --- pub/sub ----------------------------------------------------------------------------

@@ -5,7 +5,8 @@
   replicas through liveliness spread their load this way, since queryables don't balance).
 - Payloads are the binary message codec; success replies carry ``to_wire(response)`` and an
   attachment ``{"model_ms", "queue_ms", "batch_requests", "batch_rows"}``; errors are
-  ``reply_err`` with the JSON error envelope.
+  ``reply_err`` with the JSON error envelope, encoded ``keys.error_encoding(retry_after)``
+  (``overloaded`` and ``not_ready`` name a retry-after hint there).
 - The query attachment may hold ``{"token": ..., "timeout_ms": ...}`` (JSON).
 - Point clouds published on ``dimsam/obs/<object_id>/pointcloud`` are encoded (through the
   same batcher) and the latent is published on ``dimsam/latent/<object_id>``.
@@ -100,7 +101,7 @@ class ZenohNode:
 
         conf = zenoh_config(
             pick("zenoh_mode", s.zenoh_mode),
-            pick("zenoh_listen", s.zenoh_listen),
+            pick("zenoh_listen", s.zenoh_listen_endpoints),
             pick("zenoh_connect", s.zenoh_connect),
             file,
         )
@@ -119,7 +120,7 @@ class ZenohNode:
         log.info(
             "zenoh node up (mode %s, listen %s, connect %s, replica %s)",
             s.zenoh_mode,
-            s.zenoh_listen,
+            s.zenoh_listen_endpoints,
             s.zenoh_connect,
             s.replica_id,
         )
@@ -210,9 +211,12 @@ class ZenohNode:
     def _reply_error(
         self, op: Operation, query: zenoh.Query, exc: BaseException, t0: float
     ) -> None:
-        env, _ = error_envelope(exc)
+        env, retry_after = error_envelope(exc)
         try:
-            query.reply_err(env.model_dump_json().encode(), encoding="application/json")
+            # overloaded / not_ready say when to come back (HTTP's Retry-After), in the encoding
+            query.reply_err(
+                env.model_dump_json().encode(), encoding=keys.error_encoding(retry_after)
+            )
         except Exception:  # the querier is gone (timed out); nothing left to tell
             log.debug("could not send error reply", exc_info=True)
         finally:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,7 @@ from shared_schemas import (
     pack_message,
     to_wire,
 )
-from tests.service_fixtures import DIMS, TOKEN
+from tests.service_fixtures import DIMS, TOKEN, HeldOperation
 
 Z = np.full(DIMS.d_z, 0.1, np.float32)
 
@@ -164,24 +165,86 @@ def test_token_in_the_attachment(server_factory: Any) -> None:
         assert len(good.classify(Z).probabilities) == 4
 
 
-def test_overload_is_an_error_reply(server_factory: Any) -> None:
+def test_overload_replies_with_a_retry_hint_then_recovers(server_factory: Any) -> None:
+    """A burst past max_queue gets `overloaded` error replies that say when to come back
+    (the error encoding's retry_after_ms); clients honour it, all of them finish, and the
+    queue is empty again after."""
     srv = server_factory(max_queue=1, batching=False, http_enabled=False)
-    errors: list[SamplerError] = []
-    oks: list[Any] = []
+    held = HeldOperation(srv, Operation.DIFFPUSH_BIDIRECTIONAL)
+    ep = endpoint(srv)
+    with ZenohSamplerClient(ep, timeout=60, seed=0) as c:
+        c.wait_ready(10)
+        first, second = (
+            threading.Thread(target=lambda i=i: c.bidirectional(Z, Z, 2, seed=i, steps=2))
+            for i in (100, 101)
+        )
+        first.start()
+        assert held.entered.wait(30)  # the first holds the model thread
+        second.start()
+        batcher = srv.service.batcher
+        assert batcher is not None
+        deadline = time.monotonic() + 20
+        while batcher.queue_depth < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the second takes the one queue slot
+        s = zenoh.open(client_config(ep))
+        try:
+            req = to_wire(c._request(Operation.DIFFPUSH_BIDIRECTIONAL, {"z1": Z, "zT": Z}))
+            (reply,) = raw_get(s, keys.sampler_key("diffpush/bidirectional"), req)
+            assert json.loads(reply.err.payload.to_bytes())["error"]["code"] == "overloaded"
+            hint = keys.retry_after_from_encoding(str(reply.err.encoding))
+            assert hint is not None and hint > 0
+        finally:
+            s.close()
+        outs: list[Any] = []
+        burst = [
+            threading.Thread(
+                target=lambda i=i: outs.append(c.bidirectional(Z, Z, 2, seed=i, steps=2))
+            )
+            for i in range(6)
+        ]
+        for t in burst:
+            t.start()
+        refused = srv.service.metrics.requests.labels(
+            "diffpush/bidirectional", "zenoh", "overloaded"
+        )
+        deadline = time.monotonic() + 20
+        while refused._value.get() < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)  # the burst is being turned away while the model is held
+        held.release.set()
+        for t in [first, second, *burst]:
+            t.join(60)
+        assert len(outs) == 6  # every one of the burst finished after backing off
+        assert refused._value.get() >= 3 and c.stats.backoffs >= 2, c.stats
+    assert batcher.queue_depth == 0
+    with ZenohSamplerClient(ep, timeout=10) as after:
+        assert after.forward(Z, seed=0, steps=2).z.shape == (1, DIMS.horizon, DIMS.d_z)
 
-    def fire() -> None:
-        with ZenohSamplerClient(endpoint(srv), timeout=60, balance=False) as c:
-            try:
-                oks.append(c.bidirectional(Z, Z, num_samples=64, steps=50, seed=0))
-            except SamplerError as e:
-                errors.append(e)
 
-    threads = [threading.Thread(target=fire) for _ in range(6)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(60)
-    assert oks and errors and all(e.code == "overloaded" for e in errors), errors
+def test_client_mode_listens_nowhere_so_replicas_share_a_host(server_factory: Any) -> None:
+    """Two client-mode replicas with the default listen setting on one host (the second used
+    to fail binding tcp/127.0.0.1:7447), both reachable through the router."""
+    from services.config import ServiceSettings
+    from services.server import free_port
+    from services.zenoh.node import zenoh_config
+
+    assert ServiceSettings(zenoh_mode="client").zenoh_listen_endpoints == []
+    assert ServiceSettings().zenoh_listen_endpoints == ["tcp/127.0.0.1:7447"]
+    assert ServiceSettings(
+        zenoh_mode="client", zenoh_listen=["tcp/127.0.0.1:1"]
+    ).zenoh_listen_endpoints == ["tcp/127.0.0.1:1"]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(zenoh_config("router", [ep], []))
+    try:
+        for i in range(2):
+            server_factory(http_enabled=False, zenoh_mode="client", zenoh_listen=None,
+                           zenoh_connect=[ep], replica_id=f"host-{i}")  # fmt: skip
+        with ZenohSamplerClient(ep, timeout=10) as c:
+            deadline = time.monotonic() + 10
+            while len(c.replicas(refresh=True)) < 2 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert c.replicas() == ["host-0", "host-1"]
+    finally:
+        router.close()
 
 
 def test_pointcloud_in_latent_out(
@@ -217,7 +280,9 @@ def test_pointcloud_in_latent_out(
 
 
 def test_replicas_behind_a_router_share_the_load(server_factory: Any) -> None:
-    """Two client-mode replicas behind a router-mode session; the client spreads calls."""
+    """Two client-mode replicas behind a router-mode session; the client spreads concurrent
+    calls (least outstanding first; tests/planner_client/clients/test_zenoh_failover.py has
+    the slow-replica and fault cases)."""
     from services.server import free_port
     from services.zenoh.node import zenoh_config
 
@@ -240,9 +305,11 @@ def test_replicas_behind_a_router_share_the_load(server_factory: Any) -> None:
             while len(c.replicas(refresh=True)) < 2 and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert c.replicas() == ["rep-0", "rep-1"]
-            outs = [c.forward(Z, seed=5, steps=2) for _ in range(6)]
+            with ThreadPoolExecutor(3) as pool:  # 3 at once: neither replica can take all
+                outs = list(pool.map(lambda _: c.forward(Z, seed=5, steps=2), range(12)))
             for out in outs[1:]:
-                np.testing.assert_array_equal(out.z, outs[0].z)  # same model, same seed
+                # same model, same seed (batched rows agree to ~1e-3, tests/services/engine)
+                np.testing.assert_allclose(out.z, outs[0].z, atol=5e-3)
 
         def served() -> list[float]:
             return [
@@ -253,10 +320,10 @@ def test_replicas_behind_a_router_share_the_load(server_factory: Any) -> None:
         # a replica counts a request just after sending its reply, so under CPU load the
         # last count can trail the client's answer by a moment: wait for it, bounded
         deadline = time.monotonic() + 10
-        while sum(served()) < 6 and time.monotonic() < deadline:
+        while sum(served()) < 12 and time.monotonic() < deadline:
             time.sleep(0.05)
         counts = served()
-        assert sum(counts) == 6 and min(counts) >= 2, counts  # round robin (3/3 when steady)
+        assert sum(counts) == 12 and min(counts) >= 3, counts
     finally:
         router.close()
 
