@@ -293,3 +293,17 @@ def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa:
         assert next(streams.stow_pose_gen(box, table, "mw", shut)) is None
     assert any(p is not None for p in poses)
     assert all(p[0].kind == "stow" for p in poses if p is not None)
+
+
+def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: ANN001
+    """Stow-Close seed 0 (the door observed open 1.30 rad): the hand sliding the box out of
+    the cavity passes 2-3 cm off the door's panel; with the box and arm kept 3 cm off the
+    object there, 1 in 6 stow-pose calls found a stow, with 2 cm (`SLIDE_CLEAR`) most do."""
+    task = sample_task("stow-close", 0)
+    with _streams(http, task, seed=0) as (problem, streams, z0):
+        assert z0.observed
+        box = problem.boxes[problem.goal_stowed[0]]
+        p1 = BoxPose(box.name, box.pose, "initial")
+        poses = streams.stow_pose_gen(box, p1, "mw", z0)
+        found = [next(poses) for _ in range(4)]
+    assert sum(p is not None for p in found) >= 3, found

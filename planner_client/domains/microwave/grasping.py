@@ -34,8 +34,11 @@ LIFT = 0.04  # m the held box rises off its support before it is carried
 # the opening (an RRT carry into the cavity rarely found a way past the front edges)
 STOW_LIFT = 0.015
 SLIDE = (0.14, 0.2, 0.26)  # m slid out of the cavity, tried in turn until the box is clear
-SLIDE_CLEAR = 0.03  # m the box and the arm keep off the object where the slide begins (a
-# predicted state's decoded surface lies ~1 cm off the observed one)
+# m the box and the arm keep off the object where the slide begins (a predicted state's
+# decoded surface lies ~1 cm off the observed one). Not 3 cm: a hand sliding out beside a
+# door open 1.3 rad stays 2-3 cm off its panel, and 32 of 33 slides failed there (Stow-Close
+# seed 0); at 2 cm 6 of 6 stow-pose calls found a stow where 1 of 6 did
+SLIDE_CLEAR = 0.02
 MARGIN = 0.005  # m, the hand's clearance from what it does not grasp
 STOW_YAW_SPREAD = 0.8  # rad either side of reaching straight in
 
