@@ -9,7 +9,18 @@ from __future__ import annotations
 
 import typer
 
-from dimsam_cli.commands import bench, demo, eval, info, plan, rollouts, serve, sim, train
+from dimsam_cli.commands import (
+    bench,
+    cluster,
+    demo,
+    eval,
+    info,
+    plan,
+    rollouts,
+    serve,
+    sim,
+    train,
+)
 
 app = typer.Typer(
     name="dimsam",
@@ -26,6 +37,7 @@ app.add_typer(train.app, name="train")
 app.add_typer(eval.app, name="eval")
 app.command("rollouts")(rollouts.rollouts)
 app.add_typer(serve.app, name="serve")
+app.add_typer(cluster.app, name="cluster")
 app.add_typer(bench.app, name="bench")
 app.add_typer(demo.app, name="demo")
 

@@ -15,6 +15,7 @@ import ctypes
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -27,8 +28,7 @@ from typing import Any
 
 import zenoh
 
-from services.server import free_port
-from services.zenoh.node import zenoh_config
+from services.zenoh.config import zenoh_config
 from shared_schemas import keys
 
 log = logging.getLogger("dimsam.cluster")
@@ -78,6 +78,14 @@ class Replica:
     @property
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """An ephemeral port that was free a moment ago (services.server has the same; this
+    module stays clear of its uvicorn and torch imports)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def _die_with_parent() -> None:

@@ -26,6 +26,7 @@ import zenoh
 
 from services.config import ServiceSettings
 from services.engine.service import Result, SamplerService, error_envelope
+from services.zenoh.config import zenoh_config
 from shared_schemas import (
     OPERATIONS,
     ContractError,
@@ -41,26 +42,6 @@ from shared_schemas import (
 )
 
 log = logging.getLogger("dimsam.zenoh")
-
-
-def zenoh_config(
-    mode: str | None,
-    listen: list[str] | None = None,
-    connect: list[str] | None = None,
-    config_file: str | None = None,
-) -> zenoh.Config:
-    """Explicit endpoints, multicast scouting off (no surprise peers on shared networks)."""
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
-    if mode is not None:
-        conf.insert_json5("mode", json.dumps(mode))
-    # None keeps the file's (or zenoh's) value; a list, even empty, is written: an empty
-    # listen list means "listen nowhere", not zenoh's default of every interface.
-    if listen is not None:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    if connect is not None:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
 
 
 def parse_attachment(att: Any) -> dict[str, Any]:
