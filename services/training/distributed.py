@@ -155,8 +155,9 @@ def loss_step(model: nn.Module) -> Callable[[Callable[[Any], Any], Any], tuple[T
         if len(out) == 1:
             return out[0], out[0].detach()
         num, den = out
-        den = all_sum(den).clamp_min(1)
-        value = all_sum(num) / den
-        return num / den * d.world_size, value
+        # one all-reduce for both sums (a step is a few ms on small models)
+        tot_num, tot_den = all_sum(torch.stack([num.detach(), den.detach().to(num)]))
+        tot_den = tot_den.clamp_min(1)
+        return num / tot_den * d.world_size, tot_num / tot_den
 
     return step
