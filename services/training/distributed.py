@@ -126,6 +126,15 @@ class LossTerms:
     den: Tensor
 
 
+def row_mean(loss: Tensor, rows: int) -> Tensor | LossTerms:
+    """A loss that is the mean over this rank's `rows` rows of the global batch, as fit
+    takes it: the tensor itself alone (bit for bit the loss of one process), its
+    `LossTerms` under a group, so that the ranks' means combine into the batch's."""
+    if not info().active:
+        return loss
+    return LossTerms(loss * rows, torch.tensor(float(rows), device=loss.device))
+
+
 class _Call(nn.Module):
     """Routes a loss closure through DistributedDataParallel's forward, so that its
     gradient hooks are armed, while the closure calls whatever methods of the model it needs

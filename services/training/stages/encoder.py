@@ -16,6 +16,7 @@ from services.models.encoder import PointNet2Encoder
 from services.training.config import EncoderStageConfig
 from services.training.context import StageContext, encode_clouds
 from services.training.data import TrajectoryData
+from services.training.distributed import LossTerms, batch_rows, row_mean
 from services.training.loop import pick_device, to_tensor
 
 
@@ -60,13 +61,17 @@ def run(ctx: StageContext, cfg: EncoderStageConfig) -> dict:
     ae = AE()
     n = clouds.shape[0]
 
-    def loss_fn(g: torch.Generator) -> Tensor:
+    def loss_fn(g: torch.Generator) -> Tensor | LossTerms:
         idx = torch.randint(0, n, (cfg.encoder_batch,), generator=g).to(dev)
         # random subset of the partial cloud (augmentation), then the encoder's own FPS
         x = random_points(clouds[idx], n_in, g)
         target = enc.normalize(random_points(full[idx], k_out, g))
-        z = enc(x, resample=False)
         seeds = torch.rand(cfg.encoder_batch, k_out, dec.cfg.seed_dim, generator=g).to(dev)
+        # every term is a mean over rows: under torchrun a rank encodes its block of the
+        # global batch, drawn as one process draws it (services/training/distributed.py)
+        r = batch_rows(cfg.encoder_batch)
+        idx, x, target, seeds = idx[r], x[r], target[r], seeds[r]
+        z = enc(x, resample=False)
         loss = chamfer(dec(z, seeds), target).mean()
         if enc.angle_head is not None and cfg.aux_angle_weight > 0:
             a = enc.angle_head(z).squeeze(-1)
@@ -74,7 +79,7 @@ def run(ctx: StageContext, cfg: EncoderStageConfig) -> dict:
         if use_frame:
             fl = enc.frame_head.loss(z, f_origin[idx], f_basis[idx])  # type: ignore[union-attr]
             loss = loss + cfg.aux_frame_weight * fl
-        return loss
+        return row_mean(loss, len(idx))
 
     m = ctx.fit("encoder", ae, loss_fn, cfg.encoder_steps, lr=cfg.encoder_lr, seed=cfg.seed)
     m["aux_angle_weight"] = cfg.aux_angle_weight

@@ -1,5 +1,6 @@
-"""Data-parallel training: `torchrun --nproc-per-node 2 dimsam train diffpush` on CPU (gloo)
-gives one process's weights, and the blocks of a global batch add up to its loss."""
+"""Data-parallel training: `torchrun --nproc-per-node 2 dimsam train STAGE` on CPU (gloo)
+gives one process's weights (the encoder and DiffPush, the stages that split their batch),
+and the blocks of a global batch add up to its loss."""
 
 from __future__ import annotations
 
@@ -24,9 +25,11 @@ from shared_schemas import ModelDims
 
 D_Z = 16
 TRAIN_ARGS = [
-    "train", "diffpush", "--size", "small", "--d-z", str(D_Z), "--threads", "1",
-    "--stage-steps", "diffpush=8,frame=4",
+    "--size", "small", "--d-z", str(D_Z), "--threads", "1",
+    "--stage-steps", "encoder=6,diffpush=8,frame=4",
 ]  # fmt: skip
+# what each stage writes, compared between the runs
+WRITES = {"encoder": ("encoder", "decoder"), "diffpush": ("diffpush",)}
 
 
 @pytest.mark.parametrize("n", [0, 1, 7, 128])
@@ -89,14 +92,15 @@ def _run(cmd: list[str], cwd: Path) -> None:
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.parametrize("stage", ["encoder", "diffpush"])
 def test_torchrun_two_processes_train_what_one_does(
-    with_encoder: tuple[Path, Path], tmp_path: Path
+    stage: str, with_encoder: tuple[Path, Path], tmp_path: Path
 ) -> None:
     root, enc = with_encoder
     outs = {n: tmp_path / f"np{n}" for n in (1, 2)}
     for out in outs.values():
         shutil.copytree(enc, out)
-    args = [*TRAIN_ARGS, "--data", str(root)]
+    args = ["train", stage, *TRAIN_ARGS, "--data", str(root)]
     _run([sys.executable, "-m", "dimsam_cli.main", *args, "--out", str(outs[1])], tmp_path)
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
     _run(
@@ -107,13 +111,17 @@ def test_torchrun_two_processes_train_what_one_does(
     # rank 0 alone logged (one entry each), and the second run did run on two processes
     assert [e["world_size"] for e in logs[1][1:]] == [1]
     assert [e["world_size"] for e in logs[2][1:]] == [2]
-    w1 = load_file(str(outs[1] / "diffpush" / "model.safetensors"))
-    w2 = load_file(str(outs[2] / "diffpush" / "model.safetensors"))
-    assert w1.keys() == w2.keys()
-    for k, a in w1.items():
-        if a.is_floating_point():
-            scale = float(a.abs().max().clamp_min(1e-3))
-            assert float((a - w2[k]).abs().max()) <= 1e-5 * scale, k
-    m1, m2 = (json.loads((o / "diffpush" / "config.json").read_text()) for o in outs.values())
+    for component in WRITES[stage]:
+        w1 = load_file(str(outs[1] / component / "model.safetensors"))
+        w2 = load_file(str(outs[2] / component / "model.safetensors"))
+        w0 = load_file(str(enc / component / "model.safetensors")) if stage == "encoder" else {}
+        assert w1.keys() == w2.keys()
+        for k, a in w1.items():
+            if a.is_floating_point():
+                scale = float(a.abs().max().clamp_min(1e-3))
+                assert float((a - w2[k]).abs().max()) <= 1e-5 * scale, f"{component}.{k}"
+        # the retrained encoder moved away from the copied one: the comparison is of training
+        assert not w0 or any(not torch.equal(w0[k], w1[k]) for k in w1)
+    m1, m2 = (json.loads((o / WRITES[stage][0] / "config.json").read_text()) for o in outs.values())
     l1, l2 = m1["extra"]["metrics"]["final_loss_ema"], m2["extra"]["metrics"]["final_loss_ema"]
     assert l1 == pytest.approx(l2, rel=1e-5)
