@@ -1,6 +1,6 @@
 """`dimsam bench ...`: benchmarks. `dimsam bench sampler` measures the sampler service,
 `dimsam bench motion` the planner's IK and motion planning, `dimsam bench arm-push` the Panda
-executing pushes."""
+executing pushes, `dimsam bench cluster` replicas and planners over Zenoh with a failover."""
 
 from __future__ import annotations
 
@@ -99,3 +99,49 @@ def arm_push(
     from experiments.arm_push import main
 
     main(["--episodes", str(episodes), "--seed", str(seed), "--orientation", orientation])
+
+
+@app.command("cluster")
+def cluster(
+    replicas: str = typer.Option("1,2,4", help="comma-separated replica counts"),
+    planners: str = typer.Option("1,4,16", help="comma-separated planner (client) counts"),
+    duration: float = typer.Option(3.0, help="seconds per load point"),
+    steps: int = typer.Option(10, help="denoising steps per request (DDIM)"),
+    checkpoints: Path = typer.Option(None, help="bundle dir (default: checkpoints/)"),
+    random_init: bool = typer.Option(False, "--random-init", help="untrained bundle"),
+    d_z: int = typer.Option(None, "--d-z", help="latent size of a --random-init bundle"),
+    threads: int = typer.Option(1, help="torch threads per replica"),
+    failover: bool = typer.Option(
+        True, help="SIGKILL one of 2 replicas under load (needs 2 and 1 in --replicas)"
+    ),
+    failover_planners: int = typer.Option(8, help="planners during the failover point"),
+    failover_requests: int = typer.Option(300, help="calls in the failover point"),
+    as_json: bool = typer.Option(False, "--json", help="print the JSON report only"),
+    out: Path = typer.Option(None, help="also write the JSON report here"),
+) -> None:
+    """Zenoh throughput, p50/p99 and scaling efficiency for each (replicas, planners) pair on
+    one local cluster (router + replica processes), plus the failover figures (calls lost,
+    extra latency) with one replica of two killed under load."""
+    from experiments.bench_cluster import ClusterBenchConfig, format_report, run_bench
+
+    cfg = ClusterBenchConfig(
+        replicas=tuple(int(r) for r in replicas.split(",") if r.strip()),
+        planners=tuple(int(p) for p in planners.split(",") if p.strip()),
+        duration_s=duration,
+        steps=steps,
+        checkpoints=str(checkpoints) if checkpoints else None,
+        random_init=random_init,
+        d_z=d_z,
+        threads=threads,
+        failover=failover,
+        failover_planners=failover_planners,
+        failover_requests=failover_requests,
+    )
+    report = run_bench(cfg, progress=not as_json)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2))
+    typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))
+    lost = report["verdict"]["failover_lost"]
+    if not report["verdict"]["zero_errors"] or lost:
+        raise typer.Exit(1)

@@ -46,3 +46,14 @@ def test_cluster_up_serves_and_stops_cleanly(tmp_path) -> None:
         except ProcessLookupError:
             continue
         raise AssertionError(f"replica pid {pid} still running")
+
+
+def test_bench_cluster_and_cluster_up_are_registered() -> None:
+    from typer.testing import CliRunner
+
+    from dimsam_cli.main import app
+
+    runner = CliRunner()
+    for args, option in ((["bench", "cluster"], "--planners"), (["cluster", "up"], "--replicas")):
+        result = runner.invoke(app, [*args, "--help"])
+        assert result.exit_code == 0 and option in result.output, result.output
