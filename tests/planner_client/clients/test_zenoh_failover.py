@@ -24,7 +24,7 @@ from services.cluster import ClusterConfig, LocalCluster
 from services.server import SamplerServer, free_port
 from services.zenoh.node import zenoh_config
 from shared_schemas import Operation
-from tests.service_fixtures import DIMS, make_settings
+from tests.service_fixtures import DIMS, HeldOperation, make_settings
 
 Z = np.random.default_rng(0).normal(size=DIMS.d_z).astype(np.float32)
 # seeded samples agree across replicas and batchings to this (tests/services/engine)
@@ -305,3 +305,34 @@ def test_unseeded_requests_are_seeded_once_so_a_retry_cannot_change_them(
     assert seed0 is not None and seed0 == seed1 == out.seed
     assert t1 - t0 >= 0.55, t1 - t0
     assert c.stats.backoffs == 1 and c.stats.retries == 1
+
+
+def test_a_deleted_token_cancels_the_queries_in_flight_to_it(router: Router, spawn: Spawn) -> None:
+    """The liveliness path alone: replica `a` holds a query (its model thread is busy) and
+    then withdraws its token while its queryables stay up, so Zenoh never ends that query by
+    itself; the client cancels it and resends to `b` at once, not after the 10 s attempt
+    timeout nor the 30 s deadline."""
+    a = spawn("a")
+    held = HeldOperation(a, Operation.DIFFPUSH_FORWARD)
+    try:
+        with _client(router.endpoint, timeout=30, seed=6, want=1) as c:
+            got: list[Any] = []
+            caller = threading.Thread(target=lambda: got.append(c.forward(Z, seed=3, steps=2)))
+            caller.start()
+            assert held.entered.wait(20)  # the call is in flight on `a`
+            spawn("b")
+            deadline = time.monotonic() + 20
+            while c.replicas() != ["a", "b"] and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert c.replicas() == ["a", "b"]
+            assert a.zenoh is not None and a.zenoh._token is not None
+            t0 = time.monotonic()
+            a.zenoh._token.undeclare()
+            caller.join(20)
+            took = time.monotonic() - t0
+            assert got and c.last_reply_meta["replica"] == "b"
+            assert took < 2.0, took
+            assert c.stats.vanished == 1 and c.stats.hung == 0, c.stats
+            print(f"resent to b {took * 1e3:.0f} ms after a's token was deleted")
+    finally:
+        held.release.set()
