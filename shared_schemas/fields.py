@@ -9,7 +9,9 @@ Serialises to nested lists in JSON mode; binary transports bypass JSON entirely
 from __future__ import annotations
 
 import base64
-from typing import Annotated, Any
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Annotated, Any, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -30,6 +32,9 @@ def to_float32_array(value: Any) -> FloatArray:
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"bad encoded tensor: {exc}") from exc
     else:
+        # numpy would read true as 1.0 and "0.5" as 0.5; JSON numbers only (bool is an int)
+        if not _numbers_only(value):
+            raise ValueError("must be a (nested) list of numbers")
         try:
             arr = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError) as exc:
@@ -43,6 +48,18 @@ def to_float32_array(value: Any) -> FloatArray:
     if not np.isfinite(arr).all():
         raise ValueError("contains NaN or Inf")
     return arr
+
+
+def _numbers_only(value: Any) -> bool:
+    if isinstance(value, list | tuple):
+        if value and not isinstance(value[0], list | tuple):  # a row: one pass over it
+            return all(type(x) in _NUMBER_TYPES for x in value)
+        return all(_numbers_only(v) for v in value)
+    return type(value) in _NUMBER_TYPES or isinstance(value, np.number)
+
+
+# exact types: bool is a subclass of int, numpy scalars arrive from Python callers
+_NUMBER_TYPES = (int, float, np.float32, np.float64, np.int32, np.int64)
 
 
 def _serialise(arr: FloatArray) -> Any:
@@ -62,3 +79,82 @@ Tensor = Annotated[
         }
     ),
 ]
+
+
+# Smallest box extent (m) a request may give; exactly representable in float32, so a value the
+# schema allows stays above it after the float32 cast (5e-324 would become 0).
+MIN_POSITIVE = 1e-6
+
+# Largest magnitude a request tensor may carry. Far beyond any metric coordinate or latent the
+# encoder produces, and small enough that no forward pass overflows float32 (at float32's own
+# limit, 3.4e38, the first matrix product already gives inf and the reply cannot be built).
+VALUE_BOUND = 1e4
+
+# One dimension of an accepted shape: a fixed size, or the name of a size range that the
+# served contract resolves (``shared_schemas.contract.size_ranges``: d_z, clouds, ...).
+Dim = int | str
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    """The shapes and values one request tensor field accepts.
+
+    Attached to a field as ``Annotated[Tensor, TensorSpec(...)]``: ``Request`` checks the
+    values with it and the served OpenAPI turns it into nested arrays with exact
+    ``minItems`` / ``maxItems`` (see ``shared_schemas.contract``). Shapes are tried in order;
+    rank and fixed sizes are checked by each field's own validator, which also normalises it.
+    """
+
+    shapes: tuple[tuple[Dim, ...], ...]
+    positive: bool = False  # box extents: >= MIN_POSITIVE instead of >= -VALUE_BOUND
+    bound: float = VALUE_BOUND
+
+    def check_values(self, arr: FloatArray) -> None:
+        """Raise ValueError when a value is outside what the schema declares."""
+        if arr.size == 0:
+            return  # emptiness is the shape validator's to report, with the shape
+        # compared in float32, the precision the values arrived in
+        if self.positive and bool((arr < np.float32(MIN_POSITIVE)).any()):
+            raise ValueError(f"values must be at least {MIN_POSITIVE:g}")
+        if float(np.abs(arr).max()) > self.bound:
+            raise ValueError(f"values must lie within [-{self.bound:g}, {self.bound:g}]")
+
+    def json_schema(self, sizes: Mapping[str, tuple[int, int]]) -> dict[str, Any]:
+        """Nested-array JSON Schema of the accepted shapes, ``sizes`` resolving named dims."""
+        number: dict[str, Any] = {"type": "number", "maximum": self.bound}
+        if self.positive:
+            number["minimum"] = MIN_POSITIVE
+        else:
+            number["minimum"] = -self.bound
+        alternatives = []
+        for shape in self.shapes:
+            schema = number
+            for dim in reversed(shape):
+                lo, hi = (dim, dim) if isinstance(dim, int) else sizes[dim]
+                schema = {"type": "array", "items": schema, "minItems": lo, "maxItems": hi}
+            alternatives.append(schema)
+        return alternatives[0] if len(alternatives) == 1 else {"anyOf": alternatives}
+
+
+def tensor_spec(field: Any) -> TensorSpec | None:
+    """The TensorSpec a pydantic ``FieldInfo`` carries, if any (``| None`` fields included)."""
+    found = [m for m in field.metadata if isinstance(m, TensorSpec)]
+    pending = [field.annotation]
+    while pending and not found:  # an optional field keeps it inside its Union
+        tp = pending.pop()
+        found = [m for m in getattr(tp, "__metadata__", ()) if isinstance(m, TensorSpec)]
+        pending.extend(get_args(tp))
+    return found[0] if found else None
+
+
+def _whole_number(value: Any) -> Any:
+    # JSON Schema counts 2.0 as an integer; pydantic's strict mode would not
+    if type(value) is float and value.is_integer():
+        return int(value)
+    return value
+
+
+# On an int field of a request, after its bounds (``Annotated[int, Field(ge=1), WholeNumber]``:
+# in that order the bounds stay in the JSON Schema): JSON integers, 2.0 included, but never
+# true or "2", since requests are validated strictly (see SamplerService.parse).
+WholeNumber = BeforeValidator(_whole_number)

@@ -7,17 +7,41 @@ which raises ``ContractError`` naming the field.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+import functools
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from shared_schemas.dims import Limits, ModelDims
 from shared_schemas.errors import ContractError
-from shared_schemas.fields import FloatArray, Tensor
+from shared_schemas.fields import FloatArray, Tensor, TensorSpec, WholeNumber, tensor_spec
 
 SamplerName = Literal["ddpm", "ddim"]
 DOOR_CLASSIFIERS: tuple[str, ...] = ("fully_closed", "fully_open", "half_closed", "half_open")
+
+# other observations of the same object a DiffPush request may carry (most views per field)
+MAX_VIEWS = 8
+
+# Accepted shapes of the request tensors; named sizes are resolved from the served model and
+# the service's limits (shared_schemas.contract.size_ranges).
+# [B, N, 3] batches are accepted too, but JSON Schema cannot say "every cloud has N points"
+POINTS = TensorSpec((("points", 3),))
+DECODE_LATENTS = TensorSpec((("d_z",), ("clouds", "d_z")))
+QUERY_LATENTS = TensorSpec((("d_z",), ("latents", "d_z")))
+CONDITION = TensorSpec((("d_z",), (1, "d_z")))
+VIEWS = TensorSpec((("d_z",), ("views", "d_z")))
+# One obstacle in the schema: it is tested against every latent. [B, 4] / [B, 3] paired row by
+# row with B latents are accepted too, but JSON Schema cannot say "as many rows as latents".
+OBSTACLE_POSE = TensorSpec(((4,), (1, 4)))
+OBSTACLE_SIZE = TensorSpec(((3,), (1, 3)), positive=True)
 
 
 def _expect(arr: FloatArray, ndims: tuple[int, ...], last: int | None, what: str) -> FloatArray:
@@ -37,8 +61,16 @@ def _check_dz(arr: FloatArray, dims: ModelDims, field: str) -> None:
         )
 
 
+@functools.cache
+def _spec_of(cls: type[BaseModel], name: str) -> TensorSpec | None:
+    return tensor_spec(cls.model_fields[name])
+
+
 class _Base(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+
+Seed = Annotated[int, Field(ge=0, lt=2**63), WholeNumber]
 
 
 class Request(_Base):
@@ -46,15 +78,25 @@ class Request(_Base):
         "microwave", min_length=1, max_length=64, description="object type o (model selector)"
     )
 
+    @field_validator("*")
+    @classmethod
+    def _tensor_values(cls, v: Any, info: ValidationInfo) -> Any:
+        spec = _spec_of(cls, info.field_name) if info.field_name else None
+        if spec is not None and isinstance(v, np.ndarray):
+            spec.check_values(v)
+        return v
+
     def check(self, dims: ModelDims, limits: Limits) -> None:
         """Model- and limit-dependent validation; raises ContractError naming the field."""
 
 
 class SamplingOptions(Request):
-    num_samples: int = Field(1, ge=1, description="trajectories to draw")
-    seed: int | None = Field(None, ge=0, lt=2**63, description="same seed, same samples")
-    steps: int | None = Field(
-        None, ge=1, description="denoising steps; default: the model's training steps (DDPM)"
+    num_samples: Annotated[int, Field(ge=1), WholeNumber] = Field(
+        1, description="trajectories to draw"
+    )
+    seed: Seed | None = Field(None, description="same seed, same samples")
+    steps: Annotated[int, Field(ge=1), WholeNumber] | None = Field(
+        None, description="denoising steps; default: the model's training steps (DDPM)"
     )
     sampler: SamplerName = Field("ddpm", description="ddpm (ancestral) or ddim (fast)")
 
@@ -73,7 +115,9 @@ class SamplingOptions(Request):
 class EncodeRequest(Request):
     """Partial point clouds (world frame) -> latent object states."""
 
-    points: Tensor = Field(description="[N, 3] or [B, N, 3] partial point cloud(s)")
+    points: Annotated[Tensor, POINTS] = Field(
+        description="[N, 3] or [B, N, 3] partial point cloud(s)"
+    )
     mirror: bool = Field(
         False,
         description="also encode each cloud reflected through the scene's mirror plane "
@@ -118,9 +162,9 @@ class EncodeResponse(_Base):
 class DecodeRequest(Request):
     """Latents -> reconstructed complete point clouds (for visualisation)."""
 
-    latents: Tensor = Field(description="[d_z] or [B, d_z]")
-    num_points: int = Field(2048, ge=1)
-    seed: int | None = Field(None, ge=0, lt=2**63)
+    latents: Annotated[Tensor, DECODE_LATENTS] = Field(description="[d_z] or [B, d_z]")
+    num_points: Annotated[int, Field(ge=1), WholeNumber] = 2048
+    seed: Seed | None = None
 
     @field_validator("latents")
     @classmethod
@@ -168,8 +212,8 @@ class _LatentCondition(SamplingOptions):
 class DiffPushForwardRequest(_LatentCondition):
     """p(q_1, z_2, ..., q_T | o, z_1)."""
 
-    z1: Tensor = Field(description="[d_z] initial latent state")
-    z1_mirrored: Tensor | None = Field(
+    z1: Annotated[Tensor, CONDITION] = Field(description="[d_z] initial latent state")
+    z1_mirrored: Annotated[Tensor, CONDITION] | None = Field(
         None,
         description="[d_z] the initial cloud's mirrored reading (EncodeRequest.mirror): half "
         "the samples are drawn from it and reflected back, and every sample's outcome is "
@@ -180,16 +224,14 @@ class DiffPushForwardRequest(_LatentCondition):
 class DiffPushBackwardRequest(_LatentCondition):
     """p(z_1, q_1, ..., q_T | o, z_T): the pre-image of z_T."""
 
-    zT: Tensor = Field(description="[d_z] final latent state")
-    zT_mirrored: Tensor | None = Field(
+    zT: Annotated[Tensor, CONDITION] = Field(description="[d_z] final latent state")
+    zT_mirrored: Annotated[Tensor, CONDITION] | None = Field(
         None,
         description="[d_z] the final cloud's mirrored reading (EncodeRequest.mirror): half "
         "the samples are drawn from it and reflected back",
     )
 
 
-# other observations of the same object a DiffPush request may carry (most views per field)
-MAX_VIEWS = 8
 _VIEW_FIELDS = ("frame_latents", "initial_views")
 
 
@@ -198,21 +240,21 @@ class _OtherViews(_LatentCondition):
     q is placed in and the outcome model reads q in, and (initial_views) join the outcome
     prediction. Each comes with its mirrored reading when the request carries mirrored ones."""
 
-    frame_latents: Tensor | None = Field(
+    frame_latents: Annotated[Tensor, VIEWS] | None = Field(
         None,
         description="[V, d_z] latents of other observations of the object (second views of "
         "the initial or the target state): the door frame the samples are placed in and their "
         "outcomes predicted in is estimated from them too; they do not condition the diffusion",
     )
-    frame_latents_mirrored: Tensor | None = Field(
+    frame_latents_mirrored: Annotated[Tensor, VIEWS] | None = Field(
         None, description="[V, d_z] the mirrored readings of frame_latents (with z1_mirrored)"
     )
-    initial_views: Tensor | None = Field(
+    initial_views: Annotated[Tensor, VIEWS] | None = Field(
         None,
         description="[V, d_z] latents of other views of the initial state: the outcome model "
         "predicts each sample's outcome from each of them too, and pools the predictions",
     )
-    initial_views_mirrored: Tensor | None = Field(
+    initial_views_mirrored: Annotated[Tensor, VIEWS] | None = Field(
         None, description="[V, d_z] the mirrored readings of initial_views (with z1_mirrored)"
     )
 
@@ -252,15 +294,15 @@ class _OtherViews(_LatentCondition):
 class DiffPushBidirectionalRequest(_OtherViews):
     """p(q_1, z_2, ..., q_{T-1} | o, z_1, z_T)."""
 
-    z1: Tensor = Field(description="[d_z] initial latent state")
-    zT: Tensor = Field(description="[d_z] final latent state")
-    z1_mirrored: Tensor | None = Field(
+    z1: Annotated[Tensor, CONDITION] = Field(description="[d_z] initial latent state")
+    zT: Annotated[Tensor, CONDITION] = Field(description="[d_z] final latent state")
+    z1_mirrored: Annotated[Tensor, CONDITION] | None = Field(
         None,
         description="[d_z] the initial cloud's mirrored reading (EncodeRequest.mirror): half "
         "the samples are drawn from it and reflected back, and every sample's outcome is "
         "predicted from both readings",
     )
-    zT_mirrored: Tensor | None = Field(
+    zT_mirrored: Annotated[Tensor, CONDITION] | None = Field(
         None, description="[d_z] the final cloud's mirrored reading (see z1_mirrored)"
     )
 
@@ -293,8 +335,8 @@ class GuidanceTerm(_Base):
 class GuidedDiffPushRequest(_OtherViews):
     """p(... | o, z_1, c(z_T) = True) by classifier guidance on the final state."""
 
-    z1: Tensor = Field(description="[d_z] initial latent state")
-    z1_mirrored: Tensor | None = Field(
+    z1: Annotated[Tensor, CONDITION] = Field(description="[d_z] initial latent state")
+    z1_mirrored: Annotated[Tensor, CONDITION] | None = Field(
         None,
         description="[d_z] the initial cloud's mirrored reading (EncodeRequest.mirror): half "
         "the samples are drawn from it and reflected back, and every sample's outcome is "
@@ -359,7 +401,7 @@ class TrajectorySamples(_Base):
 class ClassifyRequest(Request):
     """Door-state predicates on latent states."""
 
-    latents: Tensor = Field(description="[d_z] or [B, d_z]")
+    latents: Annotated[Tensor, QUERY_LATENTS] = Field(description="[d_z] or [B, d_z]")
     classifiers: list[str] | None = Field(
         None, max_length=16, description="names to evaluate; default all"
     )
@@ -389,9 +431,13 @@ class CollisionRequest(Request):
     that produced ``latents`` (the world frame for clouds from ``sim``).
     """
 
-    latents: Tensor = Field(description="[B, d_z]")
-    obstacle_pose: Tensor = Field(description="[B, 4] x, y, z, yaw")
-    obstacle_size: Tensor = Field(description="[B, 3] full box extents (> 0)")
+    latents: Annotated[Tensor, QUERY_LATENTS] = Field(description="[d_z] or [B, d_z]")
+    obstacle_pose: Annotated[Tensor, OBSTACLE_POSE] = Field(
+        description="[4] x, y, z, yaw: one obstacle for every latent; or [B, 4], one per latent"
+    )
+    obstacle_size: Annotated[Tensor, OBSTACLE_SIZE] = Field(
+        description="[3] full box extents (> 0), or [B, 3] (with [B, 4] poses)"
+    )
 
     @field_validator("latents")
     @classmethod
@@ -415,6 +461,11 @@ class CollisionRequest(Request):
 
     @model_validator(mode="after")
     def _batch(self) -> CollisionRequest:
+        # one obstacle row stands for every latent (the form the OpenAPI schema describes)
+        rows = self.latents.shape[0]
+        if rows > 1 and self.obstacle_pose.shape[0] == 1 and self.obstacle_size.shape[0] == 1:
+            self.obstacle_pose = np.repeat(self.obstacle_pose, rows, axis=0)
+            self.obstacle_size = np.repeat(self.obstacle_size, rows, axis=0)
         sizes = [a.shape[0] for a in (self.latents, self.obstacle_pose, self.obstacle_size)]
         if len(set(sizes)) != 1:
             raise ValueError(

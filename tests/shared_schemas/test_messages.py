@@ -12,9 +12,10 @@ from pydantic import BaseModel, ValidationError
 
 import shared_schemas as S
 from shared_schemas import ContractError, Limits, ModelDims, envelope_from_validation
+from shared_schemas.fields import VALUE_BOUND
 
 DIMS = ModelDims(d_z=16)
-finite = st.floats(-1e6, 1e6, width=32)
+finite = st.floats(-VALUE_BOUND, VALUE_BOUND, width=32)
 
 
 def z(n: int = 16) -> np.ndarray:
