@@ -18,6 +18,7 @@ from shared_schemas import (
     to_wire,
 )
 from shared_schemas.client import M, SamplerClientBase, SamplerError
+from shared_schemas.contract import timeout_header_ms
 
 
 class HttpSamplerClient(SamplerClientBase):
@@ -61,7 +62,9 @@ class HttpSamplerClient(SamplerClientBase):
     def call(self, op: Operation, request: BaseModel | None, response: type[M]) -> M:
         path = OPERATIONS[op].http_path
         ctype = BINARY_CONTENT_TYPE if self.binary else "application/json"
-        headers = {"Accept": ctype, "X-Dimsam-Timeout-Ms": str(int(self.timeout * 1000))}
+        # the server-side deadline within the header's bounds; a shorter client timeout still
+        # ends the call at its own time (httpx), the server then drops the work it left
+        headers = {"Accept": ctype, "X-Dimsam-Timeout-Ms": timeout_header_ms(self.timeout)}
         try:
             if request is None:
                 r = self._http.get(path, headers=headers)

@@ -179,7 +179,8 @@ class SamplerService:
                 raise ContractError(
                     "body must be a JSON object", "body", ErrorCode.MALFORMED_PAYLOAD
                 )
-            return spec.request.model_validate(obj)
+            # strict: JSON says what it means; "1", true or 2.5 is no integer, "0.5" no number
+            return spec.request.model_validate(obj, strict=True)
         except ContractError:
             raise
         except ValidationError as exc:

@@ -20,7 +20,6 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
-from pydantic.json_schema import models_json_schema
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.batching.batcher import BatchStats
@@ -28,15 +27,21 @@ from services.engine.metrics import PROM_CONTENT_TYPE
 from services.engine.service import SamplerService, error_envelope
 from shared_schemas import (
     BINARY_CONTENT_TYPE,
+    DOOR_CLASSIFIERS,
     HTTP_STATUS,
     OPERATIONS,
     ContractError,
     ErrorCode,
     ErrorDetail,
     ErrorEnvelope,
-    ModelDims,
     Operation,
     to_wire,
+)
+from shared_schemas.contract import (
+    TIMEOUT_HEADER_SCHEMA,
+    ServedContract,
+    parse_timeout_ms,
+    request_schemas,
 )
 from shared_schemas.keys import API_VERSION
 
@@ -45,15 +50,20 @@ log = logging.getLogger("dimsam.http")
 TIMEOUT_HEADER = "x-dimsam-timeout-ms"
 # Bodies above this size are parsed on a worker thread so big JSON never stalls the loop.
 _PARSE_OFFLOAD_BYTES = 64 * 1024
-_ERROR_STATUSES = (400, 401, 404, 413, 422, 503, 504)
+_ERROR_STATUSES = (400, 404, 413, 422, 503, 504)
 
 
 def _error_response(
-    env: ErrorEnvelope, retry_after: float | None = None, status: int | None = None
+    env: ErrorEnvelope,
+    retry_after: float | None = None,
+    status: int | None = None,
+    headers: dict[str, str] | None = None,
 ) -> JSONResponse:
-    headers = {"Retry-After": str(max(1, int(np.ceil(retry_after))))} if retry_after else None
+    headers = dict(headers or {})
+    if retry_after:
+        headers["Retry-After"] = str(max(1, int(np.ceil(retry_after))))
     code = status if status is not None else HTTP_STATUS[env.error.code]
-    return JSONResponse(env.model_dump(mode="json"), status_code=code, headers=headers)
+    return JSONResponse(env.model_dump(mode="json"), status_code=code, headers=headers or None)
 
 
 def _bearer(request: Request) -> str | None:
@@ -106,42 +116,80 @@ async def _until_disconnect(request: Request) -> None:
             return
 
 
-def _examples(op: Operation, dims: ModelDims) -> dict[str, Any]:
-    z = [0.0] * dims.d_z
-    cloud = [[0.1 * i, 0.0, 0.5] for i in range(8)]
-    return {
-        Operation.ENCODE: {"object_type": "microwave", "points": cloud},
-        Operation.DECODE: {"latents": [z], "num_points": 256, "seed": 0},
+def served_contract(service: SamplerService) -> ServedContract:
+    """What the loaded models serve; before they load, what the settings say they will."""
+    settings = service.settings
+    engine = service.engine if service.ready else None
+    if engine is None:
+        return ServedContract(
+            dims=settings.random_dims,
+            limits=settings.limits,
+            object_types=(settings.object_type,),
+            classifiers=DOOR_CLASSIFIERS,
+            mirror=False,
+            outcome=False,
+        )
+    bundles = list(engine.bundles.values())
+    # one schema for every object type: what all of the served bundles take
+    names = [
+        n for n in bundles[0].classifier_names if all(n in b.classifier_names for b in bundles)
+    ]
+    return ServedContract(
+        dims=engine.dims,
+        limits=settings.limits,
+        object_types=tuple(engine.object_types),
+        classifiers=tuple(names),
+        mirror=all(getattr(b, "mirror_plane_x", None) is not None for b in bundles),
+        outcome=all(getattr(b, "outcome", None) is not None for b in bundles),
+    )
+
+
+def _examples(op: Operation, contract: ServedContract) -> dict[str, Any]:
+    z = [0.0] * contract.dims.d_z
+    lim = contract.limits
+    cloud = [[0.1 * i, 0.0, 0.5] for i in range(min(8, lim.max_points))]
+    guide = contract.classifiers[0] if contract.classifiers else "fully_open"
+    # within the service's limits, so that every example is a request it answers
+    steps, samples = min(20, lim.max_steps), min(4, lim.max_samples)
+    examples: dict[Operation, dict[str, Any]] = {
+        Operation.ENCODE: {"points": cloud},
+        Operation.DECODE: {
+            "latents": [z],
+            "num_points": min(256, lim.max_decode_points),
+            "seed": 0,
+        },
         Operation.DIFFPUSH_FORWARD: {
             "z1": z,
-            "num_samples": 4,
+            "num_samples": samples,
             "seed": 0,
-            "steps": 20,
+            "steps": steps,
             "sampler": "ddim",
         },
-        Operation.DIFFPUSH_BACKWARD: {"zT": z, "num_samples": 4, "seed": 0, "steps": 20},
+        Operation.DIFFPUSH_BACKWARD: {"zT": z, "num_samples": samples, "seed": 0, "steps": steps},
         Operation.DIFFPUSH_BIDIRECTIONAL: {
             "z1": z,
             "zT": z,
-            "num_samples": 32,
+            "num_samples": min(32, lim.max_samples),
             "seed": 0,
-            "steps": 20,
+            "steps": steps,
             "sampler": "ddim",
         },
         Operation.DIFFPUSH_GUIDED: {
             "z1": z,
-            "num_samples": 8,
+            "num_samples": min(8, lim.max_samples),
             "seed": 0,
-            "steps": 20,
-            "guidance": [{"classifier": "fully_open", "scale": 1.0}],
+            "steps": steps,
+            "guidance": [{"classifier": guide, "scale": 1.0}],
         },
-        Operation.CLASSIFY: {"latents": [z], "classifiers": ["fully_open", "fully_closed"]},
+        Operation.CLASSIFY: {"latents": [z], "classifiers": list(contract.classifiers[:2])},
         Operation.COLLISION: {
             "latents": [z],
             "obstacle_pose": [[0.5, 0.0, 0.3, 0.0]],
             "obstacle_size": [[0.1, 0.1, 0.1]],
         },
-    }.get(op, {})
+    }
+    example = examples.get(op, {})
+    return {"object_type": contract.object_types[0], **example} if example else example
 
 
 def create_app(service: SamplerService) -> FastAPI:
@@ -156,7 +204,7 @@ def create_app(service: SamplerService) -> FastAPI:
             "classifiers and pairwise collision. Bodies are JSON or the binary message codec "
             f"(`Content-Type: {BINARY_CONTENT_TYPE}`, see shared_schemas.wire); replies follow "
             '`Accept`, else the request\'s form. Errors: `{"error": {code, message, field}}`. '
-            "Optional bearer token (DIMSAM_API_TOKEN) on /v1."
+            "With DIMSAM_API_TOKEN set, /v1 takes it as a bearer token (declared below then)."
         ),
     )
     app.state.service = service
@@ -185,7 +233,8 @@ def create_app(service: SamplerService) -> FastAPI:
             400: ErrorCode.MALFORMED_PAYLOAD,
         }.get(exc.status_code, ErrorCode.NOT_FOUND)
         env = ErrorEnvelope(error=ErrorDetail(code=code, message=str(exc.detail)))
-        return _error_response(env, status=exc.status_code)
+        # Starlette's 405 carries the path's methods in Allow (RFC 9110 requires it)
+        return _error_response(env, status=exc.status_code, headers=exc.headers)
 
     @app.exception_handler(Exception)
     async def _internal(_: Request, exc: Exception) -> JSONResponse:
@@ -268,22 +317,32 @@ def create_app(service: SamplerService) -> FastAPI:
                     req = service.parse(op, body, binary)
                 timeout = settings.request_timeout_s
                 raw_timeout = request.headers.get(TIMEOUT_HEADER)
-                if raw_timeout:
+                if raw_timeout is not None:
                     try:
-                        timeout = min(timeout, max(0.001, float(raw_timeout) / 1000.0))
-                    except ValueError:
+                        asked = parse_timeout_ms(raw_timeout)
+                    except ValueError as exc:
                         raise ContractError(
-                            "must be a number of milliseconds",
-                            TIMEOUT_HEADER,
-                            ErrorCode.INVALID_ARGUMENT,
+                            str(exc), TIMEOUT_HEADER, ErrorCode.INVALID_ARGUMENT
                         ) from None
+                    timeout = min(timeout, asked / 1000.0)
                 fut = service.submit(op, req, timeout)
                 result = asyncio.wrap_future(fut)
                 gone = asyncio.ensure_future(_until_disconnect(request))
+                started = time.perf_counter()
                 try:
                     done, _ = await asyncio.wait(
                         {result, gone}, timeout=timeout + 1.0, return_when=asyncio.FIRST_COMPLETED
                     )
+                    if not done and fut.running():
+                        # It reached the model before its deadline, and a forward pass cannot be
+                        # stopped: the answer is on its way, so it is worth the wait (up to the
+                        # service's cap). The deadline bounds the queueing, not the model.
+                        rest = settings.request_timeout_s + 1.0 - (time.perf_counter() - started)
+                        done, _ = await asyncio.wait(
+                            {result, gone},
+                            timeout=max(rest, 0.0),
+                            return_when=asyncio.FIRST_COMPLETED,
+                        )
                 finally:
                     gone.cancel()
                 if result not in done:
@@ -304,11 +363,11 @@ def create_app(service: SamplerService) -> FastAPI:
 
         return endpoint
 
-    dims = service.engine.dims if service.engine is not None else settings.random_dims
     err_responses: dict[int | str, dict[str, Any]] = {
         s: {"model": ErrorEnvelope, "description": "error envelope"} for s in _ERROR_STATUSES
     }
-    security = [{"bearer": []}]
+    if settings.token is not None:
+        err_responses[401] = {"model": ErrorEnvelope, "description": "missing or wrong token"}
     for op, spec in OPERATIONS.items():
         path = spec.http_path
         name = op.value.replace("/", "_")
@@ -322,16 +381,17 @@ def create_app(service: SamplerService) -> FastAPI:
                 operation_id=name,
                 response_model=spec.response,
                 responses={200: {"content": {BINARY_CONTENT_TYPE: {}}}, **err_responses},
-                openapi_extra={"security": security},
             )
             continue
-        example = _examples(op, dims)
-        ref = {"$ref": f"#/components/schemas/{spec.request.__name__}"}
         app.add_api_route(
             path,
             make_post(op),
             methods=["POST"],
             summary=spec.summary,
+            description=(
+                f"JSON body as below, or the same message in the binary codec (`Content-Type: "
+                f"{BINARY_CONTENT_TYPE}`, shared_schemas.wire), which OpenAPI cannot describe."
+            ),
             tags=["sampler"],
             operation_id=name,
             response_model=spec.response,
@@ -343,45 +403,56 @@ def create_app(service: SamplerService) -> FastAPI:
                 },
                 **err_responses,
             },
-            openapi_extra={
-                "security": security,
-                "requestBody": {
-                    "required": True,
-                    "content": {
-                        "application/json": {"schema": ref, "example": example},
-                        BINARY_CONTENT_TYPE: {"schema": {"type": "string", "format": "binary"}},
-                    },
-                },
-                "parameters": [
-                    {
-                        "name": TIMEOUT_HEADER,
-                        "in": "header",
-                        "required": False,
-                        "schema": {"type": "number", "exclusiveMinimum": 0},
-                        "description": "per-request timeout in milliseconds",
-                    }
-                ],
-            },
         )
 
     def custom_openapi() -> dict[str, Any]:
         if app.openapi_schema:
             return app.openapi_schema
+        contract = served_contract(service)
         schema = get_openapi(
             title=app.title, version=app.version, description=app.description, routes=app.routes
         )
-        requests = [(s.request, "validation") for s in OPERATIONS.values() if s.request is not None]
-        _, defs = models_json_schema(requests, ref_template="#/components/schemas/{model}")
+        requests = [s.request for s in OPERATIONS.values() if s.request is not None]
+        defs = request_schemas(requests, contract, "#/components/schemas/{model}")
         components = schema.setdefault("components", {})
-        components.setdefault("schemas", {}).update(defs.get("$defs", {}))
-        components["securitySchemes"] = {
-            "bearer": {
-                "type": "http",
-                "scheme": "bearer",
-                "description": "only when the service runs with DIMSAM_API_TOKEN",
+        components.setdefault("schemas", {}).update(defs)
+        # Security only where the service checks it: a service without a token is open, and a
+        # schema that asks for one would be wrong about every request.
+        security = [{"bearer": []}] if settings.token is not None else None
+        if security:
+            components["securitySchemes"] = {
+                "bearer": {
+                    "type": "http",
+                    "scheme": "bearer",
+                    "description": "the service's DIMSAM_API_TOKEN",
+                }
             }
-        }
-        app.openapi_schema = schema
+        for op, spec in OPERATIONS.items():
+            operation = schema["paths"][spec.http_path]["post" if spec.request else "get"]
+            if security:
+                operation["security"] = security
+            if spec.request is None:
+                continue
+            ref = {"$ref": f"#/components/schemas/{spec.request.__name__}"}
+            operation["requestBody"] = {
+                "required": True,
+                "content": {
+                    "application/json": {"schema": ref, "example": _examples(op, contract)}
+                },
+            }
+            operation["parameters"] = [
+                {
+                    "name": TIMEOUT_HEADER,
+                    "in": "header",
+                    "required": False,
+                    "schema": TIMEOUT_HEADER_SCHEMA,
+                    "description": "server-side deadline in whole milliseconds, capped at the "
+                    "service's request_timeout_s: a request the model has not started by then "
+                    "is dropped with a 504; one it has started runs to its end",
+                }
+            ]
+        if service.ready:  # the loaded models decide d_z, object types and classifiers
+            app.openapi_schema = schema
         return schema
 
     app.openapi = custom_openapi  # type: ignore[method-assign]

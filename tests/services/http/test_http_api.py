@@ -24,6 +24,7 @@ from shared_schemas import (
     pack_message,
     to_wire,
 )
+from shared_schemas.contract import MAX_TIMEOUT_MS, MIN_TIMEOUT_MS
 from tests.service_fixtures import DIMS, TOKEN, HeldOperation
 
 Z = [0.1] * DIMS.d_z
@@ -223,7 +224,8 @@ BAD_JSON: list[tuple[str, Any, int, str, str | None]] = [
     ),
     (
         "/v1/collision",
-        {"latents": [Z, Z], "obstacle_pose": [[0, 0, 0, 0]], "obstacle_size": [[0.1, 0.1, 0.1]]},
+        # one obstacle row stands for every latent, two rows for three latents do not
+        {"latents": [Z] * 3, "obstacle_pose": [[0, 0, 0, 0]] * 2, "obstacle_size": [[0.1] * 3] * 2},
         422,
         "invalid_argument",
         None,
@@ -324,8 +326,11 @@ def test_openapi_is_complete_with_examples(http: httpx.Client) -> None:
     for s in OPERATIONS.values():
         assert s.http_path in spec["paths"], s.http_path
         if s.request is not None:
-            body = spec["paths"][s.http_path]["post"]["requestBody"]["content"]
-            assert "example" in body["application/json"] and BINARY_CONTENT_TYPE in body
+            post = spec["paths"][s.http_path]["post"]
+            # the binary codec is named in the description: no JSON Schema describes its bytes
+            assert set(post["requestBody"]["content"]) == {"application/json"}
+            assert "example" in post["requestBody"]["content"]["application/json"]
+            assert BINARY_CONTENT_TYPE in post["description"]
             assert s.request.__name__ in spec["components"]["schemas"]
     for p in ("/healthz", "/readyz", "/metrics"):
         assert p in spec["paths"]
@@ -365,27 +370,51 @@ def test_bearer_token(server_factory: Any) -> None:
         assert c.get("/readyz").status_code == 200
 
 
-def test_overload_gives_503_with_retry_after(server_factory: Any) -> None:
+def _queue_depth(c: httpx.Client) -> float:
+    line = next(
+        x for x in c.get("/metrics").text.splitlines() if x.startswith("dimsam_queue_depth")
+    )
+    return float(line.split()[-1])
+
+
+def test_overload_gives_503_with_retry_after_then_recovers(server_factory: Any) -> None:
     srv = server_factory(max_queue=1, batching=False, zenoh_enabled=False)
-    slow = {"z1": Z, "zT": Z, "num_samples": 64, "steps": 50, "seed": 0}
+    # the model is held inside the first request, so the burst meets a full queue for certain
+    held = HeldOperation(srv, Operation.DIFFPUSH_BIDIRECTIONAL)
+    body = {"z1": Z, "zT": Z, "num_samples": 2, "steps": 3, "seed": 0}
     results: list[httpx.Response] = []
 
     def fire() -> None:
         with httpx.Client(base_url=srv.http_url, timeout=60) as c:
-            results.append(c.post("/v1/diffpush/bidirectional", json=slow))
+            results.append(c.post("/v1/diffpush/bidirectional", json=body))
 
-    threads = [threading.Thread(target=fire) for _ in range(6)]
-    for t in threads:
+    first = threading.Thread(target=fire)
+    first.start()
+    assert held.entered.wait(30)
+    burst = [threading.Thread(target=fire) for _ in range(6)]
+    for t in burst:
         t.start()
-    for t in threads:
-        t.join(60)
-    codes = sorted(r.status_code for r in results)
-    assert 200 in codes and 503 in codes, codes
-    busy = next(r for r in results if r.status_code == 503)
-    assert_envelope(busy, 503, "overloaded")
-    assert int(busy.headers["retry-after"]) >= 1
-    with httpx.Client(base_url=srv.http_url, timeout=60) as c:  # recovers
-        assert c.post("/v1/classify", json={"latents": [Z]}).status_code == 200
+    with httpx.Client(base_url=srv.http_url, timeout=60) as c:
+        deadline = time.monotonic() + 30
+        while sum(r.status_code == 503 for r in results) < 5:  # one queued, five refused
+            assert time.monotonic() < deadline, [r.status_code for r in results]
+            time.sleep(0.01)
+        assert _queue_depth(c) == 1
+        held.release.set()
+        for t in [first, *burst]:
+            t.join(60)
+        codes = sorted(r.status_code for r in results)
+        assert codes == [200, 200, 503, 503, 503, 503, 503], codes
+        for busy in (r for r in results if r.status_code == 503):
+            assert_envelope(busy, 503, "overloaded")
+            assert int(busy.headers["retry-after"]) >= 1
+        # fully recovered: the queue is empty and every operation answers again
+        assert _queue_depth(c) == 0
+        for _ in range(3):
+            assert c.post("/v1/diffpush/bidirectional", json=body).status_code == 200
+            assert c.post("/v1/classify", json={"latents": [Z]}).status_code == 200
+        assert _queue_depth(c) == 0
+        assert 'code="overloaded"' in c.get("/metrics").text
 
 
 def test_timeouts_and_gone_clients_drop_work(server_factory: Any) -> None:
@@ -409,7 +438,7 @@ def test_timeouts_and_gone_clients_drop_work(server_factory: Any) -> None:
     r = httpx.post(
         srv.http_url + "/v1/diffpush/backward",
         json={"zT": Z, "steps": 3},
-        headers={"X-Dimsam-Timeout-Ms": "10"},
+        headers={"X-Dimsam-Timeout-Ms": str(MIN_TIMEOUT_MS)},
         timeout=60,
     )
     assert_envelope(r, 504, "timeout")
@@ -419,3 +448,137 @@ def test_timeouts_and_gone_clients_drop_work(server_factory: Any) -> None:
     assert 'dimsam_batch_rows_count{operation="diffpush/forward"}' not in text
     assert 'dimsam_batch_rows_count{operation="diffpush/backward"}' not in text
     assert 'code="client_gone"' in text
+
+
+def test_undeclared_methods_get_405_with_allow(http: httpx.Client) -> None:
+    r = http.request("TRACE", "/v1/encode")
+    assert r.status_code == 405 and r.headers["allow"] == "POST"
+    assert set(r.json()["error"]) == {"code", "message", "field"}
+    assert "GET" in http.delete("/healthz").headers["allow"]
+
+
+@pytest.mark.parametrize(
+    "value",
+    ["5e-324", "0", "-1", "1.5", "soon", "+2000", str(MIN_TIMEOUT_MS - 1), str(MAX_TIMEOUT_MS + 1)],
+)
+def test_timeout_header_outside_its_schema_is_refused(http: httpx.Client, value: str) -> None:
+    name = "x-dimsam-timeout-ms"
+    params = http.get("/openapi.json").json()["paths"]["/v1/classify"]["post"]["parameters"]
+    schema = next(p for p in params if p["name"] == name)["schema"]
+    assert schema == {"type": "integer", "minimum": MIN_TIMEOUT_MS, "maximum": MAX_TIMEOUT_MS}
+    r = http.post("/v1/classify", json={"latents": [Z]}, headers={name: value})
+    assert_envelope(r, 422, "invalid_argument", name)
+    for edge in (MIN_TIMEOUT_MS, MAX_TIMEOUT_MS):  # both bounds included, as in the schema
+        ok = http.post("/v1/classify", json={"latents": [Z]}, headers={name: str(edge)})
+        assert ok.status_code == 200, ok.text
+
+
+def test_openapi_declares_security_only_with_a_token(
+    server: SamplerServer, server_factory: Any
+) -> None:
+    open_spec = httpx.get(server.http_url + "/openapi.json").json()
+    assert "securitySchemes" not in open_spec["components"]
+    ops = [op for path in open_spec["paths"].values() for op in path.values()]
+    assert ops and all("security" not in op and "401" not in op["responses"] for op in ops)
+
+    srv = server_factory(api_token=TOKEN, zenoh_enabled=False)
+    spec = httpx.get(srv.http_url + "/openapi.json").json()
+    assert spec["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
+    for path, item in spec["paths"].items():
+        for op in item.values():
+            guarded = path.startswith("/v1/")
+            assert ("security" in op) == guarded, path
+            assert ("401" in op["responses"]) == guarded, path
+
+
+def test_request_schemas_follow_the_served_model(http: httpx.Client) -> None:
+    schemas = http.get("/openapi.json").json()["components"]["schemas"]
+    z1 = schemas["DiffPushForwardRequest"]["properties"]["z1"]["anyOf"]
+    assert z1[0]["minItems"] == z1[0]["maxItems"] == DIMS.d_z
+    assert schemas["ClassifyRequest"]["properties"]["object_type"]["enum"] == ["microwave"]
+    # the random-init bundle declares no mirror plane: no mirrored readings in the schema
+    assert "z1_mirrored" not in schemas["DiffPushForwardRequest"]["properties"]
+    assert schemas["EncodeRequest"]["properties"]["mirror"]["enum"] == [False]
+    # the test limits (max_decode_points 512) are below num_points' default of 2048
+    assert "num_points" in schemas["DecodeRequest"]["required"]
+
+
+@pytest.mark.parametrize(
+    ("body", "status", "field"),
+    [
+        # at the schema's bounds: accepted
+        (
+            {
+                "latents": [10000.0] * DIMS.d_z,
+                "obstacle_pose": [0, 0, 0, 0],
+                "obstacle_size": [1e-6] * 3,
+            },
+            200,
+            None,
+        ),
+        (
+            {
+                "latents": [[-10000.0] * DIMS.d_z] * 3,
+                "obstacle_pose": [[0.5, 0, 0.3, 0]],
+                "obstacle_size": [[0.1] * 3],
+            },
+            200,
+            None,
+        ),
+        # just past them, or not numbers: refused, naming the field
+        (
+            {
+                "latents": [10000.5] * DIMS.d_z,
+                "obstacle_pose": [0, 0, 0, 0],
+                "obstacle_size": [1.0] * 3,
+            },
+            422,
+            "latents",
+        ),
+        (
+            {"latents": Z, "obstacle_pose": [0, 0, 0, 0], "obstacle_size": [5e-324] * 3},
+            422,
+            "obstacle_size",
+        ),
+        (
+            {"latents": Z, "obstacle_pose": [False, 0, 0, 0], "obstacle_size": [1.0] * 3},
+            422,
+            "obstacle_pose",
+        ),
+        (
+            {"latents": Z, "obstacle_pose": ["0.5", 0, 0, 0], "obstacle_size": [1.0] * 3},
+            422,
+            "obstacle_pose",
+        ),
+        (
+            {"latents": [], "obstacle_pose": [0, 0, 0, 0], "obstacle_size": [1.0] * 3},
+            422,
+            "latents",
+        ),
+    ],
+)
+def test_collision_values_at_and_past_the_schema(
+    http: httpx.Client, body: dict[str, Any], status: int, field: str | None
+) -> None:
+    r = http.post("/v1/collision", json=body)
+    if status == 200:
+        assert r.status_code == 200, r.text
+        assert (
+            len(r.json()["probability"])
+            == np.asarray(body["latents"]).reshape(-1, DIMS.d_z).shape[0]
+        )
+    else:
+        assert_envelope(r, status, "invalid_argument", field)
+
+
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [({"seed": True}, "seed"), ({"num_samples": "2"}, "num_samples"), ({"steps": 2.5}, "steps")],
+)
+def test_json_scalars_are_taken_strictly(
+    http: httpx.Client, extra: dict[str, Any], field: str
+) -> None:
+    r = http.post("/v1/diffpush/forward", json={"z1": Z, "steps": 2, **extra})
+    assert_envelope(r, 422, "invalid_argument", field)
+    whole = http.post("/v1/diffpush/forward", json={"z1": Z, "steps": 2.0, "num_samples": 2.0})
+    assert whole.status_code == 200, whole.text  # 2.0 is an integer to JSON Schema

@@ -1,68 +1,102 @@
-"""Schemathesis against the served OpenAPI spec: no generated request gets a server error.
+"""Schemathesis against the served OpenAPI, every check on: the contract is exact.
 
-Driven through hypothesis directly (schemathesis' lazy pytest fixture does not work with
-pytest 9 here). Bounded: a few examples per operation.
+The CLI itself runs (a subprocess, as a user would run it), so every phase counts: the
+schema's examples, the coverage phase's boundary and missing-part cases, fuzzing, and the
+checks that a schema-valid request is answered, a schema-violating one refused, auth is
+enforced exactly when declared, and an undeclared method gets 405 with Allow.
+
+The service is a random-init bundle with small limits, so the boundary cases the coverage
+phase builds (arrays of maxItems rows) stay cheap; the quick runs take seconds.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
-schemathesis = pytest.importorskip("schemathesis")  # dev dependency (see the report / README)
+from shared_schemas import Limits
+from tests.service_fixtures import DIMS, TOKEN
 
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from schemathesis.checks import not_a_server_error  # noqa: E402
+# Small enough that a maxItems case costs milliseconds; n_points is what the warmup encodes.
+FUZZ_LIMITS = Limits(
+    max_samples=2,
+    max_steps=8,
+    max_points=DIMS.n_points,
+    max_clouds=4,
+    max_decode_points=32,
+    max_latents=16,
+    max_body_bytes=1 << 20,
+)
+# The random-init DiffPush trains with 250 steps, the default of a request that leaves steps
+# out: a second of CPU per such request. The engine reads a bundle's default_steps first.
+FUZZ_DEFAULT_STEPS = 8
 
 
-def _asked_for_a_tiny_deadline(case: Any, response: Any) -> bool:
-    raw = (case.headers or {}).get("x-dimsam-timeout-ms")
-    try:
-        tiny = raw is not None and float(raw) < 1000.0
-    except ValueError:
-        return False
-    return bool(
-        tiny and response.status_code == 504 and response.json()["error"]["code"] == "timeout"
-    )
+def _schemathesis() -> Path:
+    exe = Path(sys.executable).with_name("schemathesis")
+    if not exe.exists():
+        pytest.skip("schemathesis is a dev dependency (pip install -e '.[dev]')")
+    return exe
+
+
+def fuzz_server(server_factory: Any, token: str | None) -> Any:
+    srv = server_factory(zenoh_enabled=False, limits=FUZZ_LIMITS, api_token=token)
+    for bundle in srv.service.engine.bundles.values():
+        bundle.default_steps = FUZZ_DEFAULT_STEPS
+    return srv
+
+
+def run_schemathesis(
+    url: str, examples: int, token: str | None, cwd: Path
+) -> subprocess.CompletedProcess[str]:
+    cmd = [
+        str(_schemathesis()),
+        "run",
+        f"{url}/openapi.json",
+        "--checks",
+        "all",
+        "--max-examples",
+        str(examples),
+        "--seed",
+        "0",  # the same cases on every CI run; the large run in the report varies it
+        "--no-color",
+    ]
+    if token is not None:
+        cmd += ["--header", f"Authorization: Bearer {token}"]
+    # its own folder: no schemathesis.toml of the checkout applies, nothing is left behind
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.parametrize(
-    "examples",
-    [pytest.param(3, id="quick"), pytest.param(40, id="thorough", marks=pytest.mark.slow)],
+    ("token", "examples"),
+    [
+        pytest.param(None, 5, id="open"),
+        pytest.param(TOKEN, 3, id="token"),
+        pytest.param(None, 100, id="open-100", marks=[pytest.mark.slow, pytest.mark.timeout(900)]),
+        pytest.param(
+            TOKEN, 100, id="token-100", marks=[pytest.mark.slow, pytest.mark.timeout(900)]
+        ),
+    ],
 )
-def test_no_generated_request_gets_a_server_error(server_factory: Any, examples: int) -> None:
-    srv = server_factory(zenoh_enabled=False)
-    schema = schemathesis.openapi.from_url(srv.http_url + "/openapi.json")
-    checked: list[str] = []
-    for result in schema.get_all_operations():
-        operation = result.ok()
-
-        @given(case=operation.as_strategy())
-        @settings(
-            max_examples=examples,
-            deadline=None,
-            database=None,
-            suppress_health_check=list(HealthCheck),
-        )
-        def run(case: Any) -> None:
-            response = case.call(base_url=srv.http_url, timeout=60)
-            if _asked_for_a_tiny_deadline(case, response):
-                return  # 504 "timeout" is the answer to a deadline shorter than the batch wait
-            assert response.status_code < 500, (
-                case.path,
-                response.status_code,
-                response.text[:300],
-            )
-            case.validate_response(response, checks=[not_a_server_error])
-            if response.status_code >= 400 and "json" in response.headers.get("content-type", ""):
-                assert set(response.json()) == {"error"}, response.text[:300]
-
-        run()
-        checked.append(operation.label)
-    assert len(checked) >= 13, checked  # every /v1 operation plus the probes
-    print(f"schemathesis: {len(checked)} operations x {examples} examples: {checked}")
+def test_schemathesis_all_checks_find_nothing(
+    server_factory: Any, tmp_path: Path, token: str | None, examples: int
+) -> None:
+    srv = fuzz_server(server_factory, token)
+    result = run_schemathesis(srv.http_url, examples, token, tmp_path)
+    summary = [line for line in result.stdout.splitlines() if "generated" in line]
+    print(f"schemathesis ({examples} examples, token={token is not None}): {summary}")
+    assert result.returncode == 0, result.stdout[-6000:] + result.stderr[-2000:]
+    assert "No issues found" in result.stdout, result.stdout[-3000:]
+    assert "13 selected / 13 total" in result.stdout  # every operation and probe was tested
     # and the service still answers normally afterwards
-    import httpx
-
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
     assert httpx.get(srv.http_url + "/readyz").status_code == 200
+    r = httpx.post(
+        srv.http_url + "/v1/classify", json={"latents": [[0.0] * DIMS.d_z]}, headers=headers
+    )
+    assert r.status_code == 200, r.text
