@@ -2,8 +2,10 @@
 
 Queryables don't load-balance, so the client follows the replicas' liveliness tokens
 (``keys.REPLICA_WILDCARD``, a subscription kept for the client's life) and sends each call to
-one replica's own key (``replica_sampler_key``), the one with the least expected wait: its
-outstanding requests from this client times its recent latency for that operation. A call is
+one replica's own key (``replica_sampler_key``), drawn with odds inversely proportional to
+its expected wait: its outstanding requests from this client times its recent latency for
+that operation (a slow or busy replica gets less work; a draw, not the minimum, so that
+independent planners do not all herd onto the replica each saw fastest). A call is
 retried on another replica (the same seed: see ``shared_schemas.client.seeded``) until its
 deadline, the client's ``timeout``, when
 
@@ -264,7 +266,8 @@ class ZenohSamplerClient(SamplerClientBase):
                     # every one of them hung lately: the least recently marked is the best bet
                     pool = [min(usable, key=lambda r: r.unhealthy_until)]
                 if pool:
-                    best = min(pool, key=lambda r: self._score(r, op, now))
+                    weights = [1.0 / self._expected_wait(r, op, now) for r in pool]
+                    (best,) = self._rng.choices(pool, weights)
                     best.outstanding += 1
                     return best
                 if not healthy:
@@ -277,12 +280,11 @@ class ZenohSamplerClient(SamplerClientBase):
                     return last
                 self._cond.wait(wake - now)
 
-    def _score(self, rep: _Replica, op: str, now: float) -> tuple[float, float]:
-        """Expected wait on `rep`: (its outstanding calls + this one) x its recent latency.
-        An unknown latency counts as 1 ms, so least outstanding decides and it gets probed;
-        the random second key breaks ties."""
+    def _expected_wait(self, rep: _Replica, op: str, now: float) -> float:
+        """(its outstanding calls + this one) x its recent latency; an unknown latency counts
+        as 1 ms, so an unmeasured replica is likely to be probed."""
         expected = rep.expected_s(op, now, self.policy.latency_halflife_s) + 1e-3
-        return (rep.outstanding + 1) * expected, self._rng.random()
+        return (rep.outstanding + 1) * expected
 
     def _has_alternative(self, rep: _Replica) -> bool:
         now = time.monotonic()
