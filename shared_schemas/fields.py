@@ -15,13 +15,18 @@ from typing import Annotated, Any, get_args
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BeforeValidator, PlainSerializer, WithJsonSchema
+from pydantic import BeforeValidator, GetCoreSchemaHandler, PlainSerializer, WithJsonSchema
 
 FloatArray = npt.NDArray[np.float32]
 
 
 def to_float32_array(value: Any) -> FloatArray:
     """Coerce ``value`` to a float32 ndarray; raises ValueError with a readable message."""
+    return _as_float32(_as_array(value))
+
+
+def _as_array(value: Any) -> npt.NDArray[Any]:
+    """``value`` as a numeric array in the precision it came in (JSON lists: float64)."""
     if isinstance(value, np.ndarray):
         arr = value
     elif isinstance(value, dict):
@@ -41,6 +46,10 @@ def to_float32_array(value: Any) -> FloatArray:
             raise ValueError("must be a (nested) list of numbers with a regular shape") from exc
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"must be numeric, got dtype {arr.dtype}")
+    return arr
+
+
+def _as_float32(arr: npt.NDArray[Any]) -> FloatArray:
     if arr.dtype != np.float32:
         # values beyond float32's range become inf here and are rejected just below
         with np.errstate(over="ignore", invalid="ignore"):
@@ -99,24 +108,39 @@ Dim = int | str
 class TensorSpec:
     """The shapes and values one request tensor field accepts.
 
-    Attached to a field as ``Annotated[Tensor, TensorSpec(...)]``: ``Request`` checks the
-    values with it and the served OpenAPI turns it into nested arrays with exact
-    ``minItems`` / ``maxItems`` (see ``shared_schemas.contract``). Shapes are tried in order;
-    rank and fixed sizes are checked by each field's own validator, which also normalises it.
+    Attached to a field as ``Annotated[Tensor, TensorSpec(...)]``: it checks the values
+    (before the float32 cast, so that -10000.000000000002, past the bound, is not let in by
+    rounding to -10000) and the served OpenAPI turns it into nested arrays with exact
+    ``minItems`` / ``maxItems`` (see ``shared_schemas.contract``). Rank and fixed sizes are
+    checked by each field's own validator, which also normalises the shape.
     """
 
     shapes: tuple[tuple[Dim, ...], ...]
     positive: bool = False  # box extents: >= MIN_POSITIVE instead of >= -VALUE_BOUND
     bound: float = VALUE_BOUND
 
-    def check_values(self, arr: FloatArray) -> None:
+    def __get_pydantic_core_schema__(self, source: Any, handler: GetCoreSchemaHandler) -> Any:
+        # outermost: it sees the value as sent, before Tensor's own float32 conversion
+        return BeforeValidator(self.convert).__get_pydantic_core_schema__(source, handler)
+
+    def convert(self, value: Any) -> Any:
+        """The float32 array of ``value``, after checking its values in their own precision."""
+        if value is None:
+            return value  # an optional field left empty
+        arr = _as_array(value)
+        if not np.isfinite(arr).all():
+            raise ValueError("contains NaN or Inf")
+        self.check_values(arr)
+        return _as_float32(arr)
+
+    def check_values(self, arr: npt.NDArray[Any]) -> None:
         """Raise ValueError when a value is outside what the schema declares."""
         if arr.size == 0:
             return  # emptiness is the shape validator's to report, with the shape
-        # compared in float32, the precision the values arrived in
-        if self.positive and bool((arr < np.float32(MIN_POSITIVE)).any()):
+        dt = arr.dtype if arr.dtype.kind == "f" else np.dtype(np.float64)
+        if self.positive and bool((arr < dt.type(MIN_POSITIVE)).any()):
             raise ValueError(f"values must be at least {MIN_POSITIVE:g}")
-        if float(np.abs(arr).max()) > self.bound:
+        if bool((np.abs(arr) > self.bound).any()):
             raise ValueError(f"values must lie within [-{self.bound:g}, {self.bound:g}]")
 
     def json_schema(self, sizes: Mapping[str, tuple[int, int]]) -> dict[str, Any]:

@@ -7,7 +7,6 @@ which raises ``ContractError`` naming the field.
 
 from __future__ import annotations
 
-import functools
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -15,14 +14,13 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationInfo,
     field_validator,
     model_validator,
 )
 
 from shared_schemas.dims import Limits, ModelDims
 from shared_schemas.errors import ContractError
-from shared_schemas.fields import FloatArray, Tensor, TensorSpec, WholeNumber, tensor_spec
+from shared_schemas.fields import FloatArray, Tensor, TensorSpec, WholeNumber
 
 SamplerName = Literal["ddpm", "ddim"]
 DOOR_CLASSIFIERS: tuple[str, ...] = ("fully_closed", "fully_open", "half_closed", "half_open")
@@ -61,11 +59,6 @@ def _check_dz(arr: FloatArray, dims: ModelDims, field: str) -> None:
         )
 
 
-@functools.cache
-def _spec_of(cls: type[BaseModel], name: str) -> TensorSpec | None:
-    return tensor_spec(cls.model_fields[name])
-
-
 class _Base(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
 
@@ -77,14 +70,6 @@ class Request(_Base):
     object_type: str = Field(
         "microwave", min_length=1, max_length=64, description="object type o (model selector)"
     )
-
-    @field_validator("*")
-    @classmethod
-    def _tensor_values(cls, v: Any, info: ValidationInfo) -> Any:
-        spec = _spec_of(cls, info.field_name) if info.field_name else None
-        if spec is not None and isinstance(v, np.ndarray):
-            spec.check_values(v)
-        return v
 
     def check(self, dims: ModelDims, limits: Limits) -> None:
         """Model- and limit-dependent validation; raises ContractError naming the field."""

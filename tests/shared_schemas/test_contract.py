@@ -87,6 +87,13 @@ CASES: list[tuple[type[BaseModel], dict[str, Any]]] = [
         {"latents": Z, "obstacle_pose": [True, 0, 0, 0], "obstacle_size": [1] * 3},
     ),
     (S.ClassifyRequest, {"latents": [Z, [1e4 + 1] * 4]}),
+    # past the bound by less than float32 resolves: still past it
+    (S.ClassifyRequest, {"latents": [-10000.000000000002] * 4}),
+    (S.ClassifyRequest, {"latents": [-10000.0] * 4}),
+    (
+        S.CollisionRequest,
+        {"latents": Z, "obstacle_pose": [0] * 4, "obstacle_size": [9.99999e-7] * 3},
+    ),
     (S.ClassifyRequest, {"latents": [Z, Z[:3]]}),
     (S.ClassifyRequest, {"latents": Z, "classifiers": None}),
     (S.ClassifyRequest, {"latents": Z, "classifiers": []}),

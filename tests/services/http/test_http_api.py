@@ -242,10 +242,15 @@ def test_bad_json_input_gets_the_envelope(
 
 
 def test_nan_inf_and_broken_json(http: httpx.Client) -> None:
-    for value in ("NaN", "Infinity", "-Infinity", "1e39"):
+    for value, says in (
+        ("NaN", "NaN or Inf"),
+        ("Infinity", "NaN or Inf"),
+        ("-Infinity", "NaN or Inf"),
+        ("1e39", "must lie within"),  # finite, but past the schema's bound (and float32's)
+    ):
         raw = '{"latents": [[' + ", ".join([value] + ["0.0"] * (DIMS.d_z - 1)) + "]]}"
         r = http.post("/v1/classify", content=raw, headers={"Content-Type": "application/json"})
-        assert "NaN or Inf" in assert_envelope(r, 422, "invalid_argument", "latents")["message"]
+        assert says in assert_envelope(r, 422, "invalid_argument", "latents")["message"]
     for raw in (b'{"latents": [', b"\xff\xfe", b"", b"[" * 100_000):
         r = http.post("/v1/classify", content=raw, headers={"Content-Type": "application/json"})
         assert r.status_code in (400, 422), (raw[:10], r.text)
