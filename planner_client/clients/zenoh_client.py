@@ -162,6 +162,7 @@ class ZenohSamplerClient(SamplerClientBase):
         self._reps: dict[str, _Replica] = {}
         self._live: set[str] = set()
         self._live_events = 0
+        self._last_event: dict[str, tuple[int, bool]] = {}  # rid -> (event number, put?)
         self._op_latency: dict[str, float] = {}
         self._discover_lock = threading.Lock()
         self._subs: list[Any] = []
@@ -205,6 +206,7 @@ class ZenohSamplerClient(SamplerClientBase):
         doomed: list[_Attempt] = []
         with self._cond:
             self._live_events += 1
+            self._last_event[rid] = (self._live_events, sample.kind == zenoh.SampleKind.PUT)
             rep = self._replica(rid)
             if sample.kind == zenoh.SampleKind.PUT:
                 self._live.add(rid)
@@ -224,7 +226,7 @@ class ZenohSamplerClient(SamplerClientBase):
         if refresh or not self.balance:
             with self._discover_lock:
                 with self._cond:
-                    events = self._live_events
+                    since = self._live_events
                 found: set[str] = set()
                 for reply in self.session.liveliness().get(keys.REPLICA_WILDCARD, timeout=timeout):
                     if reply.ok is not None:
@@ -233,10 +235,13 @@ class ZenohSamplerClient(SamplerClientBase):
                         except ValueError:
                             continue
                 with self._cond:
-                    for rid in found - self._live:
+                    # a token put or deleted during the get is newer than the get's answer
+                    for rid, (seq, alive) in self._last_event.items():
+                        if seq > since:
+                            (found.add if alive else found.discard)(rid)
+                    for rid in found:
                         self._replica(rid)
-                    # a token event during the get is newer than the get's answer: keep it
-                    self._live = found if events == self._live_events else self._live | found
+                    self._live = found
                     self._cond.notify_all()
         with self._cond:
             return sorted(self._live)

@@ -33,8 +33,8 @@ CLUSTER_ENV = {"DIMSAM_WARMUP_BATCH_SIZES": "1", "DIMSAM_MAX_DELAY_MS": "2"}
 
 
 @pytest.fixture(scope="module")
-def cluster() -> Iterator[LocalCluster]:
-    """Two replica processes behind a router; a test that breaks one restores it."""
+def processes() -> Iterator[LocalCluster]:
+    """Two replica processes behind a router (`cluster` restores them before each test)."""
     config = ClusterConfig(
         replicas=2, serve_args=("--random-init", "--d-z", str(DIMS.d_z)), env=CLUSTER_ENV
     )
@@ -42,11 +42,18 @@ def cluster() -> Iterator[LocalCluster]:
         yield c
 
 
-def _restore(cluster: LocalCluster) -> None:
+@pytest.fixture
+def cluster(processes: LocalCluster) -> LocalCluster:
+    """The module's cluster with both replicas running (a failed test may have left one
+    killed or paused)."""
+    cluster = processes
     for rep in cluster.replicas:
-        if not rep.alive:
+        if rep.alive:
+            cluster.resume(rep.replica_id)
+        else:
             cluster.restart_replica(rep.replica_id)
     cluster.wait_ready()
+    return cluster
 
 
 def _client(endpoint: str, want: int = 2, **kw: Any) -> ZenohSamplerClient:
@@ -95,7 +102,6 @@ def test_sigkill_one_of_two_under_load_loses_nothing(cluster: LocalCluster) -> N
         assert c.stats.hung == 0, c.stats
         assert c.replicas() == ["replica-1"]
         print(f"slowest of 320 with a SIGKILL: {worst:.3f} s; {c.stats}")
-    _restore(cluster)
 
 
 def test_sigstop_replica_is_skipped_after_its_deadline(cluster: LocalCluster) -> None:
@@ -125,7 +131,6 @@ def test_sigstop_replica_is_skipped_after_its_deadline(cluster: LocalCluster) ->
         assert c.unhealthy() == ["replica-1"]
         assert served_after == ["replica-0"] * 6  # skipped while unhealthy
         assert max(times) < 8.0 and max(times) >= 1.0, times
-    _restore(cluster)
 
 
 # --- in-process replicas behind an in-process router ----------------------------------------
@@ -191,7 +196,7 @@ def test_a_slow_replica_gets_less_work(router: Router, spawn: Spawn) -> None:
     real = slow.service.engine.execute
 
     def sluggish(op: Any, reqs: Any) -> Any:
-        time.sleep(0.05)  # 50 ms more per forward pass
+        time.sleep(0.15)  # 150 ms more per forward pass
         return real(op, reqs)
 
     slow.service.engine.execute = sluggish
@@ -204,7 +209,8 @@ def test_a_slow_replica_gets_less_work(router: Router, spawn: Spawn) -> None:
         time.sleep(0.05)
     n_fast, n_slow = _served(fast), _served(slow)
     assert n_fast + n_slow == 120
-    # round robin would give each 60; the expected-wait choice sends most to the fast one
+    # round robin would give each 60; odds of 1 / expected wait send most to the fast one
+    # (about 1 in 10 to the slow one on a quiet machine; less contrast under CPU load)
     assert n_slow <= 30, (n_fast, n_slow)
     print(f"fast {n_fast:.0f}, slow {n_slow:.0f}")
 
@@ -336,3 +342,37 @@ def test_a_deleted_token_cancels_the_queries_in_flight_to_it(router: Router, spa
             print(f"resent to b {took * 1e3:.0f} ms after a's token was deleted")
     finally:
         held.release.set()
+
+
+def test_a_deletion_during_rediscovery_is_not_undone_by_the_stale_answer() -> None:
+    """A token deleted while a liveliness get is under way stays deleted, though the get's
+    answer (older than the deletion) still lists it; a put during the get stays too."""
+    from types import SimpleNamespace
+
+    from shared_schemas import keys
+
+    def sample(rid: str, put: bool) -> Any:
+        kind = zenoh.SampleKind.PUT if put else zenoh.SampleKind.DELETE
+        return SimpleNamespace(key_expr=keys.replica_key(rid), kind=kind)
+
+    class FakeLiveliness:
+        callback: Any = None
+
+        def declare_subscriber(self, key: str, callback: Any, history: bool) -> Any:
+            FakeLiveliness.callback = callback
+            return SimpleNamespace(undeclare=lambda: None)
+
+        def get(self, key: str, timeout: float) -> list[Any]:
+            stale = [SimpleNamespace(ok=SimpleNamespace(key_expr=keys.replica_key(r)))
+                     for r in ("a", "b")]  # fmt: skip
+            FakeLiveliness.callback(sample("a", put=False))  # while the get is out
+            FakeLiveliness.callback(sample("c", put=True))
+            return stale
+
+    fake = SimpleNamespace(liveliness=FakeLiveliness)
+    c = ZenohSamplerClient(session=fake)  # type: ignore[arg-type]
+    FakeLiveliness.callback(sample("a", put=True))
+    FakeLiveliness.callback(sample("b", put=True))
+    assert c.replicas() == ["a", "b"]
+    assert c.replicas(refresh=True) == ["b", "c"]
+    c.close()

@@ -99,8 +99,13 @@ def test_shared_key_and_replica_key_both_answer(
 def test_liveliness_token_announces_the_replica(
     server: SamplerServer, session: zenoh.Session
 ) -> None:
-    found = [str(r.ok.key_expr) for r in session.liveliness().get(keys.REPLICA_WILDCARD, timeout=2)]
-    assert keys.replica_key(server.settings.replica_id) in found
+    want = keys.replica_key(server.settings.replica_id)
+    found: list[str] = []
+    deadline = time.monotonic() + 10  # bounded: one get came back empty under heavy CPU load
+    while want not in found and time.monotonic() < deadline:
+        replies = session.liveliness().get(keys.REPLICA_WILDCARD, timeout=2)
+        found = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+    assert want in found
 
 
 def test_bad_payloads_get_error_replies(session: zenoh.Session) -> None:
