@@ -158,7 +158,13 @@ def _given(*names: str) -> dict[str, Any]:
 
 
 def _mirror_rules(schema: dict[str, Any]) -> None:
-    """With a mirror plane: which mirrored readings go together (``_OtherViews.check``)."""
+    """With a mirror plane: which mirrored readings go together (``_OtherViews.check``).
+
+    Narrowed: other views with their mirrored readings (``frame_latents_mirrored`` with
+    ``frame_latents`` and ``z1_mirrored``) are accepted but left out of the schema, which offers
+    mirrored conditions without other views. "As many mirrored views as views" needs one
+    branch per count, and schemathesis 4.32 cannot generate from that next to the other rules.
+    """
     props = schema["properties"]
     rules: list[dict[str, Any]] = []
     if "zT_mirrored" in props and "z1_mirrored" in props:  # bidirectional: both or neither
@@ -166,17 +172,7 @@ def _mirror_rules(schema: dict[str, Any]) -> None:
         rules.append({"if": _given("zT_mirrored"), "then": _given("z1_mirrored")})
     for own in ("frame_latents", "initial_views"):
         alt = f"{own}_mirrored"
-        if alt not in props:
-            continue
-        rules.append({"if": _given(own, "z1_mirrored"), "then": _given(alt)})
-        rules.append({"if": _given(alt), "then": _given(own, "z1_mirrored")})
-        # the same number of views in both; JSON Schema counts only one array at a time, so
-        # the counts are spelled out (at most MAX_VIEWS)
-        single, rows = props[own]["anyOf"][:2]
-        same = [{"properties": {own: single, alt: single}}] + [
-            {"properties": {f: {**rows, "minItems": v, "maxItems": v} for f in (own, alt)}}
-            for v in range(1, MAX_VIEWS + 1)
-        ]
-        rules.append({"anyOf": [{"not": _given(alt)}, *same]})
+        if props.pop(alt, None) is not None:
+            rules.append({"not": _given(own, "z1_mirrored")})
     if rules:
         schema["allOf"] = rules

@@ -174,43 +174,33 @@ MIRRORED_CASES: list[dict[str, Any]] = [
     {"z1": Z, "zT": Z, "z1_mirrored": Z, "zT_mirrored": Z},
     {"z1": Z, "zT": Z, "z1_mirrored": Z},
     {"z1": Z, "zT": Z, "z1_mirrored": Z, "zT_mirrored": None},
+    {"z1": Z, "zT": Z, "z1_mirrored": None, "zT_mirrored": None, "frame_latents": [Z, Z]},
     {"z1": Z, "zT": Z, "z1_mirrored": Z, "zT_mirrored": Z, "frame_latents": [Z, Z]},
-    {
-        "z1": Z,
-        "zT": Z,
-        "z1_mirrored": Z,
-        "zT_mirrored": Z,
-        "frame_latents": [Z, Z],
-        "frame_latents_mirrored": [Z, Z],
-    },
-    {
-        "z1": Z,
-        "zT": Z,
-        "z1_mirrored": Z,
-        "zT_mirrored": Z,
-        "frame_latents": [Z, Z],
-        "frame_latents_mirrored": [Z],
-    },
     {"z1": Z, "zT": Z, "frame_latents": [Z], "frame_latents_mirrored": [Z]},
-    {"z1": Z, "zT": Z, "frame_latents": None, "frame_latents_mirrored": None},
-    {
-        "z1": Z,
-        "zT": Z,
-        "z1_mirrored": Z,
-        "zT_mirrored": Z,
-        "initial_views": Z,
-        "initial_views_mirrored": Z,
-    },
 ]
+# accepted, but outside the (narrowed) schema: see contract._mirror_rules
+NARROWED = {
+    "z1": Z,
+    "zT": Z,
+    "z1_mirrored": Z,
+    "zT_mirrored": Z,
+    "initial_views": [Z, Z],
+    "initial_views_mirrored": [Z, Z],
+}
 
 
-def test_mirror_plane_brings_the_mirrored_readings_and_their_rules() -> None:
+def test_mirror_plane_brings_the_mirrored_conditions_and_their_rules() -> None:
     bidi = schemas(mirror=True)["DiffPushBidirectionalRequest"]
-    assert "z1_mirrored" in bidi["properties"] and "frame_latents_mirrored" in bidi["properties"]
+    assert {"z1_mirrored", "zT_mirrored"} <= set(bidi["properties"])
+    assert "frame_latents_mirrored" not in bidi["properties"]
     validator = jsonschema_rs.validator_for(
         {"$ref": "#/$defs/DiffPushBidirectionalRequest", "$defs": schemas(mirror=True)}
     )
+    answers = []
     for body in MIRRORED_CASES:
-        assert validator.is_valid(body) == _service_accepts(S.DiffPushBidirectionalRequest, body), (
-            body
-        )
+        accepted = _service_accepts(S.DiffPushBidirectionalRequest, body)
+        assert validator.is_valid(body) == accepted, body
+        answers.append(accepted)
+    assert set(answers) == {True, False}
+    assert _service_accepts(S.DiffPushBidirectionalRequest, NARROWED)
+    assert not validator.is_valid(NARROWED)
