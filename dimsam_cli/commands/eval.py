@@ -527,6 +527,40 @@ def collision(
     _dump(res, out, as_json, ce.format_table(res))
 
 
+@app.command("collision-stowed")
+def collision_stowed(
+    task: str = typer.Option("stow-close", "--task", help="a task that stows a box"),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="comma-separated task seeds"),
+    stows: int = typer.Option(3, "--stows", help="stow-pose calls at the observed state"),
+    pushes: int = typer.Option(4, "--pushes", help="pushes of each kind (guided, forward)"),
+    service: str = SERVICE,
+    checkpoint: Path = CHECKPOINT,
+    threads: int = THREADS,
+    out: Path = OUT,
+    as_json: bool = AS_JSON,
+) -> None:
+    """The learned collision check against a box the planner stows in the cavity, at encoded
+    and at DiffPush-sampled states, beside the simulator's truth
+    (experiments/collision_stowed.py)."""
+    from experiments import collision_stowed as cs
+    from sim.tasks import check_task
+
+    try:
+        seed_list = tuple(int(s) for s in seeds.split(",") if s.strip())
+    except ValueError as e:
+        raise typer.BadParameter(f"expected integers, got {seeds!r}", param_hint="--seeds") from e
+    with clear_errors():
+        check_task(task)
+        cfg = cs.CollisionStowedConfig(task=task, seeds=seed_list, stows=stows, pushes=pushes)
+    client = connect(service, checkpoint, threads)
+    try:
+        with clear_errors():
+            res = cs.run(client, cfg)
+    finally:
+        client.close()
+    _dump(res, out, as_json, cs.format_table(res))
+
+
 @app.command("tamp")
 def tamp(
     runs: int = typer.Option(15, min=1, help="seeded runs per row"),

@@ -24,10 +24,8 @@ from experiments.tamp import (  # noqa: E402
 from experiments.tamp_execution import SceneRun, execute_plan  # noqa: E402
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa: E402
 from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
-from planner_client.domains.microwave.planner import read_initial  # noqa: E402
-from planner_client.domains.microwave.streams import MicrowaveStreams  # noqa: E402
-from planner_client.domains.microwave.world import BoxPose, PlanningScene  # noqa: E402
-from planner_client.samplers import PushSampler  # noqa: E402
+from planner_client.domains.microwave.planner import planning_streams  # noqa: E402
+from planner_client.domains.microwave.world import BoxPose  # noqa: E402
 from services.engine.engine import SamplerEngine  # noqa: E402
 from services.models.bundle import ModelBundle  # noqa: E402
 from services.server import SamplerServer  # noqa: E402
@@ -47,15 +45,8 @@ def _streams(http, task, seed: int = CFG.seed):  # noqa: ANN001, ANN202
     """The planner's problem, streams and observed state for `task` (its scene closed
     after)."""
     problem = problem_of(task)
-    scene = PlanningScene(problem)
-    try:
-        sampler = PushSampler(http, CFG.sampling_protocol())
-        z0, reading = read_initial(sampler, problem)
-        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
-        cfg = replace(CFG, seed=seed).stream_config()
-        yield problem, MicrowaveStreams(scene, sampler, (z0, reading), cfg), z0
-    finally:
-        scene.close()
+    with planning_streams(problem, http, replace(CFG, seed=seed)) as streams:
+        yield problem, streams, streams.z0
 
 
 @pytest.fixture(scope="module")

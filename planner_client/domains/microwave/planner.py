@@ -10,6 +10,8 @@ plan.status, plan.actions, plan.steps, plan.stats
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -142,13 +144,9 @@ def plan_task(
     """Plan `problem` with the samplers behind `client`; never touches ground truth."""
     cfg = cfg or PlannerConfig()
     metered = MeteredClient(client)
-    sampler = PushSampler(metered, cfg.sampling_protocol())
     t0 = time.perf_counter()
-    scene = PlanningScene(problem)
-    try:
-        z0, reading = read_initial(sampler, problem)
-        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
-        streams = MicrowaveStreams(scene, sampler, (z0, reading), cfg.stream_config())
+    with planning_streams(problem, metered, cfg) as streams:
+        z0 = streams.z0
         tamp = make_problem(problem, z0)
         sol = solve(
             tamp,
@@ -169,6 +167,21 @@ def plan_task(
         actions, steps, predicted = plan_steps(values)
         return MicrowavePlan("solved", actions, steps, elapsed, stats, metered.summary(),
                              predicted, stow_targets(values))  # fmt: skip
+
+
+@contextmanager
+def planning_streams(
+    problem: MicrowaveProblem, client: SamplerClientBase, cfg: PlannerConfig | None = None
+) -> Iterator[MicrowaveStreams]:
+    """The streams a plan of `problem` draws from (their scene closed after): the planning
+    scene, the observation read into the observed state z0 (`streams.z0`)."""
+    cfg = cfg or PlannerConfig()
+    sampler = PushSampler(client, cfg.sampling_protocol())
+    scene = PlanningScene(problem)
+    try:
+        z0, reading = read_initial(sampler, problem)
+        z0.surface = np.asarray(reading.cloud, dtype=np.float64)
+        yield MicrowaveStreams(scene, sampler, (z0, reading), cfg.stream_config())
     finally:
         scene.close()
 
