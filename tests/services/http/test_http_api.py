@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import socket
 import threading
 import time
+import tracemalloc
 from typing import Any
 
 import httpx
@@ -420,6 +422,47 @@ def test_overload_gives_503_with_retry_after_then_recovers(server_factory: Any) 
             assert c.post("/v1/classify", json={"latents": [Z]}).status_code == 200
         assert _queue_depth(c) == 0
         assert 'code="overloaded"' in c.get("/metrics").text
+
+
+def test_memory_returns_to_its_idle_level_after_overload_bursts(server_factory: Any) -> None:
+    """Refused requests leave nothing behind: Python's traced memory after three bursts of
+    120 refused requests is within 80 KB of its level after the first (each request's body
+    is ~1.3 KB of JSON; keeping the refused requests would add at least 240 KB)."""
+    srv = server_factory(max_queue=1, batching=False, zenoh_enabled=False)
+    held = HeldOperation(srv, Operation.DIFFPUSH_BIDIRECTIONAL)
+    body = {"z1": Z, "zT": Z, "num_samples": 2, "steps": 3, "seed": 0}
+    with httpx.Client(base_url=srv.http_url, timeout=60) as c:
+        first = threading.Thread(target=lambda: c.post("/v1/diffpush/bidirectional", json=body))
+        first.start()
+        assert held.entered.wait(30)
+        # the queue holds one request behind the held one; every burst request is refused
+        queued = threading.Thread(target=lambda: c.post("/v1/diffpush/bidirectional", json=body))
+        queued.start()
+        deadline = time.monotonic() + 30
+        while _queue_depth(c) < 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+
+        def burst() -> None:
+            for _ in range(120):
+                r = c.post("/v1/diffpush/bidirectional", json=body)
+                assert r.status_code == 503, r.status_code
+            gc.collect()
+
+        tracemalloc.start()
+        try:
+            burst()
+            after_one = tracemalloc.get_traced_memory()[0]
+            burst()
+            burst()
+            after_three = tracemalloc.get_traced_memory()[0]
+        finally:
+            tracemalloc.stop()
+        held.release.set()
+        first.join(60)
+        queued.join(60)
+        assert _queue_depth(c) == 0
+    assert after_three - after_one < 80_000, (after_one, after_three)
 
 
 def test_timeouts_and_gone_clients_drop_work(server_factory: Any) -> None:
