@@ -21,6 +21,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -116,6 +117,7 @@ class LocalCluster:
         ]
         # a session of our own that watches the replicas' liveliness tokens
         self._watch: zenoh.Session | None = None
+        self._spawner: ThreadPoolExecutor | None = None
 
     # --- lifecycle --------------------------------------------------------------------------
 
@@ -159,6 +161,16 @@ class LocalCluster:
         return cmd + list(c.serve_args)
 
     def _spawn(self, rep: Replica) -> None:
+        # PR_SET_PDEATHSIG fires when the *thread* that forked the child ends, so every
+        # replica is forked by the one spawner thread that lives as long as the cluster: a
+        # replica restarted from a short-lived thread died with that thread
+        if self._spawner is None:
+            self._spawner = ThreadPoolExecutor(1, thread_name_prefix="dimsam-cluster-spawn")
+        self._spawner.submit(self._popen, rep).result()
+        assert rep.proc is not None
+        log.info("replica %s: pid %d, log %s", rep.replica_id, rep.proc.pid, rep.log_path)
+
+    def _popen(self, rep: Replica) -> None:
         env = {**os.environ, **self.config.env}
         with rep.log_path.open("ab") as logf:
             rep.proc = subprocess.Popen(
@@ -168,7 +180,6 @@ class LocalCluster:
                 env=env,
                 preexec_fn=_die_with_parent if sys.platform == "linux" else None,
             )
-        log.info("replica %s: pid %d, log %s", rep.replica_id, rep.proc.pid, rep.log_path)
 
     def ready_ids(self, timeout: float = 1.0) -> list[str]:
         """The replicas whose liveliness tokens are visible from the router now."""
@@ -226,6 +237,9 @@ class LocalCluster:
             if s is not None:
                 s.close()
         self._watch = self.router = None
+        if self._spawner is not None:
+            self._spawner.shutdown()
+            self._spawner = None
 
     def __enter__(self) -> LocalCluster:
         return self.start()

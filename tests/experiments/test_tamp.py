@@ -4,6 +4,7 @@ the plans execute with the full arm in PyBullet, and ground truth judges them.""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
@@ -26,10 +27,12 @@ from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa
 from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
 from planner_client.domains.microwave.planner import planning_streams  # noqa: E402
 from planner_client.domains.microwave.world import BoxPose  # noqa: E402
+from services.cluster import ClusterConfig, LocalCluster  # noqa: E402
 from services.engine.engine import SamplerEngine  # noqa: E402
 from services.models.bundle import ModelBundle  # noqa: E402
 from services.server import SamplerServer  # noqa: E402
 from shared_schemas import Limits  # noqa: E402
+from shared_schemas.client import SamplerClientBase  # noqa: E402
 from sim.robot.executor import SceneExecutor  # noqa: E402
 from sim.scene import build_scene  # noqa: E402
 from sim.tasks import sample_task  # noqa: E402
@@ -298,3 +301,41 @@ def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: A
         poses = streams.stow_pose_gen(box, p1, "mw", z0)
         found = [next(poses) for _ in range(4)]
     assert sum(p is not None for p in found) >= 3, found
+
+
+class _KillsItsReplica(SamplerClientBase):
+    """A Zenoh client whose only replica is SIGKILLed (and started again in the background)
+    just before the planner's `at`-th service call."""
+
+    def __init__(self, inner: ZenohSamplerClient, cluster: LocalCluster, at: int) -> None:
+        self.inner, self.cluster, self.at, self.calls = inner, cluster, at, 0
+        self.restart: threading.Thread | None = None
+
+    def call(self, op, request, response):  # type: ignore[no-untyped-def]
+        self.calls += 1
+        if self.calls == self.at:
+            self.cluster.kill(0)
+            self.restart = threading.Thread(target=self.cluster.restart_replica, args=(0,))
+            self.restart.start()
+        return self.inner.call(op, request, response)
+
+
+def test_a_plan_finishes_while_its_only_replica_is_restarted() -> None:
+    """Close (one push) over Zenoh against one replica process of the committed checkpoint,
+    SIGKILLed and started again in the middle of the plan: the client waits for the new
+    replica within its deadline and the plan is the one an undisturbed plan makes."""
+    task = _close_without_obstacle()
+    config = ClusterConfig(replicas=1, env={"DIMSAM_WARMUP_BATCH_SIZES": "1"})
+    with LocalCluster(config) as cluster:
+        with ZenohSamplerClient(cluster.endpoint, timeout=240) as zen:
+            calm = plan_task(problem_of(task), zen, CFG)
+            faulty = _KillsItsReplica(zen, cluster, at=3)
+            plan = plan_task(problem_of(task), faulty, CFG)
+            assert faulty.restart is not None
+            faulty.restart.join(240)
+    assert faulty.calls > 3, "the plan made no service call after the restart"
+    assert calm.solved and plan.solved
+    assert [a.name for a in plan.actions] == [a.name for a in calm.actions]
+    push = [s.path for s in plan.steps if s.label == "push"][0]
+    push_calm = [s.path for s in calm.steps if s.label == "push"][0]
+    assert np.allclose(push, push_calm)  # seeded: the retried requests gave the same samples
