@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.closed_loop_load import closed_loop, percentiles_ms
 from planner_client.clients import SamplerError, ZenohSamplerClient
 from services.cluster import ClusterConfig, LocalCluster
 
@@ -60,14 +61,9 @@ class ClusterBenchConfig:
 
 
 def _percentiles(lat: list[float]) -> dict[str, float]:
-    if not lat:
-        return {"p50_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
-    a = np.asarray(lat) * 1e3
-    return {
-        "p50_ms": float(np.percentile(a, 50)),
-        "p99_ms": float(np.percentile(a, 99)),
-        "max_ms": float(a.max()),
-    }
+    out = percentiles_ms(lat, (50, 99, 100))
+    out["max_ms"] = out.pop("p100_ms")
+    return out
 
 
 def _planners(endpoint: str, n: int, want: int, deadline_s: float) -> list[ZenohSamplerClient]:
@@ -84,49 +80,27 @@ def load_point(
 ) -> dict[str, Any]:
     """``planners`` closed-loop planners for ``duration_s``."""
     clients = _planners(endpoint, planners, replicas, cfg.deadline_s)
-    lat: list[list[float]] = [[] for _ in range(planners)]
     served: list[Counter[str]] = [Counter() for _ in range(planners)]
-    errors: list[str] = []
-    start = threading.Barrier(planners + 1)
-    stop_at = [0.0]
 
-    def worker(i: int) -> None:
-        c = clients[i]
-        start.wait()
-        k = 0
-        while time.monotonic() < stop_at[0]:
-            t0 = time.perf_counter()
-            try:
-                c.forward(z, seed=100_000 * i + k, steps=cfg.steps, sampler="ddim")
-                lat[i].append(time.perf_counter() - t0)
-                served[i][str(c.last_reply_meta.get("replica"))] += 1
-            except SamplerError as exc:
-                errors.append(str(exc))
-            k += 1
+    def request(i: int, c: ZenohSamplerClient, k: int) -> None:
+        c.forward(z, seed=100_000 * i + k, steps=cfg.steps, sampler="ddim")
+        served[i][str(c.last_reply_meta.get("replica"))] += 1
 
-    threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(planners)]
-    for t in threads:
-        t.start()
-    stop_at[0] = time.monotonic() + cfg.duration_s
-    t0 = time.monotonic()
-    start.wait()
-    for t in threads:
-        t.join(cfg.deadline_s + cfg.duration_s + 30)
-    elapsed = time.monotonic() - t0
+    run = closed_loop(clients, cfg.duration_s, request, cfg.deadline_s + cfg.duration_s + 30)
     retries = sum(c.stats.retries for c in clients)
     for c in clients:
         c.close()
-    done = [x for per in lat for x in per]
+    done = run.latencies_s
     per_replica = sum(served, Counter())
     return {
         "replicas": replicas,
         "planners": planners,
         "requests": len(done),
-        "errors": len(errors),
-        "error_samples": errors[:3],
+        "errors": len(run.errors),
+        "error_samples": run.errors[:3],
         "retries": retries,
-        "throughput_rps": len(done) / elapsed,
-        "seconds": elapsed,
+        "throughput_rps": run.throughput_rps,
+        "seconds": run.seconds,
         # the busiest replica's share of the calls (1/R when the load is spread evenly)
         "max_share": max(per_replica.values()) / max(1, len(done)) if per_replica else 0.0,
         **_percentiles(done),

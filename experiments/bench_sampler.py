@@ -21,7 +21,6 @@ import os
 import re
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.closed_loop_load import closed_loop, percentiles_ms
 from planner_client.clients import HttpSamplerClient, SamplerError, ZenohSamplerClient
 from planner_client.clients.zenoh_client import client_config
 
@@ -134,56 +134,26 @@ def _batch_counters(url: str) -> tuple[float, float]:
     return vals["sum"], vals["count"]
 
 
-def _percentiles(lat: list[float]) -> dict[str, float]:
-    if not lat:
-        return {"p50_ms": float("nan"), "p95_ms": float("nan"), "p99_ms": float("nan")}
-    a = np.asarray(lat) * 1e3
-    return {f"p{p}_ms": float(np.percentile(a, p)) for p in (50, 95, 99)}
-
-
 def load_point(
     make_client: Any, n: int, duration: float, steps: int, z: np.ndarray, seed0: int
 ) -> dict[str, Any]:
     """n closed-loop clients for ``duration`` s; throughput counts completed requests."""
-    lat: list[list[float]] = [[] for _ in range(n)]
-    errors: list[str] = []
     clients = [make_client() for _ in range(n)]
-    start = threading.Barrier(n + 1)
-    stop_at = [0.0]
 
-    def worker(i: int) -> None:
-        c = clients[i]
-        start.wait()
-        k = 0
-        while time.monotonic() < stop_at[0]:
-            t0 = time.perf_counter()
-            try:
-                c.forward(z, num_samples=1, seed=seed0 + 1000 * i + k, steps=steps, sampler="ddim")
-                lat[i].append(time.perf_counter() - t0)
-            except SamplerError as exc:
-                errors.append(str(exc))
-            k += 1
+    def request(i: int, c: Any, k: int) -> None:
+        c.forward(z, num_samples=1, seed=seed0 + 1000 * i + k, steps=steps, sampler="ddim")
 
-    threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(n)]
-    for t in threads:
-        t.start()
-    stop_at[0] = time.monotonic() + duration
-    t_start = time.monotonic()
-    start.wait()
-    for t in threads:
-        t.join(600)
-    elapsed = time.monotonic() - t_start
+    run = closed_loop(clients, duration, request)
     for c in clients:
         c.close()
-    done = [x for per in lat for x in per]
     return {
         "clients": n,
-        "requests": len(done),
-        "errors": len(errors),
-        "error_samples": errors[:3],
-        "throughput_rps": len(done) / elapsed,
-        "seconds": elapsed,
-        **_percentiles(done),
+        "requests": len(run.latencies_s),
+        "errors": len(run.errors),
+        "error_samples": run.errors[:3],
+        "throughput_rps": run.throughput_rps,
+        "seconds": run.seconds,
+        **percentiles_ms(run.latencies_s, (50, 95, 99)),
     }
 
 
