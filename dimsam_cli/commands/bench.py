@@ -5,6 +5,7 @@ executing pushes, `dimsam bench cluster` replicas and planners over Zenoh with a
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -12,6 +13,14 @@ import typer
 app = typer.Typer(
     help="Benchmarks (sampler service; others register their own).", no_args_is_help=True
 )
+
+
+def _show(report: dict, out: Path | None, as_json: bool, text: Callable[[dict], str]) -> None:
+    """Write `report` to `out` as JSON (when given) and print it: JSON, or `text(report)`."""
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2))
+    typer.echo(json.dumps(report, indent=2) if as_json else text(report))
 
 
 @app.command("sampler")
@@ -64,10 +73,7 @@ def sampler(
         device=device,
     )
     report = run_bench(cfg, progress=not as_json)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2))
-    typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))
+    _show(report, out, as_json, format_report)
     if not report["verdict"]["zero_errors"]:
         raise typer.Exit(1)
 
@@ -138,10 +144,7 @@ def cluster(
         failover_requests=failover_requests,
     )
     report = run_bench(cfg, progress=not as_json)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2))
-    typer.echo(json.dumps(report, indent=2) if as_json else format_report(report))
+    _show(report, out, as_json, format_report)
     lost = report["verdict"]["failover_lost"]
     if not report["verdict"]["zero_errors"] or lost:
         raise typer.Exit(1)
