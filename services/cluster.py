@@ -185,14 +185,7 @@ class LocalCluster:
         """The replicas whose liveliness tokens are visible from the router now."""
         if self._watch is None:
             self._watch = zenoh.open(zenoh_config("client", [], [self.endpoint]))
-        found = []
-        for reply in self._watch.liveliness().get(keys.REPLICA_WILDCARD, timeout=timeout):
-            if reply.ok is not None:
-                try:
-                    found.append(keys.replica_id_from_key(str(reply.ok.key_expr)))
-                except ValueError:
-                    continue
-        return sorted(found)
+        return sorted(keys.live_replica_ids(self._watch, timeout))
 
     def wait_ready(self, ids: list[str] | None = None, timeout: float | None = None) -> None:
         """Until every replica (or those of ``ids``) announced itself; RuntimeError with the

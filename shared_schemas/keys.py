@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from typing import Any
 
 API_VERSION = "v1"
 ROOT = "dimsam"
@@ -61,6 +62,19 @@ def replica_id_from_key(key: str) -> str:
     if not key.startswith(prefix) or "/" in key[len(prefix) :]:
         raise ValueError(f"not a replica key: {key!r}")
     return _check_id(key[len(prefix) :], "replica_id")
+
+
+def live_replica_ids(session: Any, timeout: float) -> set[str]:
+    """The replica ids whose liveliness tokens a Zenoh `session` sees now (one liveliness
+    get on REPLICA_WILDCARD; replies that are errors or other keys are left out)."""
+    found: set[str] = set()
+    for reply in session.liveliness().get(REPLICA_WILDCARD, timeout=timeout):
+        if reply.ok is not None:
+            try:
+                found.add(replica_id_from_key(str(reply.ok.key_expr)))
+            except ValueError:
+                continue
+    return found
 
 
 # Error replies carry the JSON envelope; a retry-after hint travels in the encoding's schema

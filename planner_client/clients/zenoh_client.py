@@ -227,13 +227,7 @@ class ZenohSamplerClient(SamplerClientBase):
             with self._discover_lock:
                 with self._cond:
                     since = self._live_events
-                found: set[str] = set()
-                for reply in self.session.liveliness().get(keys.REPLICA_WILDCARD, timeout=timeout):
-                    if reply.ok is not None:
-                        try:
-                            found.add(keys.replica_id_from_key(str(reply.ok.key_expr)))
-                        except ValueError:
-                            continue
+                found = keys.live_replica_ids(self.session, timeout)
                 with self._cond:
                     # a token put or deleted during the get is newer than the get's answer
                     for rid, (seq, alive) in self._last_event.items():
