@@ -221,6 +221,12 @@ def collect(
     collision_only: bool = typer.Option(
         False, help="Collision labels only, no push trajectories (minutes, not hours)."
     ),
+    collision_at_states: bool = typer.Option(
+        False,
+        help="Collision labels at the states z_2..z_T of each slot's own trajectory, observed "
+        "in its clouds (the collision model then also learns from DiffPush's renderings of "
+        "them). Not with --collision-only.",
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
     shard: str | None = typer.Option(
         None,
@@ -272,6 +278,7 @@ def collect(
     cfg = CollectConfig(
         collision_mix=tuple(mix.values()),  # type: ignore[arg-type]
         collision_only=collision_only,
+        collision_at_states=collision_at_states,
         split=split,
         trajectories=trajectories,
         seed=seed,
@@ -288,6 +295,11 @@ def collect(
     assets = [load_urdf_asset(str(u), door_joint=door_joint) for u in asset_urdf] or None
     if assets is None and split not in ("train", "heldout"):
         raise typer.BadParameter("split must be train or heldout unless --asset-urdf is given")
+    if collision_only and collision_at_states:
+        raise typer.BadParameter(
+            "labels at the trajectories' states need the trajectories: drop --collision-only",
+            param_hint="--collision-at-states",
+        )
     try:
         m = run(out, cfg, assets=assets, progress=progress, part=part)
     except ValueError as e:

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from services.diffusion import Inpainting, make_schedule, make_scheduler, sample
 from services.diffusion.guidance import GuidanceFn
 from services.models.checkpoint import PretrainedMixin
-from services.models.door_frame import Frame, frame_head_for, from_door
+from services.models.door_frame import Frame, frame_head_for, from_door, to_door
 from services.models.temporal_unet import TemporalUnet
 
 MODES = ("forward", "backward", "bidirectional", "guided", "unconditional")
@@ -300,12 +300,17 @@ class DiffPush(nn.Module, PretrainedMixin):
         guidance: GuidanceFn | None = None,
         obj: Tensor | None = None,
         frame_latents: Tensor | None = None,
+        init: tuple[Tensor, Tensor] | None = None,
+        strength: float = 1.0,
     ) -> tuple[Tensor, Tensor]:
         """`sampler`: a scheduler name ("ddpm", "ddim": services.diffusion.SCHEDULERS); `steps`
         None: its default (every training step for DDPM, 25 for DDIM).
         `frame_latents` [B, d_z] or [B, V, d_z]: other observations of the object that the
         door frame the sampled q is placed in is also estimated from (predict_frame's
-        `extra`); they do not condition the diffusion."""
+        `extra`); they do not condition the diffusion.
+        `init` (z [B, T, d_z], q [B, T, d_q] world frame): a trajectory the sample starts
+        from, noised to `strength` of the schedule (SDEdit, services.diffusion.sample): the
+        sampler's rendering of a trajectory near `init`."""
         z1, zT = self.conditioning(mode, z1, zT)
         need1, needT = z1 is not None, zT is not None
         b = len(generators)
@@ -327,6 +332,20 @@ class DiffPush(nn.Module, PretrainedMixin):
         def eps_fn(x: Tensor, t: Tensor) -> Tensor:
             return self.eps(x, t, cm, obj)
 
+        x_init = None
+        if init is not None:
+            zi, qi = (v.to(dev).float() for v in init)
+            if zi.shape != (b, T, d) or qi.shape != (b, T, self.cfg.d_q):
+                raise ValueError(
+                    f"init must be z [{b}, {T}, {d}] and q [{b}, {T}, {self.cfg.d_q}], got "
+                    f"{list(zi.shape)} and {list(qi.shape)}"
+                )
+            if self.door_frame:
+                extra = None if frame_latents is None else frame_latents.to(dev).float()
+                given = (z1, zT) if need1 or needT else (zi[:, 0], None)
+                qi = to_door(qi, self.predict_frame(*given, extra))
+            x_init = self.normalize(zi, qi)
+
         scheduler = make_scheduler(sampler, self.schedule)  # ValueError on unknown names
         x = sample(
             eps_fn,
@@ -338,6 +357,8 @@ class DiffPush(nn.Module, PretrainedMixin):
             guidance=guidance,
             clip=self.cfg.clip,
             device=dev,
+            init=x_init,
+            strength=strength,
         )
         z, q = self.unnormalize(x)
         if self.door_frame:

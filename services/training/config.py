@@ -90,6 +90,13 @@ class CollisionStageConfig(FrameHeadConfig):
     # labels of the training assets: accuracy 0.895 at 2000 steps, 0.912 at 6000, 0.907 at
     # 12000 with 6000 frame steps; docs/RESULTS.md)
     collision_steps: int = 6000
+    # labels at trajectory states (`dimsam collect --collision-at-states`) are also shown
+    # at DiffPush's renderings of the states: each trajectory noised to these fractions of
+    # the schedule and denoised forward from its z_1 (SDEdit), DDIM with the planner's
+    # steps. The planner asks the model about sampled states, which the encoder never made
+    # (docs/decisions/0027-collision-on-rendered-states.md); () shows encoded latents only
+    collision_render_strengths: tuple[float, ...] = (0.4, 0.7)
+    collision_render_steps: int = 50
 
 
 @dataclass

@@ -52,6 +52,8 @@ class TrajectoryData:
     hinge_basis: np.ndarray | None = None
     # door angle after executing q_1..q_{T-1} (angles[:, -1] also includes the retreat q_T)
     final_angle: np.ndarray | None = None
+    # the collection slot of each trajectory (what collision labels at its states name)
+    slot: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.clouds.shape[0])
@@ -76,6 +78,10 @@ class CollisionData:
     kind: np.ndarray | None = None
     hinge_origin: np.ndarray | None = None
     hinge_basis: np.ndarray | None = None
+    # labels made at a trajectory's state (`dimsam collect --collision-at-states`): its slot
+    # and 0-based step; None for labels of their own scenes
+    traj_slot: np.ndarray | None = None
+    traj_step: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.clouds.shape[0])
@@ -89,6 +95,7 @@ class CollisionData:
 # them (services never import sim)
 COLLISION_KINDS = ("door_sweep", "around", "cavity", "reach")
 COLL_EXTRA_KEYS = ("obstacle_kind", "hinge_origin", "hinge_basis")
+COLL_STATE_KEYS = ("traj_slot", "traj_step")
 
 
 def _concat(files: list[Path], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -116,9 +123,14 @@ def load_trajectories(root: str | Path, split: str) -> TrajectoryData:
         final = _concat(files, ("final_angle",))["final_angle"].astype(np.float32)
     except KeyError:
         final = None
+    try:
+        slot = _concat(files, ("slot",))["slot"].astype(np.int64)
+    except KeyError:
+        slot = None
     return TrajectoryData(
         **frames,
         final_angle=final,
+        slot=slot,
         clouds=a["clouds"].astype(np.float32),
         full_clouds=a["full_clouds"].astype(np.float32),
         angles=a["angles"].astype(np.float32),
@@ -160,6 +172,18 @@ def load_collision(root: str | Path, split: str) -> CollisionData | None:
         with np.load(f, allow_pickle=False) as z:
             with_extra = with_extra and all(k in z.files for k in COLL_EXTRA_KEYS)
     extra = _concat(files, COLL_EXTRA_KEYS) if with_extra else {}
+    # labels at trajectory states: -1 where a file's labels have scenes of their own
+    slots, steps, any_state = [], [], False
+    for f in files:
+        with np.load(f, allow_pickle=False) as z:
+            n = len(z["label"])
+            if all(k in z.files for k in COLL_STATE_KEYS):
+                any_state = any_state or n > 0
+                slots.append(z["traj_slot"].astype(np.int64))
+                steps.append(z["traj_step"].astype(np.int64))
+            else:
+                slots.append(np.full(n, -1, np.int64))
+                steps.append(np.full(n, -1, np.int64))
     pose = a["object_pose"].astype(np.float64)
     rot = quat_to_matrix(pose[:, 3:])
     pos_w = pose[:, :3] + np.einsum("mij,mj->mi", rot, a["obstacle_pos"].astype(np.float64))
@@ -177,6 +201,8 @@ def load_collision(root: str | Path, split: str) -> CollisionData | None:
         else np.zeros(len(a["label"]), np.int64),
         hinge_origin=extra["hinge_origin"].astype(np.float32) if extra else None,
         hinge_basis=extra["hinge_basis"].astype(np.float32) if extra else None,
+        traj_slot=np.concatenate(slots) if any_state else None,
+        traj_step=np.concatenate(steps) if any_state else None,
     )
 
 

@@ -55,7 +55,7 @@ from sim.push.scripted import (
     sample_angles,
 )
 from sim.scene import TABLE_TOP_Z, relative_pose_in_object, sample_object_pose
-from sim.world import World
+from sim.world import LoadedAsset, World
 
 SPLIT_CODE = {"train": 1, "heldout": 2}
 PRIMITIVES = ("face", "handle")  # index stored as `primitive`
@@ -87,6 +87,11 @@ class CollectConfig:
     collision_mix: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     # collision labels only: no push trajectories (trajectory shards are written empty)
     collision_only: bool = False
+    # collision labels at the states z_2..z_T of the slot's own trajectory (the states
+    # DiffPush predicts), observed in its clouds, each recording its `traj_slot`/`traj_step`:
+    # the collision model is trained on DiffPush's renderings of them too
+    # (services/training/stages/collision.py). Needs the trajectories (not collision_only)
+    collision_at_states: bool = False
     n_assets: int | None = None  # first n assets of the split (None = all)
     workers: int = 2
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -107,7 +112,7 @@ class CollectConfig:
         for k in ("workers", "trajectories"):
             d.pop(k)
         # settings added later hash only when set, so earlier collections keep their hash
-        for k in ("collision_mix", "collision_only"):
+        for k in ("collision_mix", "collision_only", "collision_at_states"):
             if json.dumps(d[k]) == json.dumps(getattr(CollectConfig, k)):
                 d.pop(k)
         if "collision_mix" in d and d["collision_mix"][3:] == (0.0,):
@@ -290,6 +295,26 @@ def simulate_collision(
         a_min = min(REACH_OPEN_ANGLE, a_max) if wide else 0.0
     angle = float(rng.uniform(a_min, a_max))
     world.activate(asset, pose, angle)
+    box = _labelled_box(world, la, kind, rng)
+    c, front = world.center_and_front(la)
+    vp = sample_viewpoint(rng, c, front, cfg.camera, surface=world.surface_points(la))
+    dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
+    try:
+        obs = observe_loaded(world, la, vp, cfg.n_points, dparams, rng)
+    except ValueError:
+        return None
+    # the closed door's hinge frame, as the trajectories record it (door-frame heads)
+    world.set_angle(la, 0.0)
+    hinge_origin, hinge_basis = world.door_basis(la)
+    world.set_angle(la, angle)
+    return _collision_record(obs.points, angle, pose, box, ai, kind, hinge_origin, hinge_basis)
+
+
+def _labelled_box(
+    world: World, la: LoadedAsset, kind: int, rng: np.random.Generator
+) -> tuple[np.ndarray, float, np.ndarray, bool]:
+    """A box of obstacle kind `kind` around the activated object, (centre, yaw, size) and
+    whether it meets the object (true geometry)."""
     if COLLISION_KINDS[kind] == "around":
         center, yaw, size = sample_obstacle_around_object(world, la, rng, floor_z=TABLE_TOP_Z)
     elif COLLISION_KINDS[kind] == "cavity":
@@ -298,32 +323,65 @@ def simulate_collision(
         center, yaw, size = sample_obstacle_reaching_in(world, la, rng)
     else:
         center, yaw, size = sample_obstacle_near_door(world, la, rng, floor_z=TABLE_TOP_Z)
-    label = box_intersects(world, la, center, yaw, size)
-    c, front = world.center_and_front(la)
-    vp = sample_viewpoint(rng, c, front, cfg.camera, surface=world.surface_points(la))
-    dparams = sample_degrade(rng, cfg.degrade_config) if cfg.degrade else NO_DEGRADE
-    try:
-        obs = observe_loaded(world, la, vp, cfg.n_points, dparams, rng)
-    except ValueError:
-        return None
+    return center, yaw, size, box_intersects(world, la, center, yaw, size)
+
+
+def _collision_record(
+    cloud: np.ndarray,
+    angle: float,
+    pose: np.ndarray,
+    box: tuple[np.ndarray, float, np.ndarray, bool],
+    asset_index: int,
+    kind: int,
+    hinge_origin: np.ndarray,
+    hinge_basis: np.ndarray,
+) -> dict[str, Any]:
+    center, yaw, size, label = box
     rel, dyaw = relative_pose_in_object(pose, center, yaw)
-    # the closed door's hinge frame, as the trajectories record it (door-frame heads)
-    world.set_angle(la, 0.0)
-    hinge_origin, hinge_basis = world.door_basis(la)
-    world.set_angle(la, angle)
     return {
-        "clouds": obs.points.astype(np.float32),
+        "clouds": np.asarray(cloud, dtype=np.float32),
         "angles": np.float32(angle),
         "object_pose": pose.astype(np.float32),
         "obstacle_pos": rel.astype(np.float32),
         "obstacle_yaw": np.float32(dyaw),
         "obstacle_size": np.asarray(size, dtype=np.float32),
         "label": np.uint8(label),
-        "asset_index": np.int32(ai),
+        "asset_index": np.int32(asset_index),
         "obstacle_kind": np.int8(kind),
-        "hinge_origin": hinge_origin.astype(np.float32),
-        "hinge_basis": hinge_basis.astype(np.float32),
+        "hinge_origin": np.asarray(hinge_origin, dtype=np.float32),
+        "hinge_basis": np.asarray(hinge_basis, dtype=np.float32),
     }
+
+
+def simulate_collision_at_state(
+    world: World,
+    assets: list[ArticulatedAsset],
+    rec: dict[str, Any],
+    sample_seed: int,
+    cfg: CollectConfig,
+) -> dict[str, Any]:
+    """One collision-label sample at a state z_t (t >= 2, drawn) of trajectory `rec`: the
+    object as the trajectory left it at that step, a box of the sample's kind labelled
+    against true geometry, the trajectory's own cloud of that step; `traj_slot` and
+    `traj_step` (0-based) name the state."""
+    rng = np.random.default_rng(sample_seed)
+    kind = collision_kind(sample_seed, cfg.collision_mix)
+    ai = int(rec["asset_index"])
+    asset = assets[ai]
+    la = world.load(asset)
+    t = int(rng.integers(1, len(rec["angles"])))
+    pose = np.asarray(rec["object_pose"], dtype=np.float64)
+    angle = float(rec["angles"][t])
+    if COLLISION_KINDS[kind] in ("cavity", "reach") and cavity_box(la) is None:
+        kind = COLLISION_KINDS.index("door_sweep")
+    world.activate(asset, pose, angle)
+    box = _labelled_box(world, la, kind, rng)
+    out = _collision_record(
+        rec["clouds"][t], angle, pose, box, ai, kind, rec["hinge_origin"], rec["hinge_basis"]
+    )
+    out["traj_slot"] = np.int64(rec["slot"])
+    out["traj_step"] = np.int8(t)
+    return out
 
 
 def _stack(records: list[dict[str, Any]], template: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -370,6 +428,7 @@ def _empty_coll_template(cfg: CollectConfig) -> dict[str, Any]:
         "obstacle_kind": np.int8(0),
         "hinge_origin": np.zeros(3, f),
         "hinge_basis": np.zeros((3, 3), f),
+        **({"traj_slot": np.int64(0), "traj_step": np.int8(0)} if cfg.collision_at_states else {}),
     }
 
 
@@ -409,6 +468,10 @@ def collect_shard(
             failed_slots.append(slot)
         for j in range(cfg.collision_per_traj):
             cs = slot_seed(cfg.seed, cfg.split + "/collision", slot * 64 + j, 0)
+            if cfg.collision_at_states:
+                if ok:  # a slot that failed every attempt has no states
+                    colls.append(simulate_collision_at_state(world, assets, recs[-1], cs, cfg))
+                continue
             c = simulate_collision(world, assets, cs, cfg)
             if c is not None:
                 colls.append(c)
@@ -554,6 +617,10 @@ def collect(
         )
     if cfg.collision_only and cfg.collision_per_traj == 0:
         raise ValueError("collision_only with collision_per_traj = 0 collects nothing")
+    if cfg.collision_only and cfg.collision_at_states:
+        raise ValueError(
+            "collision_at_states labels the trajectories' states: not with collision_only"
+        )
     collision_kind(0, cfg.collision_mix)  # validates the mix
     n_shards = (cfg.trajectories + cfg.shard_size - 1) // cfg.shard_size
     owned = part.shards(n_shards) if part else list(range(n_shards))

@@ -62,6 +62,11 @@ EXTRA_COLLISION_ARRAYS: dict[str, tuple[str, str]] = {
     "hinge_origin": ("float32", "[M, 3] closed door's hinge point, world frame"),
     "hinge_basis": ("float32", "[M, 3, 3] closed door's columns e_r, e_v, axis"),
 }
+# written by `collect --collision-at-states` only: the trajectory state a label was made at
+STATE_COLLISION_ARRAYS: dict[str, tuple[str, str]] = {
+    "traj_slot": ("int64", "[M] slot of the trajectory the label was made at"),
+    "traj_step": ("int8", "[M] its 0-based step t (z_{t+1}), 1..T-1"),
+}
 
 
 def shard_name(k: int) -> str:

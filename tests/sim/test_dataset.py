@@ -217,6 +217,54 @@ def test_collision_only_collects_every_kind(tmp_path: Path) -> None:
         np.testing.assert_array_equal(c[k], e[k], err_msg=k)
 
 
+def test_collision_at_states_labels_the_trajectories_states(tmp_path: Path) -> None:
+    """`collision_at_states`: each label names a state z_2..z_T of its slot's trajectory,
+    carries that state's door angle, cloud, pose and hinge frame, and its label is the true
+    geometry at that angle; deterministic for any worker count."""
+    from sim.dataset.format import STATE_COLLISION_ARRAYS
+    from sim.dataset.labels import box_intersects
+    from sim.objects.assets import get_assets
+    from sim.world import quat_to_matrix
+
+    cfg = CollectConfig(
+        **{**TINY, "trajectories": 4, "collision_per_traj": 6},
+        collision_at_states=True,
+        collision_mix=MIX,
+    )
+    m = collect(tmp_path / "a", cfg, progress=False)
+    d = load_split(tmp_path / "a", "train")
+    c = d["collision"]
+    n = len(c["label"])
+    assert n == 6 * m["counts"]["trajectories"] > 0
+    for k, (dtype, _) in {**COLLISION_ARRAYS, **EXTRA_COLLISION_ARRAYS,
+                          **STATE_COLLISION_ARRAYS}.items():  # fmt: skip
+        assert c[k].dtype == np.dtype(dtype) and len(c[k]) == n, k
+    row = np.array([list(d["slot"]).index(s) for s in c["traj_slot"]])
+    t = c["traj_step"].astype(int)
+    assert (t >= 1).all() and (t < d["angles"].shape[1]).all()
+    np.testing.assert_array_equal(c["angles"], d["angles"][row, t])
+    np.testing.assert_array_equal(c["clouds"], d["clouds"][row, t])
+    np.testing.assert_array_equal(c["object_pose"], d["object_pose"][row])
+    np.testing.assert_array_equal(c["hinge_origin"], d["hinge_origin"][row])
+    assets = get_assets("train", 4)
+    world = World()
+    for i in range(n):  # the label is the geometry at the state's angle
+        la = world.load(assets[int(c["asset_index"][i])])
+        world.activate(assets[int(c["asset_index"][i])], c["object_pose"][i].astype(float),
+                       float(c["angles"][i]))  # fmt: skip
+        pose = c["object_pose"][i].astype(float)
+        rot = quat_to_matrix(pose[3:])
+        centre = pose[:3] + rot @ c["obstacle_pos"][i]
+        yaw = float(c["obstacle_yaw"][i]) + np.arctan2(rot[1, 0], rot[0, 0])
+        assert box_intersects(world, la, centre, yaw, c["obstacle_size"][i]) == bool(c["label"][i])
+    collect(tmp_path / "b", dataclasses.replace(cfg, workers=2), progress=False)
+    e = load_split(tmp_path / "b", "train")["collision"]
+    for k in c:
+        np.testing.assert_array_equal(c[k], e[k], err_msg=k)
+    with pytest.raises(ValueError, match="collision_only"):
+        collect(tmp_path / "c", dataclasses.replace(cfg, collision_only=True), progress=False)
+
+
 def test_collision_kind_draw() -> None:
     draws = np.array([collision_kind(s, MIX) for s in range(3000)])
     assert np.allclose(np.bincount(draws, minlength=4) / 3000, MIX, atol=0.03)

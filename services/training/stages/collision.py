@@ -3,18 +3,31 @@ dataset's collision split, obstacles read in the door frame its frame head predi
 
 The frame head learns from the trajectories' hinge labels, or, for a collision-only dataset
 (`dimsam collect --collision-only`: no trajectories), from those the collision samples carry.
+Labels made at trajectory states (`dimsam collect --collision-at-states`) are also shown at
+DiffPush's renderings of those states (`rendered_latents`): the planner asks the model about
+states DiffPush samples, latents the encoder never made, and a model trained on encoded
+latents alone false-alarmed on them (docs/decisions/0027-collision-on-rendered-states.md).
+The door-frame head then learns from both kinds of latent as well.
+
 Reported: the labels of 20 % of the training split held back (training assets), and when the
 dataset has a held-out split with collision labels, those (held-out assets); each overall and
-per obstacle kind (door_sweep, around, cavity).
+per obstacle kind (door_sweep, around, cavity, reach), at encoded latents and, where there
+are labels at states, at rendered ones.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+
 import numpy as np
 import torch
 from torch import Tensor, nn
+from tqdm import tqdm
 
+from services.models.checkpoint import sha256_file
 from services.models.collision import PairwiseCollision
+from services.models.diffpush import DiffPush
 from services.training.config import CollisionStageConfig
 from services.training.context import StageContext
 from services.training.data import (
@@ -90,26 +103,131 @@ def predict(
     return torch.cat(out).cpu().numpy() if out else np.zeros(0, np.float32)
 
 
+def _rows(cd: CollisionData, rows: np.ndarray) -> CollisionData:
+    return CollisionData(
+        clouds=cd.clouds[rows],
+        angles=cd.angles[rows],
+        object_pose=cd.object_pose[rows],
+        obstacle_pos=cd.obstacle_pos[rows],
+        obstacle_yaw=cd.obstacle_yaw[rows],
+        obstacle_size=cd.obstacle_size[rows],
+        label=cd.label[rows],
+        kind=(cd.kind if cd.kind is not None else np.zeros(len(cd), np.int64))[rows],
+    )
+
+
+def rendered_report(
+    model: PairwiseCollision,
+    cd: CollisionData,
+    rend: tuple[np.ndarray, np.ndarray],
+    z_encoded: Tensor,
+) -> dict:
+    """`report_by_kind` of the labels at states at their renderings (one per strength) and
+    at their encoded latents (once each), side by side."""
+    rows, zr = rend
+    dev = z_encoded.device
+    once = np.unique(rows)
+    res = {}
+    for name, r, z in (
+        ("rendered", rows, to_tensor(zr, dev)),
+        ("encoded", once, z_encoded[to_tensor(once, dev)]),
+    ):
+        sub = _rows(cd, r)
+        res[name] = report_by_kind(predict(model, z, sub), sub.label, sub.kind)  # type: ignore[arg-type]
+    return res
+
+
 def collision_latents(ctx: StageContext, split: str, cd: CollisionData) -> np.ndarray:
     """The frozen encoder's latents of a split's collision clouds, cached in the work dir."""
     key = f"collision_{split}_{data_manifest_sha256(ctx.data_dir, split)[:12]}"
     return ctx.cached_latents(key, cd.clouds)
 
 
-def _frame_labels(cd: CollisionData) -> TrajectoryData:
-    """The collision samples as one-step "trajectories", for the frame head's hinge labels."""
-    m = len(cd)
+RENDER_BATCH = 256  # trajectories rendered per DiffPush call
+
+
+@torch.no_grad()
+def rendered_latents(
+    ctx: StageContext, cfg: CollisionStageConfig, split: str, cd: CollisionData
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """DiffPush's renderings of the states that labels were made at: (rows [K] into `cd`,
+    latents [K, d_z]), one per label at a state and strength. Each trajectory of the split
+    is noised to `strength` of the schedule and denoised forward from its encoded z_1
+    (DDIM, `collision_render_steps`; `DiffPush.sample`'s `init`), as a forward push from the
+    observed state would be drawn, but near the states the trajectory passed through, whose
+    labels the renderings keep. None when there are no labels at states or no strengths.
+    Cached in the work dir by data, encoder, DiffPush and settings."""
+    if not cfg.collision_render_strengths or cd.traj_slot is None:
+        return None
+    tdata, tz = ctx.latents(split)
+    if tdata.slot is None or not len(tdata):
+        raise ValueError(f"{split}: collision labels name trajectory states, but no trajectories")
+    dp_dir = ctx.out / "diffpush"
+    settings = [list(cfg.collision_render_strengths), cfg.collision_render_steps, cfg.seed]
+    key = hashlib.sha256(
+        json.dumps(
+            [
+                data_manifest_sha256(ctx.data_dir, split),
+                sha256_file(ctx.out / "encoder" / "model.safetensors"),
+                sha256_file(dp_dir / "model.safetensors"),
+                settings,
+            ]
+        ).encode()
+    ).hexdigest()[:16]
+    cache = ctx.work / "cache" / f"rendered_{split}_{key}.npz"
+    if cache.exists():
+        with np.load(cache) as f:
+            return f["rows"], f["z"]
+    row_of = {int(s): i for i, s in enumerate(tdata.slot)}
+    idx = np.flatnonzero(cd.traj_slot >= 0)
+    missing = sorted({int(s) for s in cd.traj_slot[idx]} - set(row_of))
+    if missing:
+        raise ValueError(f"{split}: labels name trajectory slots with no trajectory: {missing[:5]}")
+    traj = np.array([row_of[int(s)] for s in cd.traj_slot[idx]])
+    step = cd.traj_step[idx]  # type: ignore[index]
+    dev = pick_device()
+    dp = DiffPush.from_pretrained(dp_dir, dev)
+    Z, Q = to_tensor(tz, dev), to_tensor(tdata.q, dev)
+    rows, out = [], []
+    for si, strength in enumerate(cfg.collision_render_strengths):
+        zs = []
+        for a in tqdm(range(0, len(Z), RENDER_BATCH), desc=f"render {split} s={strength}",
+                      disable=not cfg.progress):  # fmt: skip
+            b = min(a + RENDER_BATCH, len(Z))
+            gens = [torch.Generator().manual_seed(cfg.seed * 1_000_003 + si * 100_003 + i)
+                    for i in range(a, b)]  # fmt: skip
+            z, _ = dp.sample(
+                "forward", Z[a:b, 0], None, gens, steps=cfg.collision_render_steps,
+                sampler="ddim", init=(Z[a:b], Q[a:b]), strength=float(strength),
+            )  # fmt: skip
+            zs.append(z.cpu().numpy())
+        zr = np.concatenate(zs)
+        rows.append(idx)
+        out.append(zr[traj, step])
+    res = np.concatenate(rows), np.concatenate(out).astype(np.float32)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp.npz")
+    np.savez(tmp, rows=res[0], z=res[1])
+    tmp.replace(cache)
+    return res
+
+
+def _frame_labels(cd: CollisionData, rows: np.ndarray | None = None) -> TrajectoryData:
+    """The collision samples `rows` (all by default) as one-step "trajectories", for the
+    frame head's hinge labels."""
+    r = np.arange(len(cd)) if rows is None else rows
+    m = len(r)
     return TrajectoryData(
-        clouds=cd.clouds[:, None],
+        clouds=np.zeros((m, 1, 0, 3), np.float32),  # the head reads latents only
         full_clouds=np.zeros((m, 1, 0, 3), np.float32),
-        angles=cd.angles[:, None],
+        angles=cd.angles[r, None],
         q=np.zeros((m, 1, 3), np.float32),
-        object_pose=cd.object_pose,
+        object_pose=cd.object_pose[r],
         asset_index=np.zeros(m, np.int64),
         traj_seed=np.zeros(m, np.int64),
         direction=np.zeros(m, np.int64),
-        hinge_origin=cd.hinge_origin,
-        hinge_basis=cd.hinge_basis,
+        hinge_origin=cd.hinge_origin[r] if cd.hinge_origin is not None else None,
+        hinge_basis=cd.hinge_basis[r] if cd.hinge_basis is not None else None,
     )
 
 
@@ -126,15 +244,25 @@ def train_collision(
     cd = load_collision(ctx.data_dir, "train")
     if cd is None:
         raise FileNotFoundError(f"no collision_*.npz under {ctx.data_dir / 'train'}")
-    Z = to_tensor(collision_latents(ctx, "train", cd), dev)
-    P = to_tensor(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1), dev)
-    S, Y = to_tensor(cd.obstacle_size, dev), to_tensor(cd.label, dev)
+    # rows [R] into cd: every label at its encoded latent, then labels at states rendered
+    rows = np.arange(len(cd))
+    Zn = collision_latents(ctx, "train", cd)
+    rend = rendered_latents(ctx, cfg, "train", cd)
+    if rend is not None:
+        rows, Zn = np.concatenate([rows, rend[0]]), np.concatenate([Zn, rend[1]])
+    rendered = np.arange(len(rows)) >= len(cd)
+    Z = to_tensor(Zn, dev)
+    P = to_tensor(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1)[rows], dev)
+    S, Y = to_tensor(cd.obstacle_size[rows], dev), to_tensor(cd.label[rows], dev)
     frame_m = None
     if model.frame_head is not None:
-        if traj is not None and len(traj[0]):
+        # with rendered latents the head learns from them too (the hinge does not move)
+        use_labels = rend is not None and cd.has_frames
+        if not use_labels and traj is not None and len(traj[0]):
             tdata, tz = traj
         elif cd.has_frames:
-            tdata, tz = _frame_labels(cd), Z[:, None].cpu().numpy()
+            tdata, tz = _frame_labels(cd, rows), Z[:, None].cpu().numpy()
+            use_labels = True
         else:
             raise ValueError(
                 "the door-frame head needs hinge labels: the dataset has no trajectories and "
@@ -143,12 +271,14 @@ def train_collision(
         frame_m = fit_frame_head(
             ctx, cfg, "collision_frame", model.frame_head, tdata, to_tensor(tz, dev)
         )
-        if traj is None or not len(traj[0]):
-            frame_m["labels"] = "collision samples"
+        if use_labels:
+            frame_m["labels"] = "collision samples" + (" and rendered states" if rend else "")
     rng = np.random.default_rng(cfg.seed)
     perm = rng.permutation(len(cd))
     nval = max(1, len(cd) // 5)
-    va, tr = to_tensor(perm[:nval], dev), to_tensor(perm[nval:], dev)
+    # a label's renderings go where the label goes: none of a held-back label is trained on
+    held = np.isin(rows, perm[:nval])
+    va, tr = to_tensor(np.flatnonzero(held), dev), to_tensor(np.flatnonzero(~held), dev)
     model.z_mean.copy_(Z[tr].mean(0))
     model.z_std.copy_(Z[tr].std(0).clamp_min(1e-3))
     with torch.no_grad():
@@ -177,17 +307,23 @@ def train_collision(
     )
     with torch.no_grad():
         p = model(Z[va], P[va], S[va]).cpu().numpy()
-    vi = perm[:nval]
-    y = cd.label[vi]
+    vi = np.flatnonzero(held)
+    y = cd.label[rows[vi]]
     kind = cd.kind if cd.kind is not None else np.zeros(len(cd), np.int64)
-    val = classification_metrics(p, y)
+    enc = ~rendered[vi]
+    val = classification_metrics(p[enc], y[enc])
     m["val"] = {k: val[k] for k in ("accuracy", "auroc", "n", "positive_rate")}
-    m["val_by_kind"] = report_by_kind(p, y, kind[vi])
+    m["val_by_kind"] = report_by_kind(p[enc], y[enc], kind[rows[vi]][enc])
+    if rend is not None:
+        m["val_rendered_by_kind"] = report_by_kind(p[~enc], y[~enc], kind[rows[vi]][~enc])
     hd = load_collision(ctx.data_dir, "heldout") if ctx.has_heldout else None
     if hd is not None and len(hd):
         zh = to_tensor(collision_latents(ctx, "heldout", hd), dev)
         hk = hd.kind if hd.kind is not None else np.zeros(len(hd), np.int64)
         m["heldout_assets"] = report_by_kind(predict(model, zh, hd), hd.label, hk)
+        hr = rendered_latents(ctx, cfg, "heldout", hd)
+        if hr is not None:
+            m["heldout_states"] = rendered_report(model, hd, hr, zh)
     if frame_m is not None:
         m["frame_head"] = frame_m
     model.save_pretrained(ctx.out / "collision", extra={"metrics": m})

@@ -132,3 +132,27 @@ def test_eta_one_ddim_matches_ddpm_statistics() -> None:
     b = sample(gaussian_eps(s), (400, 2, 1), DDIMScheduler(s, eta=1.0), gens(400), steps=20)
     assert abs(float(a.mean()) - float(b.mean())) < 0.1
     assert abs(float(a.std()) - float(b.std())) < 0.1
+
+
+def test_sdedit_init_stays_near_it_by_strength() -> None:
+    """`init` noised to `strength` of the schedule: 0 gives init back, small strengths stay
+    near it, 1 forgets it (the data's Gaussian again); the draw is seeded per row."""
+    s = make_schedule("cosine", 100)
+    init = torch.full((400, 2, 1), 4.0)  # far outside the data (mean 1.5, sd 0.5)
+    ddim = make_scheduler("ddim", s)
+
+    def run(strength: float) -> torch.Tensor:
+        return sample(gaussian_eps(s), (400, 2, 1), ddim, gens(400), steps=50, init=init,
+                      strength=strength)  # fmt: skip
+
+    assert torch.equal(run(0.0), init)
+    means = [float(run(k).mean()) for k in (0.1, 0.4, 0.7)]
+    assert 4.0 > means[0] > means[1] > means[2] > MU
+    assert means[0] > 3.5
+    full = run(1.0)
+    assert abs(float(full.mean()) - MU) < 0.1 and abs(float(full.std()) - SIG) < 0.1
+    torch.testing.assert_close(run(0.4), run(0.4))
+    with pytest.raises(ValueError, match="strength"):
+        run(1.5)
+    with pytest.raises(ValueError, match="init"):
+        sample(gaussian_eps(s), (400, 2, 1), ddim, gens(400), init=init[:3], strength=0.5)

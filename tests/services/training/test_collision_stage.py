@@ -99,3 +99,68 @@ def test_older_collision_files_read_as_door_sweep(tmp_path: Path) -> None:
     c = load_collision(tmp_path, "train")
     assert c is not None and not c.has_frames and c.kind is not None
     assert (c.kind == 0).all()
+
+
+def _at_states(src: Path, dst: Path, split: str, seed: int) -> None:
+    """`src/split` rewritten as `dimsam collect --collision-at-states` writes it: trajectories
+    with their slots, each label naming a state z_2..z_T of one of them."""
+    rng = np.random.default_rng(seed)
+    d = dst / split
+    d.mkdir(parents=True)
+    with np.load(src / split / "shard_00000.npz") as z:
+        traj = {k: z[k] for k in z.files}
+    m_t, t = traj["angles"].shape
+    traj["slot"] = np.arange(100, 100 + m_t, dtype=np.int64)  # slots are not row numbers
+    with np.load(src / split / "collision_00000.npz") as z:
+        coll = {k: z[k] for k in z.files}
+    m = len(coll["label"])
+    row = rng.integers(0, m_t, m)
+    coll["traj_slot"] = traj["slot"][row]
+    coll["traj_step"] = rng.integers(1, t, m).astype(np.int8)
+    coll["obstacle_kind"] = rng.integers(0, len(COLLISION_KINDS), m).astype(np.int8)
+    coll["hinge_origin"] = traj["hinge_origin"][row]
+    coll["hinge_basis"] = traj["hinge_basis"][row]
+    np.savez(d / "shard_00000.npz", **traj)
+    np.savez(d / "collision_00000.npz", **coll)
+    (d / "manifest.json").write_text(json.dumps({"synthetic": True, "at_states": True}))
+
+
+def test_labels_at_states_also_train_at_rendered_states(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    full = tmp_path / "full"
+    write_synthetic_dataset(full, "train", 8, seed=0, n_points=96, k_full=96, n_collision=64)
+    write_synthetic_dataset(full, "heldout", 3, seed=1, n_points=96, k_full=96, n_collision=30)
+    out = tmp_path / "ckpt"
+    cfg = TrainConfig(**CFG, diffpush_steps=20, collision_render_steps=10)  # type: ignore[arg-type]
+    train("encoder", full, out, cfg)
+    train("diffpush", full, out, cfg)
+    states = tmp_path / "states"
+    _at_states(full, states, "train", 0)
+    _at_states(full, states, "heldout", 1)
+    cd = load_collision(states, "train")
+    assert cd is not None and cd.traj_slot is not None and (cd.traj_slot >= 100).all()
+    m = train("collision", states, out, cfg)["collision"]
+    assert m["frame_head"]["labels"] == "collision samples and rendered states"
+    # every held-out label at its rendering and at its encoding, side by side
+    assert m["heldout_states"]["encoded"]["all"]["n"] == 30
+    assert m["heldout_states"]["rendered"]["all"]["n"] == 60  # two strengths
+    assert m["val_rendered_by_kind"]["all"]["n"] == 2 * m["val"]["n"]  # two strengths
+    # one rendering per trajectory and strength: labels at the same state share it
+    from services.training.context import StageContext
+    from services.training.data import load_trajectories
+    from services.training.stages.collision import collision_latents, rendered_latents
+
+    ctx = StageContext(states, out, cfg, load_trajectories(states, "train"))
+    rows, zr = rendered_latents(ctx, cfg, "train", cd)  # type: ignore[misc]
+    assert len(rows) == 2 * len(cd) and (rows[: len(cd)] == np.arange(len(cd))).all()
+    ze = collision_latents(ctx, "train", cd)
+    assert np.linalg.norm(zr[: len(cd)] - ze, axis=1).min() > 1e-4
+    state = cd.traj_slot * 100 + cd.traj_step  # type: ignore[operator]
+    same = state[:, None] == state[None]
+    d = np.linalg.norm(zr[: len(cd), None] - zr[None, : len(cd)], axis=2)
+    assert same.sum() > len(cd) and (d[same] < 1e-6).all() and (d[~same] > 1e-6).all()
+    with pytest.raises(ValueError, match="no trajectories"):
+        _collision_only(full, tmp_path / "bad", "train", 0)
+        bad = load_collision(tmp_path / "bad", "train")
+        bad.traj_slot, bad.traj_step = cd.traj_slot[: len(bad)], cd.traj_step[: len(bad)]
+        rendered_latents(StageContext(tmp_path / "bad", out, cfg, ctx.data), cfg, "train", bad)
