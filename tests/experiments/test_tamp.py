@@ -303,6 +303,25 @@ def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: A
     assert sum(p is not None for p in found) >= 3, found
 
 
+def test_an_opening_approach_leaves_a_door_ajar_where_it_is(http) -> None:  # noqa: ANN001
+    """Stow-Close-B seed 1 (door ajar, 0.67 rad): the approach to an opening push ends in a
+    straight insertion into the gap between door and body, planned around the partial
+    cloud. Half the approaches drawn there moved the door 0.2-0.4 rad before the push began
+    (the tool came 1.6-3.3 cm into the surface decoded from z0); the stream now rejects
+    those (`APPROACH_SINK`), and the approaches it yields leave the door where it was."""
+    task = sample_task("stow-close-b", 1)
+    problem = problem_of(task)
+    with planning_streams(problem, http, PlannerConfig(seed=1)) as streams:
+        gen = streams.push_gen("fully_open")(problem.object_name, streams.z0)
+        pushes = [out[0] for out in (next(gen) for _ in range(4)) if out is not None][:3]
+    assert len(pushes) >= 2
+    for tr in pushes:
+        with SceneRun(task) as run:
+            before = run.door_angle()
+            run.ex.follow(tr.to_start)
+            assert abs(run.door_angle() - before) < 0.05
+
+
 class _KillsItsReplica(SamplerClientBase):
     """A Zenoh client whose only replica is SIGKILLed (and started again in the background)
     just before the planner's `at`-th service call."""

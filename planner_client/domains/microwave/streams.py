@@ -86,6 +86,13 @@ LANE_REJECTS = 30
 TOWARD_ROBOT = np.array([0.0, -1.0])  # the robot faces the table along +y
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
 CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned check skips
+# m the approach to a push from the observed state may come into the surface decoded from
+# it (its points lie ~1 cm off the true one): at Stow-Close-B seed 1 (door ajar) the four of
+# eight opening approaches that moved the door before the push (0.2-0.4 rad) came 1.6-3.3
+# cm into it, the four that left it within 0.03 rad at most 0.4 cm; the partial cloud alone
+# (what the approach is planned around) cleared all eight by 2 cm or more
+APPROACH_SINK = 0.01
+APPROACH_STRIDE = 6  # rows of the approach's RRT part checked against it (its straight end: all)
 
 
 @dataclass(frozen=True)
@@ -269,6 +276,8 @@ class MicrowaveStreams:
         to_start, push, times = plan.path[: k + 1], plan.path[k:], plan.times[k:] - plan.times[k]
         if not z1.observed and self._learned_hits(to_start, z1, None, (False, True)):
             return None
+        if z1 is self.z0 and self._approach_sinks(to_start, plan.straight_start):
+            return None
         retreat = self._retreat(push[-1], q, z2)
         if retreat is None:
             return None
@@ -286,6 +295,21 @@ class MicrowaveStreams:
         (most often first): a push towards one goal tends to want the same hand."""
         wins = self._orientation_wins[goal]
         return tuple(sorted(AUTO_ORDER, key=lambda o: -wins[o]))
+
+    def _approach_sinks(self, to_start: np.ndarray, straight: int) -> bool:
+        """Whether the approach to a push from the observed state comes more than
+        APPROACH_SINK into the surface decoded from it: every row of its straight end (the
+        insertion into the gap an opening starts in), every APPROACH_STRIDE-th before."""
+        c, panda = self.scene.client, self.scene.panda
+        body = self.scene.state_obstacle(self._z0_decoded)
+        rows = [*to_start[:straight:APPROACH_STRIDE], *to_start[straight:]]
+        with preserved_configuration(panda):
+            for q in rows:
+                panda.set_config(float(q[0]), q[1:])
+                pts = c.getClosestPoints(panda.body, body, 0.0)
+                if any(pt[8] < -APPROACH_SINK for pt in pts):
+                    return True
+        return False
 
     def _arm_clear(self, push: np.ndarray, z1: LatentState, z2: LatentState) -> bool:
         """The links behind the tool, along the first and the second half of the push, at
