@@ -76,9 +76,15 @@ models: $(STAMP)
 	$(BIN)/dimsam collect --out data/collision --split heldout --trajectories 900 --seed 0 --collision-only --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=1
 	$(BIN)/dimsam collect --out data/collision_reach --split train --trajectories 1200 --seed 7 --collision-only --collision-per-traj 10 --collision-mix reach=1
 	$(BIN)/dimsam collect --out data/collision_reach --split heldout --trajectories 300 --seed 7 --collision-only --collision-per-traj 10 --collision-mix reach=1
+	# labels at the states of scripted pushes, which the collision stage also shows at
+	# DiffPush's renderings of those states (docs/decisions/0027-collision-on-rendered-states.md)
+	$(BIN)/dimsam collect --out data/collision_states --split train --trajectories 2000 --seed 11 --collision-at-states --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=2,reach=1
+	$(BIN)/dimsam collect --out data/collision_states --split heldout --trajectories 300 --seed 11 --collision-at-states --collision-per-traj 10 --collision-mix door_sweep=1,around=1,cavity=2,reach=1
 	for s in train heldout; do mkdir -p data/collision_all/$$s; \
 	  for f in data/collision/$$s/*.npz; do ln -sf ../../collision/$$s/$${f##*/} data/collision_all/$$s/; done; \
-	  for f in data/collision_reach/$$s/collision_*.npz; do ln -sf ../../collision_reach/$$s/$${f##*/} data/collision_all/$$s/collision_reach_$${f##*/collision_}; done; done
+	  for f in data/collision_reach/$$s/collision_*.npz; do ln -sf ../../collision_reach/$$s/$${f##*/} data/collision_all/$$s/collision_reach_$${f##*/collision_}; done; \
+	  for f in data/collision_states/$$s/collision_*.npz; do ln -sf ../../collision_states/$$s/$${f##*/} data/collision_all/$$s/collision_states_$${f##*/collision_}; done; \
+	  for f in data/collision_states/$$s/shard_*.npz; do ln -sf ../../collision_states/$$s/$${f##*/} data/collision_all/$$s/shard_states_$${f##*/shard_}; done; done
 	$(BIN)/dimsam train collision --data data/collision_all --out checkpoints/microwave --stage-steps collision=12000
 
 clean-venv:

@@ -15,7 +15,12 @@ from services.models.angle_estimator import DoorAngleEstimator
 from services.models.backend import Backend, check_backend
 from services.models.baselines import EBMConfig, EnergyModel, RegressionConfig, RegressionModel
 from services.models.checkpoint import ChecksumError, state_sha256
-from services.models.classifiers import DOOR_RULES, DoorClassifierConfig, DoorClassifiers
+from services.models.classifiers import (
+    DOOR_RULES,
+    DoorClassifierConfig,
+    DoorClassifiers,
+    door_guidance,
+)
 from services.models.collision import CollisionConfig, PairwiseCollision
 from services.models.decoder import DecoderConfig, FoldingDecoder
 from services.models.diffpush import DiffPush, DiffPushConfig
@@ -388,27 +393,7 @@ class ModelBundle:
 
     def guidance_fn(self, guidance: Sequence[tuple[str, float]], use_noisy: bool | None = None):
         """Gradient of sum_k s_k log p_k(c_k(z_T) = True) w.r.t. x_t (see services.diffusion)."""
-        terms = [(self.door.index(n), float(s)) for n, s in guidance]  # KeyError on unknown
-        if not terms:
-            return None
-        dp, door = self.diffpush, self.door
-        noisy = door.cfg.noise_aware if use_noisy is None else use_noisy
-        d = dp.x_dz  # z channels of DiffPush's x
-
-        def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
-            x = x.detach().requires_grad_(True)
-            if noisy:
-                logits = door.noisy_logits(dp.x_to_nz(x[:, -1, :d]), t)
-            else:
-                # clean classifier on the predicted clean z_T (eps treated as constant)
-                a = dp.schedule.abar(t).to(x).view(-1, 1)
-                x0 = (x[:, -1, :d] - (1 - a).sqrt() * eps[:, -1, :d]) / a.sqrt()
-                logits = door.logits(dp.unnormalize_z(x0))
-            obj = sum(s * nn.functional.logsigmoid(logits[:, i]) for i, s in terms)
-            (g,) = torch.autograd.grad(obj.sum(), x)  # type: ignore[union-attr]
-            return g
-
-        return fn
+        return door_guidance(self.diffpush, self.door, guidance, use_noisy)
 
     def outcome_guidance_fn(
         self,

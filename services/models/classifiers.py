@@ -7,13 +7,19 @@ and drive classifier guidance (Dhariwal & Nichol train their guidance classifier
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
 from services.models.checkpoint import PretrainedMixin
 from services.models.temporal_unet import SinusoidalEmbedding
+
+if TYPE_CHECKING:
+    from services.diffusion.guidance import GuidanceFn
+    from services.models.diffpush import DiffPush
 
 # name -> (comparison, threshold in rad); see docs/CONVENTIONS.md
 DOOR_RULES: dict[str, tuple[str, float]] = {
@@ -79,3 +85,34 @@ class DoorClassifiers(nn.Module, PretrainedMixin):
 
     def forward(self, z: Tensor) -> Tensor:
         return torch.sigmoid(self.logits(z))
+
+
+def door_guidance(
+    dp: DiffPush,
+    door: DoorClassifiers,
+    guidance: Sequence[tuple[str, float]],
+    use_noisy: bool | None = None,
+) -> GuidanceFn | None:
+    """Classifier guidance of DiffPush's z_T towards door predicates: the gradient of
+    sum_k s_k log p_k(c_k(z_T) = True) w.r.t. x_t, for `guidance` = [(name, s_k)] (None when
+    empty). The noise-aware heads read the noisy z_T (`use_noisy` None: when trained), the
+    clean ones the predicted clean z_T (eps treated as constant)."""
+    terms = [(door.index(n), float(s)) for n, s in guidance]  # KeyError on unknown
+    if not terms:
+        return None
+    noisy = door.cfg.noise_aware if use_noisy is None else use_noisy
+    d = dp.x_dz  # z channels of DiffPush's x
+
+    def fn(x: Tensor, t: Tensor, eps: Tensor) -> Tensor:
+        x = x.detach().requires_grad_(True)
+        if noisy:
+            logits = door.noisy_logits(dp.x_to_nz(x[:, -1, :d]), t)
+        else:
+            a = dp.schedule.abar(t).to(x).view(-1, 1)
+            x0 = (x[:, -1, :d] - (1 - a).sqrt() * eps[:, -1, :d]) / a.sqrt()
+            logits = door.logits(dp.unnormalize_z(x0))
+        obj = sum(s * nn.functional.logsigmoid(logits[:, i]) for i, s in terms)
+        (g,) = torch.autograd.grad(obj.sum(), x)  # type: ignore[union-attr]
+        return g
+
+    return fn

@@ -97,6 +97,9 @@ class CollisionStageConfig(FrameHeadConfig):
     # (docs/decisions/0027-collision-on-rendered-states.md); () shows encoded latents only
     collision_render_strengths: tuple[float, ...] = (0.4, 0.7)
     collision_render_steps: int = 50
+    # a trajectory ending fully closed or fully open is rendered guided towards that
+    # predicate (z_T), as the planner's c* pushes are drawn: the headline protocol's scale
+    collision_render_guidance: float = 30.0
 
 
 @dataclass

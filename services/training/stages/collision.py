@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from services.models.checkpoint import sha256_file
+from services.models.classifiers import DOOR_RULES, DoorClassifiers, door_guidance
 from services.models.collision import PairwiseCollision
 from services.models.diffpush import DiffPush
 from services.training.config import CollisionStageConfig
@@ -144,6 +145,7 @@ def collision_latents(ctx: StageContext, split: str, cd: CollisionData) -> np.nd
 
 
 RENDER_BATCH = 256  # trajectories rendered per DiffPush call
+RENDER_GOALS = ("fully_closed", "fully_open")  # what a rendering is guided towards
 
 
 @torch.no_grad()
@@ -153,23 +155,43 @@ def rendered_latents(
     """DiffPush's renderings of the states that labels were made at: (rows [K] into `cd`,
     latents [K, d_z]), one per label at a state and strength. Each trajectory of the split
     is noised to `strength` of the schedule and denoised forward from its encoded z_1
-    (DDIM, `collision_render_steps`; `DiffPush.sample`'s `init`), as a forward push from the
+    (DDIM, `collision_render_steps`; `DiffPush.sample`'s `init`), as a push from the
     observed state would be drawn, but near the states the trajectory passed through, whose
-    labels the renderings keep. None when there are no labels at states or no strengths.
-    Cached in the work dir by data, encoder, DiffPush and settings."""
+    labels the renderings keep; one ending in a RENDER_GOALS predicate guided towards it
+    (`collision_render_guidance`), as the planner's conditional pushes are. None when there
+    are no labels at states or no strengths. Cached in the work dir by data, encoder,
+    DiffPush, door classifiers and settings."""
     if not cfg.collision_render_strengths or cd.traj_slot is None:
         return None
     tdata, tz = ctx.latents(split)
     if tdata.slot is None or not len(tdata):
         raise ValueError(f"{split}: collision labels name trajectory states, but no trajectories")
-    dp_dir = ctx.out / "diffpush"
-    settings = [list(cfg.collision_render_strengths), cfg.collision_render_steps, cfg.seed]
+    dp_dir, door_dir = ctx.out / "diffpush", ctx.out / "door_classifiers"
+    # the predicate each trajectory's last state satisfies, if any (guided renderings)
+    goal = np.full(len(tdata), -1)
+    if cfg.collision_render_guidance > 0:
+        for gi, name in enumerate(RENDER_GOALS):
+            op, thr = DOOR_RULES[name]
+            end = tdata.angles[:, -1]
+            goal[(end < thr) if op == "<" else (end > thr)] = gi
+        if (goal >= 0).any() and not (door_dir / "model.safetensors").exists():
+            raise FileNotFoundError(
+                f"guided renderings need the door classifiers ({door_dir}; `dimsam train "
+                "classifiers`), or collision_render_guidance = 0"
+            )
+    settings = [
+        list(cfg.collision_render_strengths),
+        cfg.collision_render_steps,
+        cfg.collision_render_guidance,
+        cfg.seed,
+    ]
+    shas = [sha256_file(d / "model.safetensors") for d in (dp_dir, door_dir) if d.exists()]
     key = hashlib.sha256(
         json.dumps(
             [
                 data_manifest_sha256(ctx.data_dir, split),
                 sha256_file(ctx.out / "encoder" / "model.safetensors"),
-                sha256_file(dp_dir / "model.safetensors"),
+                shas,
                 settings,
             ]
         ).encode()
@@ -187,21 +209,31 @@ def rendered_latents(
     step = cd.traj_step[idx]  # type: ignore[index]
     dev = pick_device()
     dp = DiffPush.from_pretrained(dp_dir, dev)
+    door = DoorClassifiers.from_pretrained(door_dir, dev) if (goal >= 0).any() else None
     Z, Q = to_tensor(tz, dev), to_tensor(tdata.q, dev)
     rows, out = [], []
     for si, strength in enumerate(cfg.collision_render_strengths):
-        zs = []
-        for a in tqdm(range(0, len(Z), RENDER_BATCH), desc=f"render {split} s={strength}",
-                      disable=not cfg.progress):  # fmt: skip
-            b = min(a + RENDER_BATCH, len(Z))
-            gens = [torch.Generator().manual_seed(cfg.seed * 1_000_003 + si * 100_003 + i)
-                    for i in range(a, b)]  # fmt: skip
-            z, _ = dp.sample(
-                "forward", Z[a:b, 0], None, gens, steps=cfg.collision_render_steps,
-                sampler="ddim", init=(Z[a:b], Q[a:b]), strength=float(strength),
-            )  # fmt: skip
-            zs.append(z.cpu().numpy())
-        zr = np.concatenate(zs)
+        zr = np.zeros(tz.shape, np.float32)
+        for gi in np.unique(goal):  # one guidance per DiffPush call
+            which = np.flatnonzero(goal == gi)
+            guide = None
+            if gi >= 0:
+                assert door is not None
+                terms = [(RENDER_GOALS[gi], cfg.collision_render_guidance)]
+                guide = door_guidance(dp, door, terms)
+            for a in tqdm(range(0, len(which), RENDER_BATCH),
+                          desc=f"render {split} s={strength} {RENDER_GOALS[gi] if gi >= 0 else ''}",
+                          disable=not cfg.progress):  # fmt: skip
+                ix = which[a : a + RENDER_BATCH]
+                gens = [torch.Generator().manual_seed(cfg.seed * 1_000_003 + si * 100_003 + int(i))
+                        for i in ix]  # fmt: skip
+                t = to_tensor(ix, dev)
+                z, _ = dp.sample(
+                    "guided" if guide is not None else "forward", Z[t, 0], None, gens,
+                    steps=cfg.collision_render_steps, sampler="ddim", guidance=guide,
+                    init=(Z[t], Q[t]), strength=float(strength),
+                )  # fmt: skip
+                zr[ix] = z.cpu().numpy()
         rows.append(idx)
         out.append(zr[traj, step])
     res = np.concatenate(rows), np.concatenate(out).astype(np.float32)

@@ -131,9 +131,10 @@ def test_labels_at_states_also_train_at_rendered_states(tmp_path: Path) -> None:
     write_synthetic_dataset(full, "train", 8, seed=0, n_points=96, k_full=96, n_collision=64)
     write_synthetic_dataset(full, "heldout", 3, seed=1, n_points=96, k_full=96, n_collision=30)
     out = tmp_path / "ckpt"
-    cfg = TrainConfig(**CFG, diffpush_steps=20, collision_render_steps=10)  # type: ignore[arg-type]
+    cfg = TrainConfig(**CFG, diffpush_steps=20, classifier_steps=20, collision_render_steps=10)  # type: ignore[arg-type]
     train("encoder", full, out, cfg)
     train("diffpush", full, out, cfg)
+    train("classifiers", full, out, cfg)  # guided renderings of pushes ending closed / open
     states = tmp_path / "states"
     _at_states(full, states, "train", 0)
     _at_states(full, states, "heldout", 1)
