@@ -326,10 +326,13 @@ class SamplerClientBase(ABC):
         obstacle_pose: ArrayLike,
         obstacle_size: ArrayLike,
         object_type: str | None = None,
+        frame_latents: ArrayLike | None = None,
     ) -> CollisionResponse:
+        """`frame_latents`: the observation each latent's door frame is read from (a
+        predicted state's observed state); None: each latent's own."""
         return self._send(
             Operation.COLLISION, CollisionResponse, latents=latents, obstacle_pose=obstacle_pose,
-            obstacle_size=obstacle_size, object_type=object_type,
+            obstacle_size=obstacle_size, object_type=object_type, frame_latents=frame_latents,
         )  # fmt: skip
 
     def models(self) -> ModelsResponse:

@@ -423,10 +423,26 @@ class CollisionRequest(Request):
     obstacle_size: Annotated[Tensor, OBSTACLE_SIZE] = Field(
         description="[3] full box extents (> 0), or [B, 3] (with [B, 4] poses)"
     )
+    # one observation in the schema (for every latent); [B, d_z] paired row by row with B
+    # latents is accepted too, as the obstacle rows are
+    frame_latents: Annotated[Tensor, CONDITION] | None = Field(
+        None,
+        description="[d_z] (or [B, d_z], one per latent): an observation of the same object "
+        "the door frame is read from (the hinge does not move: a predicted state's observed "
+        "state); default: each latent's own",
+    )
 
     @field_validator("latents")
     @classmethod
     def _latents(cls, v: FloatArray) -> FloatArray:
+        v = _expect(v, (1, 2), None, "[d_z] or [B, d_z]")
+        return v[None] if v.ndim == 1 else v
+
+    @field_validator("frame_latents")
+    @classmethod
+    def _frame_latents(cls, v: FloatArray | None) -> FloatArray | None:
+        if v is None:
+            return None
         v = _expect(v, (1, 2), None, "[d_z] or [B, d_z]")
         return v[None] if v.ndim == 1 else v
 
@@ -456,10 +472,21 @@ class CollisionRequest(Request):
             raise ValueError(
                 f"latents, obstacle_pose and obstacle_size need the same batch size, got {sizes}"
             )
+        f = self.frame_latents
+        if f is not None and f.shape[0] != rows:
+            if f.shape[0] != 1:
+                raise ValueError(
+                    f"frame_latents needs one row or one per latent ({rows}), got {f.shape[0]}"
+                )
+            self.frame_latents = np.repeat(f, rows, axis=0)  # one observation for every row
+        if f is not None and self.frame_latents.shape[1] != self.latents.shape[1]:  # type: ignore[union-attr]
+            raise ValueError("frame_latents and latents need the same d_z")
         return self
 
     def check(self, dims: ModelDims, limits: Limits) -> None:
         _check_dz(self.latents, dims, "latents")
+        if self.frame_latents is not None:
+            _check_dz(self.frame_latents, dims, "frame_latents")
         if self.latents.shape[0] > limits.max_latents:
             raise ContractError(f"at most {limits.max_latents} queries", "latents")
 

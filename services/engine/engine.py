@@ -107,7 +107,11 @@ class Bundle(Protocol):
     def classify(self, latents: torch.Tensor, names: list[str]) -> dict[str, torch.Tensor]: ...
 
     def collision(
-        self, latents: torch.Tensor, obstacle_pose: torch.Tensor, obstacle_size: torch.Tensor
+        self,
+        latents: torch.Tensor,
+        obstacle_pose: torch.Tensor,
+        obstacle_size: torch.Tensor,
+        frame_latents: torch.Tensor | None = None,
     ) -> torch.Tensor: ...
 
 
@@ -563,6 +567,10 @@ class SamplerEngine:
                     self._tensor([r.latents for r in reqs]),
                     self._tensor([r.obstacle_pose for r in reqs]),
                     self._tensor([r.obstacle_size for r in reqs]),
+                    # a request without frame latents reads each row's frame from itself
+                    self._tensor(
+                        [r.latents if r.frame_latents is None else r.frame_latents for r in reqs]
+                    ),  # fmt: skip
                 )
             ).reshape(-1)
         return [

@@ -561,12 +561,29 @@ class ModelBundle:
         return goal_probability(mu, std, name)
 
     @torch.no_grad()
-    def collision(self, latents: Tensor, obstacle_pose: Tensor, obstacle_size: Tensor) -> Tensor:
+    def collision(
+        self,
+        latents: Tensor,
+        obstacle_pose: Tensor,
+        obstacle_size: Tensor,
+        frame_latents: Tensor | None = None,
+    ) -> Tensor:
+        """P(collision) [B]; `frame_latents` [B, d_z]: the observation each row's door frame
+        is read from (PairwiseCollision's `frame_z`; default: the row's own latent)."""
         self._check_latents(latents, "latents")
         dev = self.device
+        fz = None
+        if frame_latents is not None:
+            self._check_latents(frame_latents, "frame_latents")
+            if frame_latents.shape[0] != latents.shape[0]:
+                raise ValueError(
+                    f"frame_latents has {frame_latents.shape[0]} rows, latents {latents.shape[0]}"
+                )
+            fz = frame_latents.to(dev).float()
         return self.collision_model(
-            latents.to(dev).float(), obstacle_pose.to(dev).float(), obstacle_size.to(dev).float()
-        )
+            latents.to(dev).float(), obstacle_pose.to(dev).float(), obstacle_size.to(dev).float(),
+            fz,
+        )  # fmt: skip
 
     def _check_frame_latents(self, z: Tensor, rows: int, by: str = "") -> None:
         """frame_latents: [B, d_z] (one other observation) or [B, V, d_z] (V of them)."""

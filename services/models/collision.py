@@ -5,6 +5,11 @@ With ``obstacle_frame="door"`` the box is described to the MLP in the door frame
 predicts from z (services/models/door_frame.py): whether a box is hit is mostly a matter of
 where it is relative to the hinge and the door's sweep, which that frame makes explicit; in
 world coordinates the MLP memorised the training boxes (train loss ~1e-4, val accuracy 0.68).
+
+`frame_z` (optional, [B, d_z]): the latent of an observation of the same object that the
+door frame is read from instead of z. The hinge does not move with the door, so a state
+DiffPush predicts is best located by the observation it was predicted from: the frame head
+read from a sampled latent put the hinge 2-23 cm off (docs/decisions/0027).
 """
 
 from __future__ import annotations
@@ -53,19 +58,24 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
         h = cfg.hidden
         self.net = mlp([cfg.d_z + 3 + 2 + 3, h, h, h, 1], last_act=False)
 
-    def obstacle_coordinates(self, z: Tensor, pose: Tensor) -> Tensor:
-        """Obstacle (x, y, z, yaw) [B, 4] in the model's frame (world, or the door frame)."""
+    def obstacle_coordinates(
+        self, z: Tensor, pose: Tensor, frame_z: Tensor | None = None
+    ) -> Tensor:
+        """Obstacle (x, y, z, yaw) [B, 4] in the model's frame (world, or the door frame read
+        from `frame_z`, by default from z)."""
         if self.frame_head is None:
             return pose
-        o, b = self.frame_head(z)
+        o, b = self.frame_head(z if frame_z is None else frame_z)
         pos = torch.einsum("bji,bj->bi", b, pose[:, :3] - o)
         yaw = pose[:, 3]
         d = torch.stack([torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw)], -1)
         dd = torch.einsum("bji,bj->bi", b, d)  # box x axis in door coordinates
         return torch.cat([pos, torch.atan2(dd[:, 1], dd[:, 0])[:, None]], -1)
 
-    def features(self, z: Tensor, pose: Tensor, size: Tensor) -> Tensor:
-        pose = self.obstacle_coordinates(z, pose)
+    def features(
+        self, z: Tensor, pose: Tensor, size: Tensor, frame_z: Tensor | None = None
+    ) -> Tensor:
+        pose = self.obstacle_coordinates(z, pose, frame_z)
         yaw = pose[:, 3:4]
         # a box is symmetric under a half turn: encode yaw with period pi
         return torch.cat(
@@ -79,8 +89,12 @@ class PairwiseCollision(nn.Module, PretrainedMixin):
             dim=-1,
         )
 
-    def logits(self, z: Tensor, pose: Tensor, size: Tensor) -> Tensor:
-        return self.net(self.features(z, pose, size)).squeeze(-1)
+    def logits(
+        self, z: Tensor, pose: Tensor, size: Tensor, frame_z: Tensor | None = None
+    ) -> Tensor:
+        return self.net(self.features(z, pose, size, frame_z)).squeeze(-1)
 
-    def forward(self, z: Tensor, pose: Tensor, size: Tensor) -> Tensor:
-        return torch.sigmoid(self.logits(z, pose, size))
+    def forward(
+        self, z: Tensor, pose: Tensor, size: Tensor, frame_z: Tensor | None = None
+    ) -> Tensor:
+        return torch.sigmoid(self.logits(z, pose, size, frame_z))

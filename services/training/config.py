@@ -100,6 +100,11 @@ class CollisionStageConfig(FrameHeadConfig):
     # a trajectory ending fully closed or fully open is rendered guided towards that
     # predicate (z_T), as the planner's c* pushes are drawn: the headline protocol's scale
     collision_render_guidance: float = 30.0
+    # and its labels at the last state are also shown at the z_T of this many guided draws
+    # from its z_1 alone (strength 1, q free: how the planner draws a c* push), whose door
+    # is in the predicate as the label's is. Guidance drags a draw's z_T furthest from what
+    # the encoder makes, and the false alarms on c* pushes sat at z_T
+    collision_render_goal_draws: int = 4
 
 
 @dataclass

@@ -210,6 +210,23 @@ def test_collision_batch_mismatch() -> None:
         )
 
 
+def test_collision_frame_latents_one_or_one_per_row() -> None:
+    """frame_latents: one observation for every latent (repeated) or one per latent; any
+    other row count, or another d_z, is refused naming the field."""
+    kw = dict(latents=np.zeros((3, 16)), obstacle_pose=np.zeros(4), obstacle_size=np.ones(3))
+    one = S.CollisionRequest(**kw, frame_latents=np.ones(16))
+    assert one.frame_latents is not None and one.frame_latents.shape == (3, 16)
+    assert S.CollisionRequest(**kw).frame_latents is None
+    with pytest.raises(ValidationError, match="frame_latents"):
+        S.CollisionRequest(**kw, frame_latents=np.zeros((2, 16)))
+    with pytest.raises(ValidationError, match="frame_latents"):
+        S.CollisionRequest(**kw, frame_latents=np.zeros((3, 8)))
+    wide = dict(latents=np.zeros((1, 17)), obstacle_pose=np.zeros(4), obstacle_size=np.ones(3))
+    with pytest.raises(ContractError) as info:
+        S.CollisionRequest(**wide, frame_latents=np.zeros(17)).check(DIMS, Limits())
+    assert info.value.field == "latents"
+
+
 def test_wire_errors_name_fields() -> None:
     good = S.to_wire(S.DiffPushForwardRequest(z1=z(), num_samples=2))
     with pytest.raises(ContractError) as info:

@@ -104,14 +104,19 @@ def _query(
     client: SamplerClientBase, states: Sequence[LatentState], poses: np.ndarray, sizes: np.ndarray
 ) -> np.ndarray:
     z = np.stack([s.z for s in states])
+    # a predicted state's door frame is read from the observed state it came from
+    frame = None
+    if any(s.frame is not None for s in states):
+        frame = np.stack([s.z if s.frame is None else s.frame for s in states])
     pose_q = np.concatenate(
         [reflect(poses[i : i + 1], s.plane) for i, s in enumerate(states)], axis=0
     )
     out = []
     for a in range(0, len(z), MAX_QUERIES):
         r = client.collision(
-            z[a : a + MAX_QUERIES], pose_q[a : a + MAX_QUERIES], sizes[a : a + MAX_QUERIES]
-        )
+            z[a : a + MAX_QUERIES], pose_q[a : a + MAX_QUERIES], sizes[a : a + MAX_QUERIES],
+            frame_latents=None if frame is None else frame[a : a + MAX_QUERIES],
+        )  # fmt: skip
         out.append(np.asarray(r.probability, dtype=np.float64))
     return np.concatenate(out)
 

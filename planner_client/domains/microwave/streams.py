@@ -195,7 +195,7 @@ class MicrowaveStreams:
     def push_states(self, tr: PushTraj) -> list[LatentState]:
         """The push's sampled states z_2..z_T with their decoded surfaces (made once)."""
         if tr.states is None:
-            tr.states = [LatentState(z, plane=tr.plane) for z in tr.z[1:]]
+            tr.states = [LatentState(z, plane=tr.plane, frame=tr.frame) for z in tr.z[1:]]
             self.surfaces(tr.states)
         return tr.states
 
@@ -252,8 +252,11 @@ class MicrowaveStreams:
         home = self.scene.problem.home
         mu = None if cands.predicted_angle is None else float(cands.predicted_angle[i])
         sd = None if cands.predicted_std is None else float(cands.predicted_std[i])
+        # the sample's z_1 is z1 as read in the candidate's branch (the mirrored reading's,
+        # for a mirrored candidate): the observed state every state it leads to is located by
+        frame = z1.frame if z1.frame is not None else np.asarray(cands.z[i][0])
         z2 = LatentState(np.asarray(cands.z[i][-1]), plane=plane, predicted_angle=mu,
-                         predicted_std=sd)  # fmt: skip
+                         predicted_std=sd, frame=frame)  # fmt: skip
         with preserved_configuration(panda):
             # the first orientation (AUTO_ORDER) whose push keeps the arm behind the tool
             # off the object, with an approach from rest
@@ -287,7 +290,7 @@ class MicrowaveStreams:
         p_goal = None if cands.p_goal is None else float(cands.p_goal[i])
         to_rest = np.concatenate([retreat, back[1:]])
         tr = PushTraj(q, push, times, np.asarray(cands.z[i]), plane, goal, p_goal, mu,
-                      to_start=to_start, to_rest=to_rest)  # fmt: skip
+                      to_start=to_start, to_rest=to_rest, frame=frame)  # fmt: skip
         return (tr, z2)
 
     def _orientations(self, goal: str | None) -> tuple[str, ...]:

@@ -83,7 +83,9 @@ class LatentState:
     cloud) or predicted (a DiffPush sample's z_t). `plane`: the mirror plane when z is the
     mirror-image object's (a sample drawn from the mirrored reading), else None. `surface`:
     the world-frame cloud the planner keeps the arm off (observed: the cloud; predicted: the
-    decoded complete surface, filled in on first use)."""
+    decoded complete surface, filled in on first use). `frame`: the latent the learned
+    check reads the door frame from (a predicted state's: the observed state it was
+    predicted from, in its branch, since the hinge does not move; None: z itself)."""
 
     z: np.ndarray
     plane: float | None = None
@@ -92,6 +94,7 @@ class LatentState:
     predicted_angle: float | None = None
     predicted_std: float | None = None
     extent: np.ndarray | None = None  # points bounding the object (default: the surface)
+    frame: np.ndarray | None = None
 
     def __repr__(self) -> str:
         kind = "observed" if self.observed else "predicted"
@@ -159,6 +162,7 @@ class PushTraj:
     to_start: np.ndarray | None = None  # [n, 8] rest -> the push's first configuration
     to_rest: np.ndarray | None = None  # [n, 8] the push's last configuration -> rest
     states: list[LatentState] | None = None  # z_2..z_T as states (decoded when first needed)
+    frame: np.ndarray | None = None  # the states' `frame` (LatentState)
 
     def paths(self) -> list[np.ndarray]:
         """Every joint path of the push in execution order."""

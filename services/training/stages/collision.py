@@ -7,7 +7,9 @@ Labels made at trajectory states (`dimsam collect --collision-at-states`) are al
 DiffPush's renderings of those states (`rendered_latents`): the planner asks the model about
 states DiffPush samples, latents the encoder never made, and a model trained on encoded
 latents alone false-alarmed on them (docs/decisions/0027-collision-on-rendered-states.md).
-The door-frame head then learns from both kinds of latent as well.
+A rendering's door frame is read from its trajectory's encoded z_1, as the planner reads a
+predicted state's from the observed state it came from (the hinge does not move); the
+door-frame head learns from encoded latents only.
 
 Reported: the labels of 20 % of the training split held back (training assets), and when the
 dataset has a held-out split with collision labels, those (held-out assets); each overall and
@@ -92,14 +94,21 @@ def report_by_kind(p: np.ndarray, y: np.ndarray, kind: np.ndarray) -> dict:
 
 @torch.no_grad()
 def predict(
-    model: PairwiseCollision, z: Tensor, cd: CollisionData, batch: int = 4096
+    model: PairwiseCollision,
+    z: Tensor,
+    cd: CollisionData,
+    batch: int = 4096,
+    frame: Tensor | None = None,
 ) -> np.ndarray:
-    """P(collision) of every label of `cd`, its clouds' latents `z` [M, d_z]."""
+    """P(collision) of every label of `cd`, its clouds' latents `z` [M, d_z] (`frame`: the
+    latents the door frame is read from, default z)."""
     dev = z.device
     P = to_tensor(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1), dev)
     S = to_tensor(cd.obstacle_size, dev)
+    f = z if frame is None else frame
     out = [
-        model(z[i : i + batch], P[i : i + batch], S[i : i + batch]) for i in range(0, len(z), batch)
+        model(z[i : i + batch], P[i : i + batch], S[i : i + batch], f[i : i + batch])
+        for i in range(0, len(z), batch)
     ]
     return torch.cat(out).cpu().numpy() if out else np.zeros(0, np.float32)
 
@@ -120,21 +129,23 @@ def _rows(cd: CollisionData, rows: np.ndarray) -> CollisionData:
 def rendered_report(
     model: PairwiseCollision,
     cd: CollisionData,
-    rend: tuple[np.ndarray, np.ndarray],
+    rend: tuple[np.ndarray, np.ndarray, np.ndarray],
     z_encoded: Tensor,
 ) -> dict:
-    """`report_by_kind` of the labels at states at their renderings (one per strength) and
-    at their encoded latents (once each), side by side."""
-    rows, zr = rend
+    """`report_by_kind` of the labels at states at their renderings (one per strength and
+    draw, located by their trajectory's observed z_1) and at their encoded latents (once
+    each), side by side."""
+    rows, zr, fr = rend
     dev = z_encoded.device
     once = np.unique(rows)
     res = {}
-    for name, r, z in (
-        ("rendered", rows, to_tensor(zr, dev)),
-        ("encoded", once, z_encoded[to_tensor(once, dev)]),
+    for name, r, z, f in (
+        ("rendered", rows, to_tensor(zr, dev), to_tensor(fr, dev)),
+        ("encoded", once, z_encoded[to_tensor(once, dev)], None),
     ):
         sub = _rows(cd, r)
-        res[name] = report_by_kind(predict(model, z, sub), sub.label, sub.kind)  # type: ignore[arg-type]
+        p = predict(model, z, sub, frame=f)
+        res[name] = report_by_kind(p, sub.label, sub.kind)  # type: ignore[arg-type]
     return res
 
 
@@ -151,16 +162,19 @@ RENDER_GOALS = ("fully_closed", "fully_open")  # what a rendering is guided towa
 @torch.no_grad()
 def rendered_latents(
     ctx: StageContext, cfg: CollisionStageConfig, split: str, cd: CollisionData
-) -> tuple[np.ndarray, np.ndarray] | None:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """DiffPush's renderings of the states that labels were made at: (rows [K] into `cd`,
-    latents [K, d_z]), one per label at a state and strength. Each trajectory of the split
+    latents [K, d_z], the encoded z_1 of each one's trajectory [K, d_z], the observed state
+    its door frame is read from, as the planner reads a predicted state's), one per label
+    at a state and strength. Each trajectory of the split
     is noised to `strength` of the schedule and denoised forward from its encoded z_1
     (DDIM, `collision_render_steps`; `DiffPush.sample`'s `init`), as a push from the
     observed state would be drawn, but near the states the trajectory passed through, whose
     labels the renderings keep; one ending in a RENDER_GOALS predicate guided towards it
-    (`collision_render_guidance`), as the planner's conditional pushes are. None when there
-    are no labels at states or no strengths. Cached in the work dir by data, encoder,
-    DiffPush, door classifiers and settings."""
+    (`collision_render_guidance`), as the planner's conditional pushes are, and its labels
+    at the last state also at the z_T of `collision_render_goal_draws` guided draws from its
+    z_1 alone. None when there are no labels at states or no strengths. Cached in the work
+    dir by data, encoder, DiffPush, door classifiers and settings."""
     if not cfg.collision_render_strengths or cd.traj_slot is None:
         return None
     tdata, tz = ctx.latents(split)
@@ -183,7 +197,9 @@ def rendered_latents(
         list(cfg.collision_render_strengths),
         cfg.collision_render_steps,
         cfg.collision_render_guidance,
+        cfg.collision_render_goal_draws,
         cfg.seed,
+        "frame: z_1",
     ]
     shas = [sha256_file(d / "model.safetensors") for d in (dp_dir, door_dir) if d.exists()]
     key = hashlib.sha256(
@@ -199,7 +215,7 @@ def rendered_latents(
     cache = ctx.work / "cache" / f"rendered_{split}_{key}.npz"
     if cache.exists():
         with np.load(cache) as f:
-            return f["rows"], f["z"]
+            return f["rows"], f["z"], f["frame"]
     row_of = {int(s): i for i, s in enumerate(tdata.slot)}
     idx = np.flatnonzero(cd.traj_slot >= 0)
     missing = sorted({int(s) for s in cd.traj_slot[idx]} - set(row_of))
@@ -211,7 +227,7 @@ def rendered_latents(
     dp = DiffPush.from_pretrained(dp_dir, dev)
     door = DoorClassifiers.from_pretrained(door_dir, dev) if (goal >= 0).any() else None
     Z, Q = to_tensor(tz, dev), to_tensor(tdata.q, dev)
-    rows, out = [], []
+    rows, out, frames = [], [], []
     for si, strength in enumerate(cfg.collision_render_strengths):
         zr = np.zeros(tz.shape, np.float32)
         for gi in np.unique(goal):  # one guidance per DiffPush call
@@ -236,10 +252,34 @@ def rendered_latents(
                 zr[ix] = z.cpu().numpy()
         rows.append(idx)
         out.append(zr[traj, step])
-    res = np.concatenate(rows), np.concatenate(out).astype(np.float32)
+        frames.append(tz[traj, 0])
+    # labels at the last state of pushes ending in a goal, at the z_T of guided draws
+    last = np.flatnonzero((step == tdata.angles.shape[1] - 1) & (goal[traj] >= 0))
+    for k in range(cfg.collision_render_goal_draws if len(last) else 0):
+        zt = np.zeros((len(tdata), tz.shape[-1]), np.float32)
+        for gi in np.unique(goal[traj[last]]):
+            assert door is not None
+            guide = door_guidance(dp, door, [(RENDER_GOALS[gi], cfg.collision_render_guidance)])
+            which = np.flatnonzero(goal == gi)
+            for a in range(0, len(which), RENDER_BATCH):
+                ix = which[a : a + RENDER_BATCH]
+                gens = [torch.Generator().manual_seed(cfg.seed * 1_000_003 + (k + 1) * 7_919_993
+                                                      + int(i)) for i in ix]  # fmt: skip
+                t = to_tensor(ix, dev)
+                z, _ = dp.sample("guided", Z[t, 0], None, gens, steps=cfg.collision_render_steps,
+                                 sampler="ddim", guidance=guide)  # fmt: skip
+                zt[ix] = z[:, -1].cpu().numpy()
+        rows.append(idx[last])
+        out.append(zt[traj[last]])
+        frames.append(tz[traj[last], 0])
+    res = (
+        np.concatenate(rows),
+        np.concatenate(out).astype(np.float32),
+        np.concatenate(frames).astype(np.float32),
+    )
     cache.parent.mkdir(parents=True, exist_ok=True)
     tmp = cache.with_suffix(".tmp.npz")
-    np.savez(tmp, rows=res[0], z=res[1])
+    np.savez(tmp, rows=res[0], z=res[1], frame=res[2])
     tmp.replace(cache)
     return res
 
@@ -278,22 +318,25 @@ def train_collision(
         raise FileNotFoundError(f"no collision_*.npz under {ctx.data_dir / 'train'}")
     # rows [R] into cd: every label at its encoded latent, then labels at states rendered
     rows = np.arange(len(cd))
-    Zn = collision_latents(ctx, "train", cd)
+    Ze = collision_latents(ctx, "train", cd)
+    Zn, Fn = Ze, Ze  # latents, and those their door frame is read from
     rend = rendered_latents(ctx, cfg, "train", cd)
     if rend is not None:
-        rows, Zn = np.concatenate([rows, rend[0]]), np.concatenate([Zn, rend[1]])
+        rows = np.concatenate([rows, rend[0]])
+        Zn, Fn = np.concatenate([Ze, rend[1]]), np.concatenate([Ze, rend[2]])
     rendered = np.arange(len(rows)) >= len(cd)
-    Z = to_tensor(Zn, dev)
+    Z, F = to_tensor(Zn, dev), to_tensor(Fn, dev)
     P = to_tensor(np.concatenate([cd.obstacle_pos, cd.obstacle_yaw[:, None]], -1)[rows], dev)
     S, Y = to_tensor(cd.obstacle_size[rows], dev), to_tensor(cd.label[rows], dev)
     frame_m = None
     if model.frame_head is not None:
-        # with rendered latents the head learns from them too (the hinge does not move)
+        # the head reads observations only (a rendered state is located by its z_1); with
+        # labels at states the collision samples' hinge labels are the ones it serves
         use_labels = rend is not None and cd.has_frames
         if not use_labels and traj is not None and len(traj[0]):
             tdata, tz = traj
         elif cd.has_frames:
-            tdata, tz = _frame_labels(cd, rows), Z[:, None].cpu().numpy()
+            tdata, tz = _frame_labels(cd), Ze[:, None]
             use_labels = True
         else:
             raise ValueError(
@@ -304,7 +347,7 @@ def train_collision(
             ctx, cfg, "collision_frame", model.frame_head, tdata, to_tensor(tz, dev)
         )
         if use_labels:
-            frame_m["labels"] = "collision samples" + (" and rendered states" if rend else "")
+            frame_m["labels"] = "collision samples"
     rng = np.random.default_rng(cfg.seed)
     perm = rng.permutation(len(cd))
     nval = max(1, len(cd) // 5)
@@ -314,7 +357,7 @@ def train_collision(
     model.z_mean.copy_(Z[tr].mean(0))
     model.z_std.copy_(Z[tr].std(0).clamp_min(1e-3))
     with torch.no_grad():
-        Pm = model.obstacle_coordinates(Z[tr], P[tr])
+        Pm = model.obstacle_coordinates(Z[tr], P[tr], F[tr])
     model.pos_mean.copy_(Pm[:, :3].mean(0))
     model.pos_std.copy_(Pm[:, :3].std(0).clamp_min(1e-3))
     model.size_mean.copy_(S[tr].mean(0))
@@ -323,7 +366,7 @@ def train_collision(
 
     def loss_fn(g: torch.Generator) -> Tensor:
         idx = tr[torch.randint(0, len(tr), (cfg.batch,), generator=g).to(dev)]
-        lg = model.logits(Z[idx], P[idx], S[idx])
+        lg = model.logits(Z[idx], P[idx], S[idx], F[idx])
         return nn.functional.binary_cross_entropy_with_logits(
             lg, Y[idx], pos_weight=pos_w.clamp(0.2, 5.0)
         )
@@ -338,7 +381,7 @@ def train_collision(
         weight_decay=1e-4,
     )
     with torch.no_grad():
-        p = model(Z[va], P[va], S[va]).cpu().numpy()
+        p = model(Z[va], P[va], S[va], F[va]).cpu().numpy()
     vi = np.flatnonzero(held)
     y = cd.label[rows[vi]]
     kind = cd.kind if cd.kind is not None else np.zeros(len(cd), np.int64)

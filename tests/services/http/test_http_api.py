@@ -619,6 +619,24 @@ def test_collision_values_at_and_past_the_schema(
         assert_envelope(r, status, "invalid_argument", field)
 
 
+def test_collision_reads_the_door_frame_from_frame_latents(http: httpx.Client) -> None:
+    """A collision query's boxes are located in the door frame of `frame_latents` (a
+    predicted state's observed state): the latents themselves give the default answer,
+    another observation another one."""
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(3, DIMS.d_z)).tolist()
+    body = {"latents": z, "obstacle_pose": [0.5, 0.0, 0.3, 0.2], "obstacle_size": [0.1] * 3}
+    own = http.post("/v1/collision", json=body).json()["probability"]
+    same = http.post("/v1/collision", json={**body, "frame_latents": z}).json()["probability"]
+    np.testing.assert_allclose(same, own, atol=1e-6)
+    other = rng.normal(size=DIMS.d_z).tolist()
+    r = http.post("/v1/collision", json={**body, "frame_latents": other})
+    assert r.status_code == 200, r.text
+    assert np.abs(np.subtract(r.json()["probability"], own)).max() > 1e-4
+    bad = http.post("/v1/collision", json={**body, "frame_latents": z[:2]})
+    assert bad.status_code == 422 and "frame_latents" in bad.text
+
+
 @pytest.mark.parametrize(
     ("extra", "field"),
     [({"seed": True}, "seed"), ({"num_samples": "2"}, "num_samples"), ({"steps": 2.5}, "steps")],

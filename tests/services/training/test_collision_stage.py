@@ -141,25 +141,35 @@ def test_labels_at_states_also_train_at_rendered_states(tmp_path: Path) -> None:
     cd = load_collision(states, "train")
     assert cd is not None and cd.traj_slot is not None and (cd.traj_slot >= 100).all()
     m = train("collision", states, out, cfg)["collision"]
-    assert m["frame_head"]["labels"] == "collision samples and rendered states"
+    assert m["frame_head"]["labels"] == "collision samples"
     # every held-out label at its rendering and at its encoding, side by side
     assert m["heldout_states"]["encoded"]["all"]["n"] == 30
-    assert m["heldout_states"]["rendered"]["all"]["n"] == 60  # two strengths
-    assert m["val_rendered_by_kind"]["all"]["n"] == 2 * m["val"]["n"]  # two strengths
+    assert m["heldout_states"]["rendered"]["all"]["n"] >= 60  # two strengths, and z_T draws
+    assert m["val_rendered_by_kind"]["all"]["n"] >= 2 * m["val"]["n"]
     # one rendering per trajectory and strength: labels at the same state share it
     from services.training.context import StageContext
     from services.training.data import load_trajectories
     from services.training.stages.collision import collision_latents, rendered_latents
 
     ctx = StageContext(states, out, cfg, load_trajectories(states, "train"))
-    rows, zr = rendered_latents(ctx, cfg, "train", cd)  # type: ignore[misc]
-    assert len(rows) == 2 * len(cd) and (rows[: len(cd)] == np.arange(len(cd))).all()
+    rows, zr, fr = rendered_latents(ctx, cfg, "train", cd)  # type: ignore[misc]
+    n = len(cd)
+    assert (rows[:n] == np.arange(n)).all() and (rows[n : 2 * n] == np.arange(n)).all()
+    # then the labels at the last state of pushes ending closed or open, once per z_T draw
+    ends = load_trajectories(states, "train").angles[:, -1]
+    row = {int(s): i for i, s in enumerate(load_trajectories(states, "train").slot)}
+    end = np.array([ends[row[int(s)]] for s in cd.traj_slot])
+    last = np.flatnonzero((cd.traj_step == 7) & ((end < 0.2) | (end > 1.4))).tolist()
+    assert len(last) > 0 and rows[2 * n :].tolist() == last * cfg.collision_render_goal_draws
     ze = collision_latents(ctx, "train", cd)
     assert np.linalg.norm(zr[: len(cd)] - ze, axis=1).min() > 1e-4
     state = cd.traj_slot * 100 + cd.traj_step  # type: ignore[operator]
     same = state[:, None] == state[None]
     d = np.linalg.norm(zr[: len(cd), None] - zr[None, : len(cd)], axis=2)
     assert same.sum() > len(cd) and (d[same] < 1e-6).all() and (d[~same] > 1e-6).all()
+    # each rendering is located by its trajectory's encoded z_1 (the observed state)
+    _, tz = ctx.latents("train")
+    np.testing.assert_array_equal(fr, tz[[row[int(s)] for s in cd.traj_slot[rows]], 0])
     with pytest.raises(ValueError, match="no trajectories"):
         _collision_only(full, tmp_path / "bad", "train", 0)
         bad = load_collision(tmp_path / "bad", "train")

@@ -49,14 +49,29 @@ class _Fake:
 
     def __init__(self) -> None:
         self.rows: list[int] = []
+        self.frames: list[np.ndarray | None] = []
 
-    def collision(self, z, pose, size):  # noqa: ANN001, ANN202
+    def collision(self, z, pose, size, frame_latents=None):  # noqa: ANN001, ANN202
         self.rows.append(len(z))
+        self.frames.append(frame_latents)
 
         class R:
             probability = [1.0] * len(z)
 
         return R()
+
+
+def test_a_predicted_state_is_located_by_the_state_it_was_predicted_from() -> None:
+    """States carrying a `frame` (the observed state a push was drawn from) send it as the
+    door frame's latent; a state without one stands for its own."""
+    fake = _Fake()
+    pose, size = np.array([[0.0, 0.85, 0.6, 0.0]]), np.array([[0.05] * 3])
+    z0, zt = np.full(8, 7.0), np.full(8, 1.0)
+    probabilities(fake, [LatentState(zt)], pose, size)  # type: ignore[arg-type]
+    assert fake.frames == [None]
+    states = [LatentState(zt, frame=z0), LatentState(zt)]
+    probabilities(fake, states, np.repeat(pose, 2, 0), np.repeat(size, 2, 0))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(fake.frames[1], np.stack([z0, zt]))
 
 
 def test_far_boxes_are_clear_without_a_query_and_near_ones_share_one() -> None:
