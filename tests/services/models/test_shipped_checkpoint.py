@@ -90,7 +90,8 @@ def collision_probability(b: ModelBundle) -> Tensor:
     z = latents(b, (0, 0))
     pose = torch.tensor([[0.1, 0.3, 0.15, 0.3], [0.6, 0.3, 0.1, 0.0]])
     size = torch.tensor([[0.1, 0.1, 0.2], [0.08, 0.08, 0.15]])
-    return b.collision(z, pose, size)
+    # and the same boxes located in the door frame of another observation
+    return torch.cat([b.collision(z, pose, size), b.collision(z, pose, size, latents(b, (1, 1)))])
 
 
 def angle_reading(b: ModelBundle) -> Tensor:
@@ -141,7 +142,7 @@ EXPECTED: dict[str, list[float]] = {
     ],
     "guided_fully_open": [0.946114, 0.882684],
     "outcome": [0.587851, 0.0852516],
-    "collision": [0.0450518, 1.8043e-09],
+    "collision": [0.999493, 0.000264576, 0.999624, 0.000518582],
     "angle": [1.08445, 1.08086],
 }
 
