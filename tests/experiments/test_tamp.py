@@ -303,6 +303,30 @@ def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: A
     assert sum(p is not None for p in found) >= 3, found
 
 
+def test_the_empty_hand_leaves_the_cavity_straight_after_a_stow(http) -> None:  # noqa: ANN001
+    """Stow-Close seed 0 (door observed open 1.30 rad): after the release the empty hand
+    backs out to the pre-grasp and on, straight along the slide, out of the cavity; the
+    motion back to rest starts there. Planned from the pre-grasp inside the cavity, every
+    motion to rest of the first stow pose failed (a start within the margin of the cloud,
+    or no path out in 4.5 s) and the planner's stows at the observed state with it."""
+    task = sample_task("stow-close", 0)
+    with _streams(http, task, seed=0) as (problem, streams, z0):
+        box = problem.boxes[problem.goal_stowed[0]]
+        p1 = BoxPose(box.name, box.pose, "initial")
+        out = next(streams.stow_pose_gen(box, p1, "mw", z0))
+        assert out is not None
+        p2 = out[0]
+        place = streams._conf(box, p2, p2.grasp, z0)
+        assert place is not None and place.leave is not None
+        plans = streams.pick_place_gen(box, p1, p2, "mw", z0)
+        motions = [next(plans) for _ in range(3)]
+    assert sum(m is not None for m in motions) >= 2, motions
+    for m in filter(None, motions):
+        seg = dict((name, path) for name, path, _ in m[0].segments)
+        assert len(seg["retreat"]) == len(place.approach) + len(place.leave) - 1
+        np.testing.assert_allclose(seg["to_rest"][0], place.leave[-1])
+
+
 def test_an_opening_approach_leaves_a_door_ajar_where_it_is(http) -> None:  # noqa: ANN001
     """Stow-Close-B seed 1 (door ajar, 0.67 rad): the approach to an opening push ends in a
     straight insertion into the gap between door and body, planned around the partial

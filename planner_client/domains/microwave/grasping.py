@@ -183,7 +183,27 @@ def stow_conf(
                                margin=0.0, attachment=att, finger=gc.finger_closed)  # fmt: skip
         if slide is not None and clear.is_valid(slide[-1]):
             return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, slide=slide,
+                        leave=_leave(panda, pose7, g, gc.q_pregrasp, obstacles, outside),
                         label=f"stow {b.name}")  # fmt: skip
+    return None
+
+
+def _leave(  # type: ignore[no-untyped-def]
+    panda, pose7: np.ndarray, g: Grasp, q_pre: np.ndarray, obstacles: list[int], outside: list[int]
+) -> np.ndarray | None:
+    """The empty hand's way out of the cavity after the release: from the pre-grasp straight
+    out along the slide until SLIDE_CLEAR off `outside`, as the box came in; None when no
+    SLIDE distance gets it out (the motion back to rest then starts at the pre-grasp). At
+    Stow-Close seed 0 every motion to rest planned from the pre-grasp inside the cavity
+    failed: a start within the margin of the cloud, or no path out in 4.5 s."""
+    pre, quat = pregrasp_pose(pose7, g)
+    out = slide_out(pose7, g)
+    clear = CollisionChecker(panda, outside, SLIDE_CLEAR)
+    for dist in SLIDE:
+        path = cartesian_path(panda, q_pre, pre + dist * out, quat, obstacles=obstacles,
+                              margin=0.0, finger=g.finger_open)  # fmt: skip
+        if path is not None and clear.is_valid(path[-1]):
+            return path
     return None
 
 

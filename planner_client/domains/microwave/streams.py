@@ -606,13 +606,15 @@ class MicrowaveStreams:
             return None
         insert = place.slide[::-1] if stow else None
         lower, retreat = place.lift[::-1], place.approach[::-1]
+        if stow and place.leave is not None:  # the empty hand leaves the cavity straight
+            retreat = np.concatenate([retreat, place.leave[1:]])
         if (
             stow
             and not z.observed
             and self._segments_hit(z, [(insert, held), (lower, held), (retreat, None)])
         ):
             return None
-        to_rest = self._rrt(place.q, home, z, None)
+        to_rest = self._rrt(retreat[-1], home, z, None)
         if to_rest is None:
             return None
         segments = [

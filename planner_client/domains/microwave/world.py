@@ -125,6 +125,8 @@ class Conf:
     approach: np.ndarray | None = None  # [n, 8] pre-grasp -> grasp
     lift: np.ndarray | None = None  # [n, 8] grasp -> lifted (the box held clear of its support)
     slide: np.ndarray | None = None  # [n, 8] lifted in the cavity -> slid out (a stow pose's)
+    # [n, 8] pre-grasp -> out of the cavity, the empty hand after the release (a stow pose's)
+    leave: np.ndarray | None = None
     label: str = ""
 
     def __repr__(self) -> str:
