@@ -163,18 +163,19 @@ RENDER_GOALS = ("fully_closed", "fully_open")  # what a rendering is guided towa
 def rendered_latents(
     ctx: StageContext, cfg: CollisionStageConfig, split: str, cd: CollisionData
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """DiffPush's renderings of the states that labels were made at: (rows [K] into `cd`,
-    latents [K, d_z], the encoded z_1 of each one's trajectory [K, d_z], the observed state
-    its door frame is read from, as the planner reads a predicted state's), one per label
-    at a state and strength. Each trajectory of the split
-    is noised to `strength` of the schedule and denoised forward from its encoded z_1
-    (DDIM, `collision_render_steps`; `DiffPush.sample`'s `init`), as a push from the
-    observed state would be drawn, but near the states the trajectory passed through, whose
-    labels the renderings keep; one ending in a RENDER_GOALS predicate guided towards it
-    (`collision_render_guidance`), as the planner's conditional pushes are, and its labels
-    at the last state also at the z_T of `collision_render_goal_draws` guided draws from its
-    z_1 alone. None when there are no labels at states or no strengths. Cached in the work
-    dir by data, encoder, DiffPush, door classifiers and settings."""
+    """DiffPush's renderings of the states labels were made at: (rows [K] into `cd`, their
+    latents [K, d_z], and the encoded z_1 of each one's trajectory [K, d_z], the observed
+    state its door frame is read from, as the planner reads a predicted state's).
+
+    Each trajectory of the split is noised to each `collision_render_strengths` fraction of
+    the schedule and denoised forward from its encoded z_1 (DDIM, `collision_render_steps`;
+    `DiffPush.sample`'s `init`): drawn as a push from the observed state is, but near the
+    states the trajectory passed through, whose labels the renderings keep. One ending in a
+    RENDER_GOALS predicate is guided towards it (`collision_render_guidance`), as the
+    planner's conditional pushes are, and its labels at the last state are also shown at the
+    z_T of `collision_render_goal_draws` guided draws from its z_1 alone. None when there
+    are no labels at states or no strengths. Cached in the work dir by data, encoder,
+    DiffPush, door classifiers and settings."""
     if not cfg.collision_render_strengths or cd.traj_slot is None:
         return None
     tdata, tz = ctx.latents(split)
