@@ -28,7 +28,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from services.models.checkpoint import sha256_file
-from services.models.classifiers import DOOR_RULES, DoorClassifiers, door_guidance
+from services.models.classifiers import DoorClassifiers, door_guidance, door_labels
 from services.models.collision import PairwiseCollision
 from services.models.diffpush import DiffPush
 from services.training.config import CollisionStageConfig
@@ -185,10 +185,9 @@ def rendered_latents(
     # the predicate each trajectory's last state satisfies, if any (guided renderings)
     goal = np.full(len(tdata), -1)
     if cfg.collision_render_guidance > 0:
-        for gi, name in enumerate(RENDER_GOALS):
-            op, thr = DOOR_RULES[name]
-            end = tdata.angles[:, -1]
-            goal[(end < thr) if op == "<" else (end > thr)] = gi
+        ends = door_labels(torch.from_numpy(tdata.angles[:, -1]), RENDER_GOALS).numpy()
+        for gi in range(len(RENDER_GOALS)):
+            goal[ends[:, gi] > 0.5] = gi
         if (goal >= 0).any() and not (door_dir / "model.safetensors").exists():
             raise FileNotFoundError(
                 f"guided renderings need the door classifiers ({door_dir}; `dimsam train "
@@ -228,29 +227,31 @@ def rendered_latents(
     dp = DiffPush.from_pretrained(dp_dir, dev)
     door = DoorClassifiers.from_pretrained(door_dir, dev) if (goal >= 0).any() else None
     Z, Q = to_tensor(tz, dev), to_tensor(tdata.q, dev)
+    scale = cfg.collision_render_guidance
+
+    def draw(which: np.ndarray, seed0: int, gi: int, strength: float | None) -> np.ndarray:
+        """DiffPush's samples [len(which), T, d_z] of trajectories `which` from their z_1,
+        row i seeded seed0 + i; guided towards RENDER_GOALS[gi] (gi >= 0); near the
+        trajectory (`init`) at `strength`, or from z_1 alone (None)."""
+        guide = None if gi < 0 else door_guidance(dp, door, [(RENDER_GOALS[gi], scale)])  # type: ignore[arg-type]
+        zs = []
+        for a in range(0, len(which), RENDER_BATCH):
+            t = to_tensor(which[a : a + RENDER_BATCH], dev)
+            gens = [torch.Generator().manual_seed(seed0 + int(i)) for i in t]
+            near = {} if strength is None else {"init": (Z[t], Q[t]), "strength": strength}
+            z, _ = dp.sample("guided" if guide is not None else "forward", Z[t, 0], None, gens,
+                             steps=cfg.collision_render_steps, sampler="ddim", guidance=guide,
+                             **near)  # fmt: skip
+            zs.append(z.cpu().numpy())
+        return np.concatenate(zs) if zs else np.zeros((0, *tz.shape[1:]), np.float32)
+
     rows, out, frames = [], [], []
-    for si, strength in enumerate(cfg.collision_render_strengths):
+    for si, strength in enumerate(tqdm(cfg.collision_render_strengths, f"render {split}",
+                                       disable=not cfg.progress)):  # fmt: skip
         zr = np.zeros(tz.shape, np.float32)
         for gi in np.unique(goal):  # one guidance per DiffPush call
             which = np.flatnonzero(goal == gi)
-            guide = None
-            if gi >= 0:
-                assert door is not None
-                terms = [(RENDER_GOALS[gi], cfg.collision_render_guidance)]
-                guide = door_guidance(dp, door, terms)
-            for a in tqdm(range(0, len(which), RENDER_BATCH),
-                          desc=f"render {split} s={strength} {RENDER_GOALS[gi] if gi >= 0 else ''}",
-                          disable=not cfg.progress):  # fmt: skip
-                ix = which[a : a + RENDER_BATCH]
-                gens = [torch.Generator().manual_seed(cfg.seed * 1_000_003 + si * 100_003 + int(i))
-                        for i in ix]  # fmt: skip
-                t = to_tensor(ix, dev)
-                z, _ = dp.sample(
-                    "guided" if guide is not None else "forward", Z[t, 0], None, gens,
-                    steps=cfg.collision_render_steps, sampler="ddim", guidance=guide,
-                    init=(Z[t], Q[t]), strength=float(strength),
-                )  # fmt: skip
-                zr[ix] = z.cpu().numpy()
+            zr[which] = draw(which, cfg.seed * 1_000_003 + si * 100_003, int(gi), float(strength))
         rows.append(idx)
         out.append(zr[traj, step])
         frames.append(tz[traj, 0])
@@ -259,17 +260,10 @@ def rendered_latents(
     for k in range(cfg.collision_render_goal_draws if len(last) else 0):
         zt = np.zeros((len(tdata), tz.shape[-1]), np.float32)
         for gi in np.unique(goal[traj[last]]):
-            assert door is not None
-            guide = door_guidance(dp, door, [(RENDER_GOALS[gi], cfg.collision_render_guidance)])
             which = np.flatnonzero(goal == gi)
-            for a in range(0, len(which), RENDER_BATCH):
-                ix = which[a : a + RENDER_BATCH]
-                gens = [torch.Generator().manual_seed(cfg.seed * 1_000_003 + (k + 1) * 7_919_993
-                                                      + int(i)) for i in ix]  # fmt: skip
-                t = to_tensor(ix, dev)
-                z, _ = dp.sample("guided", Z[t, 0], None, gens, steps=cfg.collision_render_steps,
-                                 sampler="ddim", guidance=guide)  # fmt: skip
-                zt[ix] = z[:, -1].cpu().numpy()
+            zt[which] = draw(which, cfg.seed * 1_000_003 + (k + 1) * 7_919_993, int(gi), None)[
+                :, -1
+            ]
         rows.append(idx[last])
         out.append(zt[traj[last]])
         frames.append(tz[traj[last], 0])
@@ -285,22 +279,20 @@ def rendered_latents(
     return res
 
 
-def _frame_labels(cd: CollisionData, rows: np.ndarray | None = None) -> TrajectoryData:
-    """The collision samples `rows` (all by default) as one-step "trajectories", for the
-    frame head's hinge labels."""
-    r = np.arange(len(cd)) if rows is None else rows
-    m = len(r)
+def _frame_labels(cd: CollisionData) -> TrajectoryData:
+    """The collision samples as one-step "trajectories", for the frame head's hinge labels."""
+    m = len(cd)
     return TrajectoryData(
         clouds=np.zeros((m, 1, 0, 3), np.float32),  # the head reads latents only
         full_clouds=np.zeros((m, 1, 0, 3), np.float32),
-        angles=cd.angles[r, None],
+        angles=cd.angles[:, None],
         q=np.zeros((m, 1, 3), np.float32),
-        object_pose=cd.object_pose[r],
+        object_pose=cd.object_pose,
         asset_index=np.zeros(m, np.int64),
         traj_seed=np.zeros(m, np.int64),
         direction=np.zeros(m, np.int64),
-        hinge_origin=cd.hinge_origin[r] if cd.hinge_origin is not None else None,
-        hinge_basis=cd.hinge_basis[r] if cd.hinge_basis is not None else None,
+        hinge_origin=cd.hinge_origin,
+        hinge_basis=cd.hinge_basis,
     )
 
 
