@@ -177,31 +177,30 @@ def stow_conf(
     if lift is None:
         return None
     out = slide_out(pose7, g)
+    slide = _slide_out(panda, lift[-1], up, quat, out, obstacles, outside, att, gc.finger_closed)
+    if slide is None:
+        return None
+    # the empty hand's way out after the release: from the pre-grasp straight out the same
+    # way, as the box came in; None leaves the motion to rest to start at the pre-grasp.
+    # At Stow-Close seed 0 every motion to rest planned from the pre-grasp inside the cavity
+    # failed (a start within the margin of the cloud, or no path out in 4.5 s)
+    pre = gc.pregrasp_pose[0]
+    leave = _slide_out(panda, gc.q_pregrasp, pre, quat, out, obstacles, outside, None,
+                       g.finger_open)  # fmt: skip
+    return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, slide=slide, leave=leave,
+                label=f"stow {b.name}")  # fmt: skip
+
+
+def _slide_out(  # type: ignore[no-untyped-def]
+    panda, q: np.ndarray, pos: np.ndarray, quat, out: np.ndarray, obstacles: list[int],
+    outside: list[int], att: Attachment | None, finger: float,
+) -> np.ndarray | None:  # fmt: skip
+    """A straight path of the hand (holding `att`) from q at `pos` along `out`, the first
+    SLIDE distance that ends SLIDE_CLEAR off `outside`; None when none does."""
     clear = CollisionChecker(panda, outside, SLIDE_CLEAR, attachment=att)
     for dist in SLIDE:
-        slide = cartesian_path(panda, lift[-1], up + dist * out, quat, obstacles=obstacles,
-                               margin=0.0, attachment=att, finger=gc.finger_closed)  # fmt: skip
-        if slide is not None and clear.is_valid(slide[-1]):
-            return Conf(gc.q_pregrasp, approach=gc.approach, lift=lift, slide=slide,
-                        leave=_leave(panda, pose7, g, gc.q_pregrasp, obstacles, outside),
-                        label=f"stow {b.name}")  # fmt: skip
-    return None
-
-
-def _leave(  # type: ignore[no-untyped-def]
-    panda, pose7: np.ndarray, g: Grasp, q_pre: np.ndarray, obstacles: list[int], outside: list[int]
-) -> np.ndarray | None:
-    """The empty hand's way out of the cavity after the release: from the pre-grasp straight
-    out along the slide until SLIDE_CLEAR off `outside`, as the box came in; None when no
-    SLIDE distance gets it out (the motion back to rest then starts at the pre-grasp). At
-    Stow-Close seed 0 every motion to rest planned from the pre-grasp inside the cavity
-    failed: a start within the margin of the cloud, or no path out in 4.5 s."""
-    pre, quat = pregrasp_pose(pose7, g)
-    out = slide_out(pose7, g)
-    clear = CollisionChecker(panda, outside, SLIDE_CLEAR)
-    for dist in SLIDE:
-        path = cartesian_path(panda, q_pre, pre + dist * out, quat, obstacles=obstacles,
-                              margin=0.0, finger=g.finger_open)  # fmt: skip
+        path = cartesian_path(panda, q, pos + dist * out, quat, obstacles=obstacles,
+                              margin=0.0, attachment=att, finger=finger)  # fmt: skip
         if path is not None and clear.is_valid(path[-1]):
             return path
     return None

@@ -303,14 +303,21 @@ class MicrowaveStreams:
         """Whether the approach to a push from the observed state comes more than
         APPROACH_SINK into the surface decoded from it: every row of its straight end (the
         insertion into the gap an opening starts in), every APPROACH_STRIDE-th before."""
-        c, panda = self.scene.client, self.scene.panda
         body = self.scene.state_obstacle(self._z0_decoded)
         rows = [*to_start[:straight:APPROACH_STRIDE], *to_start[straight:]]
-        with preserved_configuration(panda):
-            for q in rows:
-                panda.set_config(float(q[0]), q[1:])
-                pts = c.getClosestPoints(panda.body, body, 0.0)
-                if any(pt[8] < -APPROACH_SINK for pt in pts):
+        with preserved_configuration(self.scene.panda):
+            return self._sinks(rows, body, APPROACH_SINK, [-1])
+
+    def _sinks(self, rows: Any, body: int, depth: float, links: list[int]) -> bool:
+        """Whether the arm at any of `rows` comes more than `depth` into `body`: each of
+        `links` in turn (-1: the whole robot in one query). Leaves the arm at the last row
+        read (the caller restores it)."""
+        c, panda = self.scene.client, self.scene.panda
+        for q in rows:
+            panda.set_config(float(q[0]), q[1:])
+            for link in links:
+                kw = {} if link == -1 else {"linkIndexA": link}
+                if any(pt[8] < -depth for pt in c.getClosestPoints(panda.body, body, 0.0, **kw)):
                     return True
         return False
 
@@ -318,20 +325,15 @@ class MicrowaveStreams:
         """The links behind the tool, along the first and the second half of the push, at
         least PUSH_SINK from sinking into the object at z1 and z2 (points of a decoded
         surface lie ~1 cm off the true one)."""
-        c, panda = self.scene.client, self.scene.panda
+        panda = self.scene.panda
         links = [panda.link[n] for n in CHECKED_LINKS if n in panda.link]
         half = len(push) // 2
         for rows, state in ((push[:half], z1), (push[half:], z2)):
-            body = self.scene.state_obstacle(state) if state.surface is not None else None
-            if body is None:
+            if state.surface is None:
                 self.surface(state)
-                body = self.scene.state_obstacle(state)
-            for q in rows[:: max(1, len(rows) // 6)]:
-                panda.set_config(float(q[0]), q[1:])
-                for link in links:
-                    pts = c.getClosestPoints(panda.body, body, 0.0, linkIndexA=link)
-                    if any(pt[8] < -PUSH_SINK for pt in pts):
-                        return False
+            body = self.scene.state_obstacle(state)
+            if self._sinks(rows[:: max(1, len(rows) // 6)], body, PUSH_SINK, links):
+                return False
         return True
 
     def _retreat(
