@@ -561,16 +561,20 @@ class SamplerEngine:
         return out
 
     def _collision(self, bundle: Bundle, reqs: Sequence[CollisionRequest]) -> list[BaseModel]:
+        # a request without frame latents reads each row's frame from itself; a batch in
+        # which none has them sends none (the model then reads the latents themselves)
+        frames = None
+        if any(r.frame_latents is not None for r in reqs):
+            frames = self._tensor(
+                [r.latents if r.frame_latents is None else r.frame_latents for r in reqs]
+            )
         with torch.no_grad():
             p = _numpy(
                 bundle.collision(
                     self._tensor([r.latents for r in reqs]),
                     self._tensor([r.obstacle_pose for r in reqs]),
                     self._tensor([r.obstacle_size for r in reqs]),
-                    # a request without frame latents reads each row's frame from itself
-                    self._tensor(
-                        [r.latents if r.frame_latents is None else r.frame_latents for r in reqs]
-                    ),  # fmt: skip
+                    frames,
                 )
             ).reshape(-1)
         return [

@@ -167,15 +167,12 @@ def load_collision(root: str | Path, split: str) -> CollisionData | None:
     if not files:
         return None
     a = _concat(files, COLL_KEYS)
-    with_extra = True
+    # labels at trajectory states: -1 where a file's labels have scenes of their own
+    with_extra, any_state = True, False
+    slots, steps = [], []
     for f in files:
         with np.load(f, allow_pickle=False) as z:
             with_extra = with_extra and all(k in z.files for k in COLL_EXTRA_KEYS)
-    extra = _concat(files, COLL_EXTRA_KEYS) if with_extra else {}
-    # labels at trajectory states: -1 where a file's labels have scenes of their own
-    slots, steps, any_state = [], [], False
-    for f in files:
-        with np.load(f, allow_pickle=False) as z:
             n = len(z["label"])
             if all(k in z.files for k in COLL_STATE_KEYS):
                 any_state = any_state or n > 0
@@ -184,6 +181,7 @@ def load_collision(root: str | Path, split: str) -> CollisionData | None:
             else:
                 slots.append(np.full(n, -1, np.int64))
                 steps.append(np.full(n, -1, np.int64))
+    extra = _concat(files, COLL_EXTRA_KEYS) if with_extra else {}
     pose = a["object_pose"].astype(np.float64)
     rot = quat_to_matrix(pose[:, 3:])
     pos_w = pose[:, :3] + np.einsum("mij,mj->mi", rot, a["obstacle_pos"].astype(np.float64))
