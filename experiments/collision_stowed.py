@@ -5,8 +5,8 @@ states.
 own streams (`planning_streams`) draw cavity poses for the task's box at the observed state
 and pushes from it (guided towards fully_closed, and forward). The simulator's geometry says
 whether the box at a pose meets the object at any door angle of its sweep (judging only; the
-planner never sees it). The learned check (`states_hit_box`, as `cfree-push` asks it) is
-scored at
+planner never sees it). The learned check (as `cfree-push` and `cfree-stow` ask it) is scored
+at
 - encoded states: the task's observation rendered again with the door at `angles` and read
   by the encoder, as the observed state is;
 - sampled states: each push's z_2..z_T, as a plan checks them.
@@ -25,7 +25,11 @@ from tqdm import tqdm
 
 from experiments.tamp import problem_of
 from planner_client.domains.microwave import PlannerConfig
-from planner_client.domains.microwave.learned_collision import states_hit_box, upright
+from planner_client.domains.microwave.learned_collision import (
+    push_states_hit_box,
+    states_hit_box,
+    upright,
+)
 from planner_client.domains.microwave.planner import planning_streams, read_initial
 from planner_client.domains.microwave.world import BoxPose
 from shared_schemas.client import SamplerClientBase
@@ -76,9 +80,11 @@ def truth(task: TaskInstance, poses: list[np.ndarray], size: np.ndarray) -> list
     return out
 
 
-def _flags(client, states, box, poses) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """[len(poses), len(states)]: the learned check's verdict per pose and state."""
-    return np.array([states_hit_box(client, states, box, p) for p in poses], dtype=bool)
+def _flags(client, states, box, poses, push: bool = False) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """[len(poses), len(states)]: the learned check's verdict per pose and state (`push`:
+    the states of one push, as `cfree-push` asks them)."""
+    check = push_states_hit_box if push else states_hit_box
+    return np.array([check(client, states, box, p) for p in poses], dtype=bool)
 
 
 def run_seed(client: SamplerClientBase, cfg: CollisionStowedConfig, seed: int) -> dict[str, Any]:
@@ -108,7 +114,9 @@ def run_seed(client: SamplerClientBase, cfg: CollisionStowedConfig, seed: int) -
             pushes = st.push_gen(goal)(problem.object_name, z0)
             drawn = [out[0] for out in (next(pushes) for _ in range(2 * cfg.pushes))
                      if out is not None][: cfg.pushes]  # fmt: skip
-            per_state = [_flags(st.client, st.push_states(tr), box, poses) for tr in drawn]
+            per_state = [
+                _flags(st.client, st.push_states(tr), box, poses, push=True) for tr in drawn
+            ]
             row[kind] = {
                 "pushes": len(drawn),
                 "pairs": len(drawn) * len(poses),

@@ -16,7 +16,10 @@ object: the boxes are reflected through the plane before the query, which is exa
 Broad phase: the model was trained on boxes near the object, and far from it its answers
 mean nothing (boxes half a metre away came out at p ~ 1). So a box is asked about only when
 it comes within `BROAD_PHASE` of the points standing for the object at that state (the
-observed cloud, or the surface decoded from the latent); farther ones are clear.
+observed cloud, or the surface decoded from the latent); farther ones are clear. A push's
+states are one question (`push_states_hit_box`): the door sweeps through the space between
+them, so a box within `PUSH_BROAD_PHASE` of any of its states is asked about at all of them
+(docs/decisions/0028-push-broad-phase-over-the-sweep.md).
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ CHECKED_LINKS = (
 )
 THRESHOLD = 0.5  # collision when the model's probability exceeds this
 BROAD_PHASE = 0.06  # m: boxes farther than this from the state's points are clear
+PUSH_BROAD_PHASE = 0.04  # m: boxes farther than this from every state of a push are clear
 MAX_QUERIES = 4096  # the service's default limit of one collision request
 
 
@@ -129,6 +133,24 @@ def states_hit_box(
     pr = probabilities(
         client, states, np.repeat(upright(pose7)[None], n, 0), np.repeat(box.size[None], n, 0)
     )
+    return pr > THRESHOLD
+
+
+def push_states_hit_box(
+    client: SamplerClientBase, states: Sequence[LatentState], box: KnownBox, pose7: np.ndarray
+) -> np.ndarray:
+    """Per state of a push: does the object at that state collide with `box` placed at
+    `pose7`? The push is one question: asked at every state (one query) once any state's
+    points come within PUSH_BROAD_PHASE of the box, else clear. A state's decoded surface
+    can lie centimetres off the door its latent means, and the door sweeps between states:
+    a per-state 6 cm phase cleared 18 % of the guided closing pushes through Close's
+    obstacle at states the model flagged."""
+    u = upright(pose7)
+    n = len(states)
+    pts = [_points(s) for s in states]
+    if all(p is not None and not near(p, u, box.size, PUSH_BROAD_PHASE) for p in pts):
+        return np.zeros(n, dtype=bool)
+    pr = _query(client, states, np.repeat(u[None], n, 0), np.repeat(box.size[None], n, 0))
     return pr > THRESHOLD
 
 

@@ -45,6 +45,7 @@ from planner_client.domains.microwave.learned_collision import (
     CHECKED_LINKS,
     THRESHOLD,
     path_hits_state,
+    push_states_hit_box,
     states_hit_box,
     upright,
 )
@@ -384,8 +385,7 @@ class MicrowaveStreams:
         """Every sampled state z_t of the push clear of box b2 at p2 (the learned
         PairwiseCollision, one call), and the arm's paths clear of it (true geometry)."""
         # z_1 is the state the push starts from, already clear where the plan reached it
-        states = self.push_states(tr)
-        if np.any(states_hit_box(self.client, states, b2, p2.pose)):
+        if np.any(push_states_hit_box(self.client, self.push_states(tr), b2, p2.pose)):
             return False
         return not any(self._path_hits_box(path, b2, p2, None) for path in tr.paths())
 

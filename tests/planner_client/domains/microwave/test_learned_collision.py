@@ -8,13 +8,15 @@ import pytest
 
 from planner_client.domains.microwave.learned_collision import (
     BROAD_PHASE,
+    PUSH_BROAD_PHASE,
     near,
     probabilities,
+    push_states_hit_box,
     reflect,
     upright,
 )
 from planner_client.domains.microwave.metered import MeteredClient
-from planner_client.domains.microwave.world import LatentState
+from planner_client.domains.microwave.world import KnownBox, LatentState
 
 
 def test_reflection_is_exact_and_an_involution() -> None:
@@ -84,6 +86,27 @@ def test_far_boxes_are_clear_without_a_query_and_near_ones_share_one() -> None:
     p = probabilities(fake, [state] * 3, poses, np.full((3, 3), 0.05))  # type: ignore[arg-type]
     assert p.tolist() == [0.0, 1.0, 1.0] and fake.rows == [2]
     assert BROAD_PHASE > 0
+
+
+def test_a_push_is_asked_about_at_every_state_once_one_state_comes_near() -> None:
+    """The door sweeps between a push's states: a box near the points of one state is asked
+    about at all of them, in one query; a box far from every state is clear unasked."""
+    fake = _Fake()
+    rng = np.random.default_rng(1)
+    blob = rng.uniform(-0.05, 0.05, (200, 3))
+    box = KnownBox("b", np.full(3, 0.05), np.array([0.0, 0.85, 0.6, 0, 0, 0, 1.0]))
+    # only the last state's points come near the box (2 cm from its face)
+    centres = [(0.5, 0.85, 0.6), (0.4, 0.85, 0.6), (0.025 + 0.02 + 0.05, 0.85, 0.6)]
+    states = [LatentState(np.zeros(8), surface=blob + c) for c in centres]
+    assert PUSH_BROAD_PHASE >= 0.02
+    hit = push_states_hit_box(fake, states, box, box.pose)  # type: ignore[arg-type]
+    assert hit.tolist() == [True, True, True] and fake.rows == [3]
+    far = [LatentState(np.zeros(8), surface=blob + c) for c in centres[:2]]
+    assert not push_states_hit_box(fake, far, box, box.pose).any()  # type: ignore[arg-type]
+    assert fake.rows == [3]
+    # the per-state phase clears the two far states without asking
+    p = probabilities(fake, states, np.repeat(upright(box.pose)[None], 3, 0), np.full((3, 3), 0.05))  # type: ignore[arg-type]
+    assert p.tolist() == [0.0, 0.0, 1.0]
 
 
 def test_the_metered_client_counts_requests_and_time() -> None:
