@@ -561,6 +561,51 @@ def collision_stowed(
     _dump(res, out, as_json, cs.format_table(res))
 
 
+@app.command("collision-pushes")
+def collision_pushes(
+    task: list[str] = typer.Option(
+        None,
+        "--task",
+        help="score only this task's cases (repeatable; default all: close towards "
+        "fully_closed, stow-close-b towards fully_open, stow-close towards both)",
+    ),
+    seeds: str = typer.Option("0-23", "--seeds", help="task seeds: A-B (inclusive) or a,b,c"),
+    candidates: int = typer.Option(
+        6, "--candidates", help="preferred candidates of the decision taken (p_goal >= 0.5)"
+    ),
+    service: str = SERVICE,
+    checkpoint: Path = CHECKPOINT,
+    threads: int = THREADS,
+    out: Path = OUT,
+    as_json: bool = AS_JSON,
+) -> None:
+    """The learned cfree-push check (push rule, and the per-state rule before it) against
+    each task's known box, with the task's design as truth: catches on Close and
+    Stow-Close-B, false alarms on Stow-Close (experiments/collision_pushes.py)."""
+    from experiments import collision_pushes as cp
+    from sim.tasks import check_task
+
+    try:
+        for t in task or []:
+            check_task(t)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--task") from e
+    try:
+        seed_list = cp.parse_seeds(seeds)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--seeds") from e
+    cases = tuple(c for c in cp.DEFAULT_CASES if not task or c[0] in task)
+    with clear_errors():
+        cfg = cp.CollisionPushesConfig(cases=cases, seeds=seed_list, candidates=candidates)
+    client = connect(service, checkpoint, threads)
+    try:
+        with clear_errors():
+            res = cp.run(client, cfg)
+    finally:
+        client.close()
+    _dump(res, out, as_json, cp.format_table(res))
+
+
 @app.command("tamp")
 def tamp(
     runs: int = typer.Option(15, min=1, help="seeded runs per row"),
