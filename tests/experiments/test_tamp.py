@@ -4,6 +4,7 @@ the plans execute with the full arm in PyBullet, and ground truth judges them.""
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -26,7 +27,7 @@ from experiments.tamp_execution import SceneRun, execute_plan  # noqa: E402
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa: E402
 from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
 from planner_client.domains.microwave.planner import planning_streams  # noqa: E402
-from planner_client.domains.microwave.world import BoxPose  # noqa: E402
+from planner_client.domains.microwave.world import BoxPose, LatentState  # noqa: E402
 from services.cluster import ClusterConfig, LocalCluster  # noqa: E402
 from services.engine.engine import SamplerEngine  # noqa: E402
 from services.models.bundle import ModelBundle  # noqa: E402
@@ -287,6 +288,22 @@ def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa:
         assert next(streams.stow_pose_gen(box, table, "mw", shut)) is None
     assert any(p is not None for p in poses)
     assert all(p[0].kind == "stow" for p in poses if p is not None)
+
+
+def test_a_push_towards_a_door_predicate_the_state_holds_is_not_drawn(http) -> None:  # noqa: ANN001
+    """A guided push towards DoorOpen from a state the door test reads open (or towards
+    DoorClosed from one read closed) changes nothing a plan needs: the stream is exhausted
+    before any sampling or arm planning. Towards the other predicate it samples."""
+    task = sample_task("stow-close-b", 1)
+    with _streams(http, task, seed=1) as (_problem, streams, z0):
+        opened = LatentState(z0.z, predicted_angle=1.6, predicted_std=0.05, frame=z0.z)
+        shut = LatentState(z0.z, predicted_angle=0.02, predicted_std=0.05, frame=z0.z)
+
+        def first(goal: str, z: LatentState) -> list:  # the stream's first call, if any
+            return list(itertools.islice(streams.push_gen(goal)("mw", z), 1))
+
+        assert first("fully_open", opened) == [] and first("fully_closed", shut) == []
+        assert len(first("fully_closed", opened)) == 1
 
 
 def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: ANN001

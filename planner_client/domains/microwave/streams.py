@@ -220,7 +220,11 @@ class MicrowaveStreams:
         """Generator function of a DiffPush stream towards `goal` (None: forward)."""
 
         def gen(o: str, z1: LatentState) -> Iterator[tuple[Any, ...] | None]:
-            del o
+            # a push guided towards a door predicate the state already holds changes nothing
+            # the plan needs; its candidates cost arm planning (one at Stow-Close-B seed 1's
+            # predicted wide-open door took 51 s of a 150 s budget)
+            if goal is not None and self.door_test(goal)(o, z1):
+                return  # exhausted: the planner drops the instance
             reading = self.reading_of(z1)
             while True:
                 seed = self.cfg.seed * 100_003 + next(self._push_seed) * 7919
