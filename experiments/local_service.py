@@ -15,6 +15,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 STARTUP_TIMEOUT_S = 180.0  # loading and warming the models on a busy 2-core machine
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _dies_with_parent() -> None:
+    """Run in the child before exec (Linux): it is sent SIGTERM when the thread that started
+    it ends, however that ends. A Table III run killed by the OOM killer (SIGKILL, no
+    `finally`) left its service running and holding a core."""
+    import ctypes
+    import signal
+
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 @dataclass(frozen=True)
@@ -51,7 +62,10 @@ def local_service(
         cmd += ["--checkpoints", str(checkpoints)]
     env = {k: v for k, v in os.environ.items() if k != "DIMSAM_API_TOKEN"}
     with log_path.open("wb") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+            preexec_fn=_dies_with_parent if sys.platform.startswith("linux") else None,
+        )  # fmt: skip
     try:
         http = HttpSamplerClient(f"http://127.0.0.1:{http_port}", timeout=60.0)
         deadline = time.monotonic() + startup_timeout_s
