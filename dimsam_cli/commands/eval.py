@@ -527,6 +527,17 @@ def collision(
     _dump(res, out, as_json, ce.format_table(res))
 
 
+def _served(service: str | None, checkpoint: Path | None, threads: int, run: Any) -> Any:
+    """`run(client)` against a client from `connect`, its errors made clear, the client
+    closed after."""
+    client = connect(service, checkpoint, threads)
+    try:
+        with clear_errors():
+            return run(client)
+    finally:
+        client.close()
+
+
 @app.command("collision-stowed")
 def collision_stowed(
     task: str = typer.Option("stow-close", "--task", help="a task that stows a box"),
@@ -552,12 +563,7 @@ def collision_stowed(
     with clear_errors():
         check_task(task)
         cfg = cs.CollisionStowedConfig(task=task, seeds=seed_list, stows=stows, pushes=pushes)
-    client = connect(service, checkpoint, threads)
-    try:
-        with clear_errors():
-            res = cs.run(client, cfg)
-    finally:
-        client.close()
+    res = _served(service, checkpoint, threads, lambda client: cs.run(client, cfg))
     _dump(res, out, as_json, cs.format_table(res))
 
 
@@ -597,12 +603,7 @@ def collision_pushes(
     cases = tuple(c for c in cp.DEFAULT_CASES if not task or c[0] in task)
     with clear_errors():
         cfg = cp.CollisionPushesConfig(cases=cases, seeds=seed_list, candidates=candidates)
-    client = connect(service, checkpoint, threads)
-    try:
-        with clear_errors():
-            res = cp.run(client, cfg)
-    finally:
-        client.close()
+    res = _served(service, checkpoint, threads, lambda client: cp.run(client, cfg))
     _dump(res, out, as_json, cp.format_table(res))
 
 
