@@ -270,8 +270,8 @@ def test_a_stow_slides_the_box_into_the_cavity_in_the_simulator(http) -> None:  
 def test_a_stow_pose_needs_the_way_in_clear_at_its_state(http) -> None:  # noqa: ANN001
     """Stow-Close-B seed 1 (door ajar at 0.67 rad, the box only passes a wide-open door):
     with the door as observed the stow-pose stream finds no cavity pose (the door blocks
-    the way in, found before any IK); at a state a DiffPush towards DoorOpen predicts, it
-    does; at a predicted state read as fully closed it does not."""
+    the way in, or the arm cannot reach in past it); at a state a DiffPush towards
+    DoorOpen predicts, it does; at a predicted state read as fully closed it does not."""
     task = sample_task("stow-close-b", 1)
     with _streams(http, task, seed=1) as (problem, streams, z0):
         box = problem.boxes[problem.goal_stowed[0]]

@@ -82,7 +82,9 @@ STOW_TRIES = 6  # cavity poses with a clear way in one stow-pose call tests for 
 TABLE_TRIES = 4  # table poses one table-pose call tests for the arm
 TABLE_GRASPS = 8  # grasps tested per table pose
 # cavity fits in a row whose way in is blocked before a stow-pose call gives up: 14-24 of
-# 40 fits pass at a predicted wide-open door, 0 of 40 at a door ajar
+# 40 fits pass at a predicted wide-open door, 0 of 40 at a door ajar (as decoded; through
+# the observed cloud of Stow-Close-B seed 1's door ajar, 108 of 487 passed, and those calls
+# failed later, at the arm's configurations, in 2-3 s each)
 LANE_REJECTS = 30
 TOWARD_ROBOT = np.array([0.0, -1.0])  # the robot faces the table along +y
 RETREAT = (0.06, 0.1, 0.14)  # m the tool backs off the door after a push (tried in turn)
