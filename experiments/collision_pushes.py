@@ -36,7 +36,7 @@ from planner_client.domains.microwave.learned_collision import (
     states_hit_box,
 )
 from planner_client.domains.microwave.planner import planning_streams
-from planner_client.domains.microwave.world import KnownBox, LatentState
+from planner_client.domains.microwave.world import KnownBox
 from shared_schemas.client import SamplerClientBase
 from sim.tasks import RANGES, TASKS, sample_task
 
@@ -132,14 +132,10 @@ def score_seed(
                 p = None if cands.p_goal is None else float(cands.p_goal[i])
                 if p is not None and p < P_GOAL_MIN:
                     continue  # the streams never ask about it
-                # the predicted states as push_states builds them: z_2..z_T, the door frame
-                # read from the candidate's own z_1
-                states = [
-                    LatentState(np.asarray(z), plane=cands.plane_of(i),
-                                frame=np.asarray(cands.z[i][0]))
-                    for z in cands.z[i][1:]
-                ]  # fmt: skip
-                st.surfaces(states)
+                # the door frame read from the candidate's own z_1, as the push stream does
+                # from the observed state
+                z = np.asarray(cands.z[i])
+                states = st.predicted_states(z, cands.plane_of(i), z[0])
                 row["p_goal"].append(p)
                 for rule, check in (("push", push_states_hit_box), ("per_state", states_hit_box)):
                     row[rule].append(bool(check(st.client, states, box, box.pose).any()))

@@ -198,9 +198,17 @@ class MicrowaveStreams:
     def push_states(self, tr: PushTraj) -> list[LatentState]:
         """The push's sampled states z_2..z_T with their decoded surfaces (made once)."""
         if tr.states is None:
-            tr.states = [LatentState(z, plane=tr.plane, frame=tr.frame) for z in tr.z[1:]]
-            self.surfaces(tr.states)
+            tr.states = self.predicted_states(tr.z, tr.plane, tr.frame)
         return tr.states
+
+    def predicted_states(
+        self, z: np.ndarray, plane: float | None, frame: np.ndarray | None
+    ) -> list[LatentState]:
+        """The states z_2..z_T of a sampled trajectory's latents `z` [T, d_z] (drawn in the
+        space mirrored through `plane`, if any; the door frame read from `frame`), decoded."""
+        states = [LatentState(np.asarray(zt), plane=plane, frame=frame) for zt in z[1:]]
+        self.surfaces(states)
+        return states
 
     def state_obstacles(self, state: LatentState, exclude: tuple[str, ...] = ()) -> list[int]:
         if state.surface is None:
