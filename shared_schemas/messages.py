@@ -136,6 +136,13 @@ class EncodeResponse(_Base):
         description="door angle (rad) read from each cloud: by the checkpoint's door-angle "
         "estimator, else by the encoder's angle head on z (None when it has neither)",
     )
+    door_frames: Tensor | None = Field(
+        None,
+        description="[B, 4, 3] the door's hinge frame read from each latent (the checkpoint's "
+        "door-frame head; None without one): rows origin (on the hinge axis), e_r (from the "
+        "hinge to the closed door's free edge), e_v (the opening direction), up (the hinge "
+        "axis), in the clouds' frame",
+    )
     mirrored_latents: Tensor | None = Field(
         None, description="mirror requested: [B, d_z] latents of the reflected clouds"
     )

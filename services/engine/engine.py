@@ -349,6 +349,9 @@ class SamplerEngine:
         if getattr(bundle, "reads_angle", False):  # an optional ModelBundle capability
             read = bundle.read_angle  # type: ignore[attr-defined]
             angles = _numpy(read(points, latents=zt)).tolist()  # the head reuses z
+        frames = None
+        if getattr(bundle, "reads_frame", False):  # an optional ModelBundle capability
+            frames = _numpy(bundle.read_frame(zt))  # type: ignore[attr-defined]
         plane = _plane(bundle) if reqs[0].mirror else None  # batch_key: one value per batch
         zm = None
         if plane is not None:
@@ -360,6 +363,7 @@ class SamplerEngine:
                 latents=z[a:b],
                 model_version=bundle.version,
                 door_angles=None if angles is None else angles[a:b],
+                door_frames=None if frames is None else frames[a:b],
                 mirrored_latents=None if zm is None else zm[a:b],
                 mirror_plane_x=plane,
             )

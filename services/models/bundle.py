@@ -384,6 +384,22 @@ class ModelBundle:
             )
         return self.encoder.angle_head(latents.to(self.device).float()).squeeze(-1)
 
+    @property
+    def reads_frame(self) -> bool:
+        """Whether read_frame works: DiffPush has a door-frame head."""
+        return bool(self.diffpush.door_frame)
+
+    @torch.no_grad()
+    def read_frame(self, latents: Tensor) -> Tensor:
+        """The door's hinge frame [B, 4, 3] read from latents [B, d_z] by DiffPush's frame
+        head: rows origin (on the hinge axis), e_r (hinge to the closed door's free edge), e_v
+        (the opening direction), up (the hinge axis); world frame."""
+        if not self.reads_frame:
+            raise ValueError("no door frame read-out: DiffPush has no door-frame head")
+        self._check_latents(latents, "latents")
+        origin, basis = self.diffpush.predict_frame(latents.to(self.device).float(), None)
+        return torch.cat([origin[:, None], basis.transpose(1, 2)], dim=1)
+
     @torch.no_grad()
     def decode(
         self, latents: Tensor, num_points: int, generators: list[torch.Generator] | None = None

@@ -26,6 +26,7 @@ from experiments.tamp import (  # noqa: E402
 from experiments.tamp_execution import SceneRun, execute_plan  # noqa: E402
 from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa: E402
 from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
+from planner_client.domains.microwave.articulation import WIDEST  # noqa: E402
 from planner_client.domains.microwave.planner import planning_streams  # noqa: E402
 from planner_client.domains.microwave.world import BoxPose, LatentState  # noqa: E402
 from services.cluster import ClusterConfig, LocalCluster  # noqa: E402
@@ -361,6 +362,52 @@ def test_an_opening_approach_leaves_a_door_ajar_where_it_is(http) -> None:  # no
             before = run.door_angle()
             run.ex.follow(tr.to_start)
             assert abs(run.door_angle() - before) < 0.05
+
+
+def _distances_to_object(task, angle: float, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """Each point's distance (m) to the task's true microwave with its door at `angle`."""
+    import pybullet as pb
+
+    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+    c = built.client
+    try:
+        ex = SceneExecutor(built)
+        mw = next(b for b, n in ex.names.items() if n == "microwave")
+        c.resetJointState(mw, 0, angle)
+        probe = c.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4)
+        out = []
+        for x in points:
+            hit = c.getClosestPoints(-1, mw, 0.5, collisionShapeA=probe,
+                                     collisionShapePositionA=x.tolist())  # fmt: skip
+            out.append(min([abs(h[8]) for h in hit] or [0.5]))
+        return np.asarray(out)
+    finally:
+        c.disconnect()
+
+
+def test_a_predicted_state_is_the_observed_body_with_the_door_turned(http) -> None:  # noqa: ANN001
+    """Stow-Close-B seed 1: the points standing for the state an opening push predicts are
+    the observation's, the door turned about the hinge frame read from z0 to the predicted
+    angle. Against the true object with the door there they lie far nearer than the surface
+    decoded from the push's z_T (median 0.4 cm against 3.3 cm, measured)."""
+    task = sample_task("stow-close-b", 1)
+    with _streams(http, task, seed=1) as (_problem, streams, _z0):
+        assert streams.articulation is not None
+        cands = streams.sampler.toward_goal([streams.reading0], "fully_open", [11])[0]
+        i = int(cands.preferred(1)[0])
+        mu = float(cands.predicted_angle[i])
+        z = np.asarray(cands.z[i][-1])
+        plane = cands.plane_of(i)
+        state = LatentState(z, plane=plane, predicted_angle=mu, predicted_std=0.05)
+        decoded = LatentState(z, plane=plane)
+        streams.surfaces([state, decoded])
+    assert mu > 1.4
+    rng = np.random.default_rng(0)
+    angle = min(mu, WIDEST)
+    near = _distances_to_object(task, angle, rng.choice(state.surface, 300, replace=False))
+    far = _distances_to_object(task, angle, rng.choice(decoded.surface, 300, replace=False))
+    assert np.median(near) < 0.012
+    assert np.median(near) < 0.5 * np.median(far)
 
 
 class _KillsItsReplica(SamplerClientBase):

@@ -46,6 +46,11 @@ EXAMPLES: list[BaseModel] = [
         mirrored_latents=np.ones((1, 16), np.float32),
         mirror_plane_x=0.0,
     ),
+    S.EncodeResponse(
+        latents=np.zeros((2, 16), np.float32),
+        model_version="1",
+        door_frames=np.arange(24, dtype=np.float32).reshape(2, 4, 3),
+    ),
     S.EncodeRequest(points=np.zeros((2, 4, 3), np.float32), mirror=True),
     S.DiffPushBidirectionalRequest(z1=z(), zT=z(), z1_mirrored=z(), zT_mirrored=z()),
     S.TrajectorySamples(

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from planner_client.domains.microwave import grasping
+from planner_client.domains.microwave.articulation import Articulation, articulate
 from planner_client.domains.microwave.cavity import sample_stow_poses
 from planner_client.domains.microwave.learned_collision import (
     CHECKED_LINKS,
@@ -160,18 +161,20 @@ class MicrowaveStreams:
         self._z0_decoded = LatentState(
             self.z0.z, surface=self.object_points[len(self.reading0.cloud) :]
         )
+        # a state a push predicts is the observed body with the door turned to the angle the
+        # push-outcome model predicts (`articulation.py`), when the service reads the frame
+        self.articulation: Articulation | None = None
+        if self.reading0.frame is not None and self.reading0.angle is not None:
+            self.articulation = articulate(
+                self.object_points, self.reading0.frame, self.reading0.angle
+            )
 
     # --- latent states ----------------------------------------------------------------------
 
     def surface(self, state: LatentState) -> np.ndarray:
-        """The world-frame points standing for the object at `state` (decoded once)."""
-        if state.surface is None:
-            d = self.client.decode(state.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
-            pts = np.asarray(d.points, dtype=np.float64)[0]
-            if state.plane is not None:
-                pts[:, 0] = 2 * state.plane - pts[:, 0]
-            state.surface = pts
-        return state.surface
+        """The world-frame points standing for the object at `state` (made once)."""
+        self.surfaces([state])
+        return state.surface  # type: ignore[return-value]
 
     def reading_of(self, state: LatentState) -> Reading:
         """A reading to sample from: the observation's own for the observed state; else the
@@ -185,8 +188,14 @@ class MicrowaveStreams:
         return Reading(clouds=(pts,), z=state.z[None])
 
     def surfaces(self, states: list[LatentState]) -> None:
-        """Decode every state's surface that is not known yet, in one request."""
+        """Make every state's points that are not known yet: a state a push's outcome is
+        predicted for, the observed body with the door turned to the predicted angle (when
+        the frame is read); any other, the surface decoded from its latent (one request)."""
         todo = [s for s in states if s.surface is None]
+        for s in todo:
+            if self.articulation is not None and not s.observed and s.predicted_angle is not None:
+                s.surface = self.articulation.at(s.predicted_angle)
+        todo = [s for s in todo if s.surface is None]
         if not todo:
             return
         d = self.client.decode(np.stack([s.z for s in todo]), SURFACE_POINTS, seed=SURFACE_SEED)

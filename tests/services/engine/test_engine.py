@@ -439,3 +439,30 @@ def test_mirrored_inputs_are_validated(engine: SamplerEngine, z: np.ndarray) -> 
             Operation.DIFFPUSH_FORWARD, DiffPushForwardRequest(z1=z, z1_mirrored=z[:5])
         )
     assert info.value.field == "z1_mirrored"
+
+
+def test_encode_returns_the_hinge_frame_read_from_each_latent(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Encode answers each latent's hinge frame (DiffPush's frame head): origin then the
+    frame's orthonormal axes, split per request; none from a DiffPush without the head."""
+    import torch
+
+    b = ModelBundle.random_init(DIMS, 0)
+    eng = SamplerEngine({"microwave": b})
+    rng = np.random.default_rng(4)
+    reqs = [EncodeRequest(points=rng.random((n, 64, 3))) for n in (2, 1)]
+    outs = eng.execute(Operation.ENCODE, reqs)
+    for r, o in zip(reqs, outs, strict=True):
+        z = b.encode(torch.from_numpy(r.points.astype(np.float32)))
+        with torch.no_grad():
+            origin, basis = b.diffpush.predict_frame(z, None)
+        assert o.door_frames is not None and o.door_frames.shape == (len(r.points), 4, 3)
+        np.testing.assert_allclose(o.door_frames[:, 0], origin.numpy(), rtol=1e-5, atol=1e-6)
+        axes = o.door_frames[:, 1:]
+        np.testing.assert_allclose(axes, basis.transpose(1, 2).numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            axes @ axes.transpose(0, 2, 1), np.eye(3)[None].repeat(len(z), 0), atol=1e-5
+        )
+    monkeypatch.setattr(ModelBundle, "reads_frame", property(lambda self: False))
+    assert eng.run(Operation.ENCODE, reqs[1]).door_frames is None
