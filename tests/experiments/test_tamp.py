@@ -355,7 +355,7 @@ def test_an_opening_approach_leaves_a_door_ajar_where_it_is(http) -> None:  # no
     problem = problem_of(task)
     with planning_streams(problem, http, PlannerConfig(seed=1)) as streams:
         gen = streams.push_gen("fully_open")(problem.object_name, streams.z0)
-        pushes = [out[0] for out in (next(gen) for _ in range(4)) if out is not None][:3]
+        pushes = [out[0] for out in (next(gen) for _ in range(6)) if out is not None][:3]
     assert len(pushes) >= 2
     for tr in pushes:
         with SceneRun(task) as run:
@@ -408,6 +408,51 @@ def test_a_predicted_state_is_the_observed_body_with_the_door_turned(http) -> No
     far = _distances_to_object(task, angle, rng.choice(decoded.surface, 300, replace=False))
     assert np.median(near) < 0.012
     assert np.median(near) < 0.5 * np.median(far)
+
+
+def _door_surface(task, n: int = 4000, seed: int = 0) -> np.ndarray:  # noqa: ANN001
+    """Points on the true door's surface (within 5 mm of it), at its initial angle."""
+    import pybullet as pb
+
+    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+    c = built.client
+    try:
+        ex = SceneExecutor(built)
+        mw = next(b for b, n in ex.names.items() if n == "microwave")
+        lo, hi = (np.asarray(v) for v in c.getAABB(mw, 0))
+        probe = c.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4)
+        out = []
+        for x in np.random.default_rng(seed).uniform(lo - 0.01, hi + 0.01, (n, 3)):
+            hit = c.getClosestPoints(-1, mw, 0.005, collisionShapeA=probe, linkIndexB=0,
+                                     collisionShapePositionA=x.tolist())  # fmt: skip
+            if hit:
+                out.append(x)
+        return np.asarray(out)
+    finally:
+        c.disconnect()
+
+
+def test_the_observed_doors_unseen_free_end_is_an_obstacle_at_z0(http) -> None:  # noqa: ANN001
+    """Close seed 4 (door open 1.07 rad): the camera misses the door's free end, and a motion
+    to pick the obstacle planned around the cloud and the decoded surface swept the hand into
+    it. The door's panel (its extent placed by the hinge frame) is among what motions at z0
+    avoid: the true door's surface lies near it where the cloud and the decoded surface
+    leave it uncovered."""
+    task = sample_task("close", 4)
+    with _streams(http, task, seed=4) as (_problem, streams, z0):
+        decoded = streams.object_points[len(streams.reading0.cloud) :]
+        seen = np.concatenate([streams.reading0.cloud, decoded])
+        avoided = np.concatenate(
+            [streams.reading0.cloud, decoded, streams._z0_panel.surface]  # transit_obstacles
+        )
+
+    def uncovered(points: np.ndarray) -> float:  # the door's share 3 cm or more from them
+        return float(np.mean([np.min(np.linalg.norm(points - x, axis=1)) > 0.03 for x in door]))
+
+    door = _door_surface(task)
+    assert len(door) > 200
+    assert uncovered(avoided) < 0.03
+    assert uncovered(seen) > 2 * uncovered(avoided) + 0.02
 
 
 class _KillsItsReplica(SamplerClientBase):

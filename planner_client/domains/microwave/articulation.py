@@ -27,6 +27,7 @@ import numpy as np
 # and the door stops there
 WIDEST = 1.65
 SLAB = 0.02  # m: points this close to the door's plane (on its side of the hinge) are the door
+FRONT = 0.02  # m in front of the closed door's plane: the door's side of the hinge frame
 PANEL_STEP = 0.01  # m between the panel's points
 MIN_DOOR_POINTS = 30  # fewer door points than this: no door found, no articulation
 
@@ -48,17 +49,21 @@ class Articulation:
     def at(self, angle: float) -> np.ndarray:
         """World points of the object with the door at `angle` (clipped to [0, WIDEST])."""
         a = float(np.clip(angle, 0.0, WIDEST))
+        rho = np.hypot(self.door[:, 0], self.door[:, 1])
+        phi = np.arctan2(self.door[:, 1], self.door[:, 0]) + (a - self.angle)
+        turned = np.stack([rho * np.cos(phi), rho * np.sin(phi), self.door[:, 2]], 1)
+        door = turned @ self.basis.T + self.origin
+        return np.concatenate([self.body, self.panel(a), door], 0)
+
+    def panel(self, angle: float) -> np.ndarray:
+        """World points PANEL_STEP apart over the door's extent at `angle` (clipped)."""
+        a = float(np.clip(angle, 0.0, WIDEST))
         s, h = np.meshgrid(
             np.arange(0.0, self.width + 1e-9, PANEL_STEP),
             np.arange(self.heights[0], self.heights[1] + 1e-9, PANEL_STEP),
         )
         s, h = s.ravel(), h.ravel()
-        panel = np.stack([s * np.cos(a), s * np.sin(a), h], 1)
-        rho = np.hypot(self.door[:, 0], self.door[:, 1])
-        phi = np.arctan2(self.door[:, 1], self.door[:, 0]) + (a - self.angle)
-        turned = np.stack([rho * np.cos(phi), rho * np.sin(phi), self.door[:, 2]], 1)
-        door = np.concatenate([panel, turned], 0) @ self.basis.T + self.origin
-        return np.concatenate([self.body, door], 0)
+        return np.stack([s * np.cos(a), s * np.sin(a), h], 1) @ self.basis.T + self.origin
 
 
 def _polar(points: np.ndarray, origin: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -85,10 +90,25 @@ def articulate(points: np.ndarray, frame: np.ndarray, angle: float) -> Articulat
         return None
     width = float(np.quantile(s[slab], 0.98))
     lo, hi = (float(v) for v in np.quantile(c[slab, 2], [0.02, 0.98]))
-    door = slab & (s < width + SLAB) & (c[:, 2] > lo - SLAB) & (c[:, 2] < hi + SLAB)
+    # the camera often misses the free end: the door reaches as far across the front and as
+    # high as the body's points behind it do (98 %), when they reach farther than its own. On
+    # six tasks that put the free end 0.9-2.4 cm short of the truth (once 1.1 cm beyond),
+    # against 0.0-8.2 cm short by the door's own points
+    behind = ~slab & (c[:, 1] < FRONT) & (c[:, 0] > 0) & (c[:, 2] > lo - SLAB)
+    if behind.sum() >= MIN_DOOR_POINTS:
+        width = max(width, float(np.quantile(c[behind, 0], 0.98)))
+        hi = max(hi, float(np.quantile(c[behind, 2], 0.98)))
+    within = (rho < width + SLAB) & (c[:, 2] > lo - SLAB) & (c[:, 2] < hi + SLAB)
+    door = within & slab & (s < width + SLAB)
+    # the body stands behind the closed door's plane, so a point in front of it within the
+    # door's reach is the door's too, however far off its plane: the decoded door's points
+    # (1-7 cm off) left 360-570 points standing where the door was at Stow-Close-B seeds 0-2.
+    # They are dropped, not turned (the panel stands for the door): turned, they thickened
+    # the opened door and cost Stow-Close-B seed 1 most of its opening pushes
+    stray = within & ~door & (c[:, 1] > FRONT)
     if door.sum() < MIN_DOOR_POINTS or width <= 0 or hi <= lo:
         return None
-    return Articulation(origin, basis, angle, pts[~door], c[door], width, (lo, hi))
+    return Articulation(origin, basis, angle, pts[~door & ~stray], c[door], width, (lo, hi))
 
 
 __all__ = ["WIDEST", "Articulation", "articulate"]

@@ -168,6 +168,15 @@ class MicrowaveStreams:
             self.articulation = articulate(
                 self.object_points, self.reading0.frame, self.reading0.angle
             )
+        # the observed door's free end, which the camera often misses, as a panel over the
+        # door's extent: motions between configurations at z0 keep off it (at Close seed 4 a
+        # motion to pick the obstacle swept the hand into the unseen free end). Push
+        # approaches are not held to it: it cost Stow-Close-B seed 1 most of its ways into
+        # the gap an opening starts in, round the door's free end
+        self._z0_panel: LatentState | None = None
+        if self.articulation is not None:
+            panel = self.articulation.panel(self.articulation.angle)
+            self._z0_panel = LatentState(self.z0.z, surface=panel)
 
     # --- latent states ----------------------------------------------------------------------
 
@@ -226,11 +235,14 @@ class MicrowaveStreams:
 
     def transit_obstacles(self, state: LatentState, exclude: tuple[str, ...] = ()) -> list[int]:
         """What arm motions between configurations avoid around `state`: its obstacles and,
-        for the observed state, the surface decoded from its latent too (a motion planned
-        against the partial cloud alone swung the forearm into the object's unseen top)."""
+        for the observed state, the surface decoded from its latent (a motion planned
+        against the partial cloud alone swung the forearm into the object's unseen top) and
+        the observed door's panel too."""
         out = self.state_obstacles(state, exclude)
         if state is self.z0:
             out.append(self.scene.state_obstacle(self._z0_decoded))
+            if self._z0_panel is not None:
+                out.append(self.scene.state_obstacle(self._z0_panel))
         return out
 
     # --- pushes -------------------------------------------------------------------------------
@@ -333,15 +345,16 @@ class MicrowaveStreams:
             return self._sinks(rows, body, APPROACH_SINK, [-1])
 
     def _sinks(self, rows: Any, body: int, depth: float, links: list[int]) -> bool:
-        """Whether the arm at any of `rows` comes more than `depth` into `body`: each of
-        `links` in turn (-1: the whole robot in one query). Leaves the arm at the last row
-        read (the caller restores it)."""
+        """Whether the arm at any of `rows` comes more than `depth` into `body` (a negative
+        depth: nearer than -depth to it): each of `links` in turn (-1: the whole robot in one
+        query). Leaves the arm at the last row read (the caller restores it)."""
         c, panda = self.scene.client, self.scene.panda
         for q in rows:
             panda.set_config(float(q[0]), q[1:])
             for link in links:
                 kw = {} if link == -1 else {"linkIndexA": link}
-                if any(pt[8] < -depth for pt in c.getClosestPoints(panda.body, body, 0.0, **kw)):
+                near = c.getClosestPoints(panda.body, body, max(0.0, -depth), **kw)
+                if any(pt[8] < -depth for pt in near):
                     return True
         return False
 

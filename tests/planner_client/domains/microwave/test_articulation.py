@@ -21,8 +21,9 @@ def _door(angle: float, rng: np.random.Generator, n: int = 600) -> np.ndarray:
 
 
 def _body(rng: np.random.Generator, n: int = 2000) -> np.ndarray:
-    """A box behind the closed door's plane (at -e_v), its front face left open."""
-    lo = ORIGIN + np.array([-0.45, 0.02, 0.0])
+    """A box behind the closed door's plane (at -e_v), as wide as the door, its front face
+    left open."""
+    lo = ORIGIN + np.array([-WIDTH, 0.02, 0.0])
     hi = ORIGIN + np.array([0.0, 0.35, HEIGHT])
     pts = rng.uniform(lo, hi, (n, 3))
     face = rng.integers(0, 5, n)  # back, two sides, floor, ceiling
@@ -62,6 +63,32 @@ def test_the_door_turns_about_the_hinge_and_the_body_stays() -> None:
     along = ((opened - ORIGIN) @ BASIS)[:, :2] @ np.array([np.cos(0.6), np.sin(0.6)])
     left = (_plane_distance(opened, 0.6) < 0.005) & (along > 0.1)
     assert not np.any(left)
+
+
+def test_points_in_front_of_the_body_are_not_left_where_the_door_was() -> None:
+    """Points of the door's reach in front of the closed door's plane, but off the door's
+    plane (a decoded door lies centimetres off the observed one), are the door's: none of
+    them is left standing where the door was."""
+    rng = np.random.default_rng(4)
+    off = _door(0.6, rng, n=200)
+    off += (np.array([-np.sin(0.6), np.cos(0.6), 0.0]) @ BASIS.T) * rng.uniform(
+        0.03, 0.06, (200, 1)
+    )
+    art = articulate(np.concatenate([_body(rng), _door(0.6, rng), off]), FRAME, 0.6)
+    assert art is not None
+    v = ((art.body - ORIGIN) @ BASIS)[:, 1]
+    assert np.all(v < 0.02)
+
+
+def test_a_door_seen_near_the_hinge_only_reaches_as_far_as_the_body() -> None:
+    """The camera misses the free end: the door's points stop 15 cm short of it, and the
+    door is taken to reach as far across the front as the body behind it does."""
+    rng = np.random.default_rng(5)
+    door = _door(0.6, rng)
+    near = ((door - ORIGIN) @ BASIS)[:, :2] @ np.array([np.cos(0.6), np.sin(0.6)]) < WIDTH - 0.15
+    art = articulate(np.concatenate([_body(rng), door[near]]), FRAME, 0.6)
+    assert art is not None
+    assert art.width == pytest.approx(WIDTH, abs=0.02)
 
 
 def test_the_panel_fills_a_door_seen_only_in_few_points() -> None:
