@@ -345,16 +345,15 @@ class MicrowaveStreams:
             return self._sinks(rows, body, APPROACH_SINK, [-1])
 
     def _sinks(self, rows: Any, body: int, depth: float, links: list[int]) -> bool:
-        """Whether the arm at any of `rows` comes more than `depth` into `body` (a negative
-        depth: nearer than -depth to it): each of `links` in turn (-1: the whole robot in one
-        query). Leaves the arm at the last row read (the caller restores it)."""
+        """Whether the arm at any of `rows` comes more than `depth` into `body`: each of
+        `links` in turn (-1: the whole robot in one query). Leaves the arm at the last row
+        read (the caller restores it)."""
         c, panda = self.scene.client, self.scene.panda
         for q in rows:
             panda.set_config(float(q[0]), q[1:])
             for link in links:
                 kw = {} if link == -1 else {"linkIndexA": link}
-                near = c.getClosestPoints(panda.body, body, max(0.0, -depth), **kw)
-                if any(pt[8] < -depth for pt in near):
+                if any(pt[8] < -depth for pt in c.getClosestPoints(panda.body, body, 0.0, **kw)):
                     return True
         return False
 
