@@ -364,25 +364,31 @@ def test_an_opening_approach_leaves_a_door_ajar_where_it_is(http) -> None:  # no
             assert abs(run.door_angle() - before) < 0.05
 
 
-def _distances_to_object(task, angle: float, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
-    """Each point's distance (m) to the task's true microwave with its door at `angle`."""
+@contextmanager
+def _true_microwave(task):  # noqa: ANN001, ANN202
+    """The task's true scene: (its client, the microwave's body, a point probe); closed
+    after."""
     import pybullet as pb
 
     built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
     c = built.client
     try:
-        ex = SceneExecutor(built)
-        mw = next(b for b, n in ex.names.items() if n == "microwave")
+        mw = next(b for b, n in SceneExecutor(built).names.items() if n == "microwave")
+        yield c, mw, c.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4)
+    finally:
+        c.disconnect()
+
+
+def _distances_to_object(task, angle: float, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """Each point's distance (m) to the task's true microwave with its door at `angle`."""
+    with _true_microwave(task) as (c, mw, probe):
         c.resetJointState(mw, 0, angle)
-        probe = c.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4)
         out = []
         for x in points:
             hit = c.getClosestPoints(-1, mw, 0.5, collisionShapeA=probe,
                                      collisionShapePositionA=x.tolist())  # fmt: skip
             out.append(min([abs(h[8]) for h in hit] or [0.5]))
         return np.asarray(out)
-    finally:
-        c.disconnect()
 
 
 def test_a_predicted_state_is_the_observed_body_with_the_door_turned(http) -> None:  # noqa: ANN001
@@ -412,15 +418,8 @@ def test_a_predicted_state_is_the_observed_body_with_the_door_turned(http) -> No
 
 def _door_surface(task, n: int = 4000, seed: int = 0) -> np.ndarray:  # noqa: ANN001
     """Points on the true door's surface (within 5 mm of it), at its initial angle."""
-    import pybullet as pb
-
-    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
-    c = built.client
-    try:
-        ex = SceneExecutor(built)
-        mw = next(b for b, n in ex.names.items() if n == "microwave")
+    with _true_microwave(task) as (c, mw, probe):
         lo, hi = (np.asarray(v) for v in c.getAABB(mw, 0))
-        probe = c.createCollisionShape(pb.GEOM_SPHERE, radius=1e-4)
         out = []
         for x in np.random.default_rng(seed).uniform(lo - 0.01, hi + 0.01, (n, 3)):
             hit = c.getClosestPoints(-1, mw, 0.005, collisionShapeA=probe, linkIndexB=0,
@@ -428,8 +427,6 @@ def _door_surface(task, n: int = 4000, seed: int = 0) -> np.ndarray:  # noqa: AN
             if hit:
                 out.append(x)
         return np.asarray(out)
-    finally:
-        c.disconnect()
 
 
 def test_the_observed_doors_unseen_free_end_is_an_obstacle_at_z0(http) -> None:  # noqa: ANN001

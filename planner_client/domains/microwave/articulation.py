@@ -49,10 +49,9 @@ class Articulation:
     def at(self, angle: float) -> np.ndarray:
         """World points of the object with the door at `angle` (clipped to [0, WIDEST])."""
         a = float(np.clip(angle, 0.0, WIDEST))
-        rho = np.hypot(self.door[:, 0], self.door[:, 1])
-        phi = np.arctan2(self.door[:, 1], self.door[:, 0]) + (a - self.angle)
-        turned = np.stack([rho * np.cos(phi), rho * np.sin(phi), self.door[:, 2]], 1)
-        door = turned @ self.basis.T + self.origin
+        d = a - self.angle  # a turn about the hinge axis (door coordinates' third axis)
+        turn = np.array([[np.cos(d), -np.sin(d), 0.0], [np.sin(d), np.cos(d), 0.0], [0, 0, 1]])
+        door = self.door @ turn.T @ self.basis.T + self.origin
         return np.concatenate([self.body, self.panel(a), door], 0)
 
     def panel(self, angle: float) -> np.ndarray:
