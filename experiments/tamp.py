@@ -61,7 +61,7 @@ class TampConfig:
 def problem_of(task: TaskInstance) -> MicrowaveProblem:
     """What the planner is told, and sees, of `task` at its start."""
     poses = {n: np.asarray(d["pose"]) for n, d in task.known().items()}
-    return _told(task, task.scene.door_angle, poses, list(task.goal_stowed), look=0)
+    return _told(task, task.scene.door_angle, poses, list(task.goal_stowed), 0, task.rail_x)
 
 
 STOWED_TOL = 0.03  # m: a box this close to where its Stow put it counts as stowed
@@ -73,14 +73,17 @@ def observed_again(
     poses: dict[str, np.ndarray],
     stowed: set[str],
     look: int,
+    rail_x: float | None = None,
 ) -> MicrowaveProblem | None:
     """What the robot is told and sees after executing: a new cloud of the door at
     `door_angle` (the same viewpoint, fresh sensor noise), the boxes at their `poses`, the
-    goal less the boxes in `stowed`; None when no goal is left."""
+    goal less the boxes in `stowed`, the robot's carriage at `rail_x` (None: where the task
+    started it; a plan can leave it elsewhere, clear of a door opened wide); None when no
+    goal is left."""
     left = [b for b in task.goal_stowed if b not in stowed]
     if task.goal_door is None and not left:
         return None
-    return _told(task, door_angle, poses, left, look)
+    return _told(task, door_angle, poses, left, look, task.rail_x if rail_x is None else rail_x)
 
 
 def _told(
@@ -89,6 +92,7 @@ def _told(
     poses: dict[str, np.ndarray],
     goal_stowed: list[str],
     look: int,
+    rail_x: float,
 ) -> MicrowaveProblem:
     """The observation of look `look` (0: the first; each its own sensor noise) with the
     boxes' sizes and `poses` and the task's goal."""
@@ -97,7 +101,7 @@ def _told(
                     viewpoint=task.viewpoint_seed, seed=task.seed + 7919 * look)  # fmt: skip
     boxes = {n: KnownBox.from_dict(n, {"size": d["size"], "pose": list(poses[n])})
              for n, d in task.known().items()}  # fmt: skip
-    return MicrowaveProblem(clouds=[cloud], boxes=boxes, rail_x=task.rail_x,
+    return MicrowaveProblem(clouds=[cloud], boxes=boxes, rail_x=rail_x,
                             goal_door=task.goal_door, goal_stowed=goal_stowed)  # fmt: skip
 
 
@@ -163,7 +167,8 @@ def closed_loop(
     for look in range(1, cfg.replans + 1):
         poses = run.box_poses()
         stowed |= seen_stowed(last, poses)
-        problem = observed_again(task, run.door_angle(), poses, stowed, look)
+        rail = round(float(run.ex.config()[0]), 3)
+        problem = observed_again(task, run.door_angle(), poses, stowed, look, rail)
         if problem is None:
             break
         pcfg = replace(cfg.planner(), seed=cfg.seed + 100_003 * look)

@@ -307,6 +307,18 @@ def test_a_push_towards_a_door_predicate_the_state_holds_is_not_drawn(http) -> N
         assert len(first("fully_closed", opened)) == 1
 
 
+def test_a_door_the_plan_closed_is_not_pushed_open_again(http) -> None:  # noqa: ANN001
+    """The tool opens a handle-less door from inside the gap: from a state a push of the
+    plan closed, no push is drawn (the outcome model predicts such doors open to 1.7-2.0
+    rad, and executed the door stayed at 0.01 rad); from the observed ajar door it is."""
+    task = sample_task("stow-close-b", 1)
+    with _streams(http, task, seed=1) as (_problem, streams, z0):
+        shut = LatentState(z0.z, predicted_angle=0.02, predicted_std=0.05, frame=z0.z)
+        for goal in ("fully_open", None):
+            assert list(itertools.islice(streams.push_gen(goal)("mw", shut), 1)) == []
+        assert len(list(itertools.islice(streams.push_gen("fully_open")("mw", z0), 1))) == 1
+
+
 def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: ANN001
     """Stow-Close seed 0 (the door observed open 1.30 rad): the hand sliding the box out of
     the cavity passes 2-3 cm off the door's panel; with the box and arm kept 3 cm off the
@@ -364,6 +376,33 @@ def test_an_opening_approach_leaves_a_door_ajar_where_it_is(http) -> None:  # no
             assert abs(run.door_angle() - before) < 0.05
 
 
+def test_a_closing_push_from_a_door_the_plan_opened_closes_it(http) -> None:  # noqa: ANN001
+    """Stow-Close-B seed 2: a closing push from the state an opening push predicts is drawn
+    from the encoding of that state's points (the observation with the door turned). Its
+    waypoints meet the door the arm opened, and executed after the opening push it closes
+    it. Drawn from the push's sampled z_T instead, 8 of 8 such pushes at seeds 0-2 passed
+    the door by and left it at 1.58-1.86 rad (measured)."""
+    task = sample_task("stow-close-b", 2)
+    problem = problem_of(task)
+    with planning_streams(problem, http, PlannerConfig(seed=2)) as streams:
+        opening = next(x for x in streams.push_gen("fully_open")("mw", streams.z0) if x)
+        tr1, z2 = opening
+        assert z2.encoded is not None
+        reading = streams.reading_of(z2)
+        np.testing.assert_array_equal(reading.z[0], z2.encoded)
+        tr2, _z3 = next(x for x in streams.push_gen("fully_closed")("mw", z2) if x)
+    with SceneRun(task) as run:
+        for body in run.built.boxes.values():  # the pushes alone: the box is set aside
+            run.built.client.resetBasePositionAndOrientation(body, [1.5, 1.5, 0.5], [0, 0, 0, 1])
+        for tr in (tr1, tr2):
+            for path, times in ((tr.to_start, None), (tr.path, tr.times), (tr.to_rest, None)):
+                run.ex.follow(path, times, settle_s=0.0)
+            run.ex.settle(0.3)
+            if tr is tr1:
+                assert run.door_angle() > 1.4
+        assert run.door_angle() < 0.2, run.door_angle()
+
+
 @contextmanager
 def _true_microwave(task):  # noqa: ANN001, ANN202
     """The task's true scene: (its client, the microwave's body, a point probe); closed
@@ -414,6 +453,36 @@ def test_a_predicted_state_is_the_observed_body_with_the_door_turned(http) -> No
     far = _distances_to_object(task, angle, rng.choice(decoded.surface, 300, replace=False))
     assert np.median(near) < 0.012
     assert np.median(near) < 0.5 * np.median(far)
+
+
+def test_the_arm_rests_clear_of_a_door_opened_into_its_start(http) -> None:  # noqa: ANN001
+    """Stow-Close-B seed 0: the door opened wide (1.65 rad) swings into the arm at its start
+    (truth: 5 mm into it). At a predicted state with the door there, the arm rests on the
+    rail position nearest the start that its turned observation leaves clear, and the true
+    door clears the arm there; at the observed state it rests at the start. The turned
+    state carries the encoding the learned checks ask about."""
+    task = sample_task("stow-close-b", 0)
+    with _streams(http, task, seed=0) as (problem, streams, z0):
+        state = LatentState(z0.z, predicted_angle=WIDEST, predicted_std=0.05, frame=z0.z)
+        streams.surfaces([state])
+        rest = streams.rest(state)
+        np.testing.assert_array_equal(streams.rest(z0), problem.home)
+        assert state.encoded is not None and state.encoded.shape == z0.z.shape
+    assert rest[0] != problem.home[0]
+    np.testing.assert_array_equal(rest[1:], problem.home[1:])
+    built = build_scene(task.scene, with_robot=True, rail_x=task.rail_x)
+    try:
+        c, robot = built.client, built.robot
+        mw = next(b for b, n in SceneExecutor(built).names.items() if n == "microwave")
+        c.resetJointState(mw, 0, WIDEST)
+
+        def gap(q: np.ndarray) -> float:
+            robot.set_config(float(q[0]), q[1:])  # type: ignore[union-attr]
+            return min([h[8] for h in c.getClosestPoints(robot.body, mw, 0.3)] or [0.3])  # type: ignore[union-attr]
+
+        assert gap(problem.home) < 0.0 < gap(rest)
+    finally:
+        c.disconnect()
 
 
 def _door_surface(task, n: int = 4000, seed: int = 0) -> np.ndarray:  # noqa: ANN001

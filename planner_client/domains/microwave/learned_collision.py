@@ -107,14 +107,19 @@ def _points(s: LatentState) -> np.ndarray | None:
 def _query(
     client: SamplerClientBase, states: Sequence[LatentState], poses: np.ndarray, sizes: np.ndarray
 ) -> np.ndarray:
-    z = np.stack([s.z for s in states])
-    # a predicted state's door frame is read from the observed state it came from
+    # a state with an encoding of its points is asked about by it: world frame, own door
+    # frame; else a predicted state's door frame is read from the observed state it came from
+    z = np.stack([s.z if s.encoded is None else s.encoded for s in states])
     frame = None
-    if any(s.frame is not None for s in states):
-        frame = np.stack([s.z if s.frame is None else s.frame for s in states])
+    if any(s.frame is not None and s.encoded is None for s in states):
+        frame = np.stack(
+            [s.frame if s.frame is not None and s.encoded is None else zi
+             for s, zi in zip(states, z, strict=True)]
+        )  # fmt: skip
     pose_q = np.concatenate(
-        [reflect(poses[i : i + 1], s.plane) for i, s in enumerate(states)], axis=0
-    )
+        [reflect(poses[i : i + 1], s.plane if s.encoded is None else None)
+         for i, s in enumerate(states)], axis=0,
+    )  # fmt: skip
     out = []
     for a in range(0, len(z), MAX_QUERIES):
         r = client.collision(

@@ -71,10 +71,13 @@ from planner_client.motion.push import AUTO_ORDER, PushMotionConfig, plan_arm_pu
 from planner_client.samplers import PushSampler, Reading
 from planner_client.tamp import Stream, StreamInfo, stream
 from sim.dataset.labels import FULLY_CLOSED_MAX, FULLY_OPEN_MIN
+from sim.robot.panda import RAIL_JOINT
 from sim.scene import TABLE_CENTER_XY, TABLE_SIZE, TABLE_TOP_Z
 
 SURFACE_POINTS = 4096  # decoded points standing for a predicted state
 SURFACE_SEED = 0xD5C0
+ENCODE_POINTS = 2048  # points of a turned observation the encoder reads
+ENCODE_SEED = 0xE4C0
 TABLE_EDGE = 0.08  # m, table placements keep this far from the table's edge
 OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the object's points
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
@@ -97,6 +100,11 @@ CONTACT_ROWS = 0.35  # joint-space distance from a push's contact the learned ch
 # (what the approach is planned around) cleared all eight by 2 cm or more
 APPROACH_SINK = 0.01
 APPROACH_STRIDE = 6  # rows of the approach's RRT part checked against it (its straight end: all)
+# m the arm at rest keeps from the object at a predicted state; the carriage moves along the
+# rail (RAIL_STEP at a time, nearest the start first) until it does: a door opened wide
+# swings into the arm at its start at 2 of 8 Stow-Close-B tasks (seeds 0 and 7)
+REST_CLEARANCE = 0.03
+RAIL_STEP = 0.05
 
 
 @dataclass(frozen=True)
@@ -152,6 +160,7 @@ class MicrowaveStreams:
         # keyed by the pose and state objects (compared by identity) and the grasp's id, the
         # grasp held beside the configuration so its id stays its own
         self._confs: dict[tuple[Any, int, Any], tuple[Any, Any]] = {}
+        self._rests: dict[LatentState, np.ndarray] = {}  # state -> the arm's rest there
         # the points the initial state shows or implies: where placements keep away from
         decoded = self.client.decode(self.z0.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
         self.object_points = np.concatenate(
@@ -191,6 +200,9 @@ class MicrowaveStreams:
         space."""
         if state is self.z0:
             return self.reading0
+        if state.encoded is not None:  # the turned observation as the encoder reads it
+            return Reading(clouds=(np.asarray(state.surface, dtype=np.float32),),
+                           z=state.encoded[None])  # fmt: skip
         pts = np.array(self.surface(state), dtype=np.float32, copy=True)
         if state.plane is not None:
             pts[:, 0] = 2 * state.plane - pts[:, 0]
@@ -201,9 +213,14 @@ class MicrowaveStreams:
         predicted for, the observed body with the door turned to the predicted angle (when
         the frame is read); any other, the surface decoded from its latent (one request)."""
         todo = [s for s in states if s.surface is None]
-        for s in todo:
-            if self.articulation is not None and not s.observed and s.predicted_angle is not None:
-                s.surface = self.articulation.at(s.predicted_angle)
+        turned = [
+            s for s in todo
+            if self.articulation is not None and not s.observed and s.predicted_angle is not None
+        ]  # fmt: skip
+        for s in turned:
+            s.surface = self.articulation.at(s.predicted_angle)  # type: ignore[union-attr]
+        if turned:  # the learned checks ask about the encoding of these points
+            self._encode_points(turned)
         todo = [s for s in todo if s.surface is None]
         if not todo:
             return
@@ -212,6 +229,22 @@ class MicrowaveStreams:
             if s.plane is not None:
                 pts[:, 0] = 2 * s.plane - pts[:, 0]
             s.surface = pts
+
+    def _encode_points(self, states: list[LatentState]) -> None:
+        """Each state's `encoded`: the encoder's latent of ENCODE_POINTS of its surface (a
+        fixed draw). A turned observation is the planner's best picture of a predicted
+        state, and the collision model reads it better than the sampled z_T: on arm-link
+        boxes near Stow-Close-B seeds 0-2's predicted wide-open doors, AUROC 0.85 against
+        0.71 (decision 0030)."""
+        rng = np.random.default_rng(ENCODE_SEED)
+        clouds = []
+        for s in states:
+            pts = np.asarray(s.surface)
+            pick = rng.choice(len(pts), ENCODE_POINTS, replace=len(pts) < ENCODE_POINTS)
+            clouds.append(pts[pick])
+        r = self.client.encode(np.stack(clouds).astype(np.float32))
+        for s, z in zip(states, np.asarray(r.latents, dtype=np.float32), strict=True):
+            s.encoded = z
 
     def push_states(self, tr: PushTraj) -> list[LatentState]:
         """The push's sampled states z_2..z_T with their decoded surfaces (made once)."""
@@ -245,6 +278,29 @@ class MicrowaveStreams:
                 out.append(self.scene.state_obstacle(self._z0_panel))
         return out
 
+    def rest(self, state: LatentState) -> np.ndarray:
+        """The arm's rest configuration with the object at `state`: where actions at that
+        state start and end (a push starts at its first state's, ends at its last's). The
+        observed state's is the robot's start; a predicted state's is the start's arm on
+        the rail position nearest the start's at which the arm keeps REST_CLEARANCE from
+        the object and the table and boxes (the start when none does)."""
+        home = self.scene.problem.home
+        if state is self.z0 or state.observed:
+            return home
+        if state not in self._rests:
+            self._rests[state] = home
+            panda = self.scene.panda
+            lo, hi = panda.limits(RAIL_JOINT)
+            rails = np.arange(lo, hi + 1e-9, RAIL_STEP)
+            clear = CollisionChecker(panda, self.state_obstacles(state), REST_CLEARANCE)
+            with preserved_configuration(panda):
+                for x in [home[0], *sorted(rails, key=lambda v: (abs(v - home[0]), v))]:
+                    q = np.array([x, *home[1:]])
+                    if clear.is_valid(q):
+                        self._rests[state] = q
+                        break
+        return self._rests[state]
+
     # --- pushes -------------------------------------------------------------------------------
 
     def push_gen(self, goal: str | None):  # type: ignore[no-untyped-def]
@@ -256,6 +312,14 @@ class MicrowaveStreams:
             # predicted wide-open door took 51 s of a 150 s budget)
             if goal is not None and self.door_test(goal)(o, z1):
                 return  # exhausted: the planner drops the instance
+            # the tool opens a door from inside the gap (or by a handle): a door the plan's
+            # own push closed is not pushed again (a push that keeps it shut changes
+            # nothing). The outcome model predicts 1.7-2.0 rad for opening pushes from such
+            # states at Stow-Close-B seeds 0-2 (it never saw a handle-less door fail to open
+            # from shut), and a plan that closed the door to move the box and reopened it
+            # left the door at 0.01 rad (seed 1)
+            if not z1.observed and self.door_test("fully_closed")(o, z1):
+                return
             reading = self.reading_of(z1)
             while True:
                 seed = self.cfg.seed * 100_003 + next(self._push_seed) * 7919
@@ -281,16 +345,19 @@ class MicrowaveStreams:
         around z1, then a straight insertion of the tool), the push, a straight retreat from
         the door and a motion back to rest around z2; None when any part cannot be planned."""
         q = np.array(cands.q[i], dtype=np.float64, copy=True)
-        plane = cands.plane_of(i) if z1.plane is None else z1.plane
-        if z1.plane is not None:  # sampled in the mirrored space of z1: back to the world
-            q[:, 0] = 2 * z1.plane - q[:, 0]
+        # the reading's space: z1's own (mirrored for a state drawn from the mirrored
+        # reading), or the world's (the observation; a turned observation's encoding)
+        space = z1.plane if z1.encoded is None else None
+        plane = cands.plane_of(i) if space is None else space
+        if space is not None:  # sampled in the mirrored space of z1: back to the world
+            q[:, 0] = 2 * space - q[:, 0]
         panda = self.scene.panda
-        home = self.scene.problem.home
         mu = None if cands.predicted_angle is None else float(cands.predicted_angle[i])
         sd = None if cands.predicted_std is None else float(cands.predicted_std[i])
         # the sample's z_1 is z1 as read in the candidate's branch (the mirrored reading's,
         # for a mirrored candidate): the observed state every state it leads to is located by
-        frame = z1.frame if z1.frame is not None else np.asarray(cands.z[i][0])
+        own = z1.frame is None or z1.encoded is not None
+        frame = np.asarray(cands.z[i][0]) if own else z1.frame
         z2 = LatentState(np.asarray(cands.z[i][-1]), plane=plane, predicted_angle=mu,
                          predicted_std=sd, frame=frame)  # fmt: skip
         with preserved_configuration(panda):
@@ -305,7 +372,7 @@ class MicrowaveStreams:
                     approach_time_s=self.cfg.motion_time_s,
                     order=self._orientations(goal),
                 ),  # fmt: skip
-                start=home,
+                start=self.rest(z1),
                 accept=lambda rows: self._arm_clear(rows, z1, z2),
             )
         if not plan.ok:
@@ -320,7 +387,7 @@ class MicrowaveStreams:
         retreat = self._retreat(push[-1], q, z2)
         if retreat is None:
             return None
-        back = self._rrt(retreat[-1], home, z2, None, contact=(True, False))
+        back = self._rrt(retreat[-1], self.rest(z2), z2, None, contact=(True, False))
         if back is None:
             return None
         p_goal = None if cands.p_goal is None else float(cands.p_goal[i])
@@ -604,7 +671,7 @@ class MicrowaveStreams:
         (the stow pose's own, or a fresh one) end to end."""
         del o
         grasps = grasping.grasps(b.size, self.rng)
-        home = self.scene.problem.home
+        rest = self.rest(z)
         yaw1, yaw2 = float(upright(p1.pose)[3]), float(upright(p2.pose)[3])
         while True:
             if p2.grasp is not None:
@@ -620,9 +687,9 @@ class MicrowaveStreams:
                 return  # the stow pose's one grasp does not reach the box at p1
             if p2.grasp is not None and not (self._conf(b, p1, g, z) and self._conf(b, p2, g, z)):
                 return  # the stow pose's one grasp picks or places nowhere around z
-            yield self._pick_place(b, p1, p2, g, z, home)
+            yield self._pick_place(b, p1, p2, g, z, rest)
 
-    def _pick_place(self, b, p1, p2, g, z, home):  # type: ignore[no-untyped-def]
+    def _pick_place(self, b, p1, p2, g, z, rest):  # type: ignore[no-untyped-def]
         # both ends' configurations clear the object as it stands at z (a stow pose's too:
         # the arm reaches in past the door as the state has it)
         stow = p2.kind == "stow"
@@ -633,7 +700,7 @@ class MicrowaveStreams:
         if place is None:
             return None
         held = grasping.attachment(self.scene, b, g)
-        to_pick = self._rrt(home, pick.q, z, None)
+        to_pick = self._rrt(rest, pick.q, z, None)
         if to_pick is None:
             return None
         # a stowed box is carried to where it slides in (the slide's outer end)
@@ -651,7 +718,7 @@ class MicrowaveStreams:
             and self._segments_hit(z, [(insert, held), (lower, held), (retreat, None)])
         ):
             return None
-        to_rest = self._rrt(retreat[-1], home, z, None)
+        to_rest = self._rrt(retreat[-1], rest, z, None)
         if to_rest is None:
             return None
         segments = [

@@ -85,7 +85,10 @@ class LatentState:
     the world-frame cloud the planner keeps the arm off (observed: the cloud; predicted: the
     decoded complete surface, filled in on first use). `frame`: the latent the learned
     check reads the door frame from (a predicted state's: the observed state it was
-    predicted from, in its branch, since the hinge does not move; None: z itself)."""
+    predicted from, in its branch, since the hinge does not move; None: z itself).
+    `encoded`: the encoder's latent of `surface`, for a predicted state whose surface is the
+    observation with the door turned: the learned collision checks ask about it (in the
+    world's frame, its own door frame) instead of z."""
 
     z: np.ndarray
     plane: float | None = None
@@ -95,6 +98,7 @@ class LatentState:
     predicted_std: float | None = None
     extent: np.ndarray | None = None  # points bounding the object (default: the surface)
     frame: np.ndarray | None = None
+    encoded: np.ndarray | None = None
 
     def __repr__(self) -> str:
         kind = "observed" if self.observed else "predicted"

@@ -52,10 +52,14 @@ class _Fake:
     def __init__(self) -> None:
         self.rows: list[int] = []
         self.frames: list[np.ndarray | None] = []
+        self.latents: list[np.ndarray] = []
+        self.poses: list[np.ndarray] = []
 
     def collision(self, z, pose, size, frame_latents=None):  # noqa: ANN001, ANN202
         self.rows.append(len(z))
         self.frames.append(frame_latents)
+        self.latents.append(np.asarray(z))
+        self.poses.append(np.asarray(pose))
 
         class R:
             probability = [1.0] * len(z)
@@ -74,6 +78,23 @@ def test_a_predicted_state_is_located_by_the_state_it_was_predicted_from() -> No
     states = [LatentState(zt, frame=z0), LatentState(zt)]
     probabilities(fake, states, np.repeat(pose, 2, 0), np.repeat(size, 2, 0))  # type: ignore[arg-type]
     np.testing.assert_array_equal(fake.frames[1], np.stack([z0, zt]))
+
+
+def test_a_state_with_an_encoding_of_its_points_is_asked_about_by_it() -> None:
+    """A predicted state whose points are the turned observation carries their encoding:
+    the query sends it (not the sampled z), in the world's frame (a mirrored draw's boxes
+    are not reflected) with its own door frame; a state beside it without one is asked
+    about as before."""
+    fake = _Fake()
+    pose, size = np.array([[0.1, 0.85, 0.6, 0.3]]), np.array([[0.05] * 3])
+    z0, zt, enc = np.full(8, 7.0), np.full(8, 1.0), np.full(8, 3.0)
+    turned = LatentState(zt, plane=0.4, frame=z0, encoded=enc)
+    drawn = LatentState(zt, plane=0.4, frame=z0)
+    probabilities(fake, [turned, drawn], np.repeat(pose, 2, 0), np.repeat(size, 2, 0))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(fake.latents[0], np.stack([enc, zt]))
+    np.testing.assert_array_equal(fake.frames[0], np.stack([enc, z0]))
+    np.testing.assert_allclose(fake.poses[0][0], pose[0])
+    np.testing.assert_allclose(fake.poses[0][1], reflect(pose, 0.4)[0])
 
 
 def test_far_boxes_are_clear_without_a_query_and_near_ones_share_one() -> None:
