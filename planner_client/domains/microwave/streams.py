@@ -22,10 +22,13 @@ grasps, placements, IK and motions through the planner's own PyBullet client.
   on the table, or stowed at its own state).
 
 Every motion is planned around the object as the planner knows it at that state: the
-observed cloud for the initial state; for a predicted state the decoded surface guides
+observed cloud for the initial state; for a predicted state its points (the observation
+with the door turned to the predicted angle, or the surface decoded from z_t) guide
 RRTConnect and the learned PairwiseCollision on the links' boxes certifies the path
-(`learned_collision.py`). Push candidates come best first by the protocol's choice rule
-(`PushSampler`), `push_fallbacks` of them per sampler call.
+(`learned_collision.py`), asking about the encoding of a turned observation. Actions at a
+state start and end at the arm's rest there (`MicrowaveStreams.rest`). Push candidates
+come best first by the protocol's choice rule (`PushSampler`), `push_fallbacks` of them
+per sampler call.
 """
 
 from __future__ import annotations
@@ -195,9 +198,11 @@ class MicrowaveStreams:
         return state.surface  # type: ignore[return-value]
 
     def reading_of(self, state: LatentState) -> Reading:
-        """A reading to sample from: the observation's own for the observed state; else the
-        predicted latent with its decoded surface, in the latent's own (possibly mirrored)
-        space."""
+        """A reading to sample from: the observation's own for the observed state; the
+        turned observation with its encoding, in the world's frame, for a state made from
+        it (drawn from the sampled z_T instead, 8 of 8 closing pushes from an opened door
+        left it open: decision 0030); else the predicted latent with its decoded surface, in
+        the latent's own (possibly mirrored) space."""
         if state is self.z0:
             return self.reading0
         if state.encoded is not None:  # the turned observation as the encoder reads it
@@ -219,7 +224,7 @@ class MicrowaveStreams:
         ]  # fmt: skip
         for s in turned:
             s.surface = self.articulation.at(s.predicted_angle)  # type: ignore[union-attr]
-        if turned:  # the learned checks ask about the encoding of these points
+        if turned:  # the learned checks ask about their encoding, and pushes start from it
             self._encode_points(turned)
         todo = [s for s in todo if s.surface is None]
         if not todo:
