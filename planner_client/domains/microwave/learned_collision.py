@@ -11,7 +11,9 @@ Two kinds of question:
   around points of its true surface, a held box its own extents and yaw.
 
 A state drawn from the mirrored reading (`LatentState.plane`) is the mirror image of the
-object: the boxes are reflected through the plane before the query, which is exact.
+object: the boxes are reflected through the plane before the query, which is exact. A
+state whose points are the observation with the door turned is asked about by their
+encoding (`LatentState.encoded`), in the world's frame (decision 0030).
 
 Broad phase: the model was trained on boxes near the object, and far from it its answers
 mean nothing (boxes half a metre away came out at p ~ 1). So a box is asked about only when
@@ -104,22 +106,24 @@ def _points(s: LatentState) -> np.ndarray | None:
     return s.extent if s.extent is not None else s.surface
 
 
+def _asked(s: LatentState) -> tuple[np.ndarray, np.ndarray | None, float | None]:
+    """(latent, the latent its door frame is read from (None: its own), mirror plane) a
+    state is asked about by: a turned observation's encoding, in the world's frame; else
+    its latent, a predicted state's frame read from the observed state it came from."""
+    if s.encoded is not None:
+        return s.encoded, None, None
+    return s.z, s.frame, s.plane
+
+
 def _query(
     client: SamplerClientBase, states: Sequence[LatentState], poses: np.ndarray, sizes: np.ndarray
 ) -> np.ndarray:
-    # a state with an encoding of its points is asked about by it: world frame, own door
-    # frame; else a predicted state's door frame is read from the observed state it came from
-    z = np.stack([s.z if s.encoded is None else s.encoded for s in states])
-    frame = None
-    if any(s.frame is not None and s.encoded is None for s in states):
-        frame = np.stack(
-            [s.frame if s.frame is not None and s.encoded is None else zi
-             for s, zi in zip(states, z, strict=True)]
-        )  # fmt: skip
-    pose_q = np.concatenate(
-        [reflect(poses[i : i + 1], s.plane if s.encoded is None else None)
-         for i, s in enumerate(states)], axis=0,
-    )  # fmt: skip
+    asked = [_asked(s) for s in states]
+    z = np.stack([a[0] for a in asked])
+    frame = None  # None: each latent's own door frame
+    if any(a[1] is not None for a in asked):
+        frame = np.stack([zi if a[1] is None else a[1] for a, zi in zip(asked, z, strict=True)])
+    pose_q = np.concatenate([reflect(poses[i : i + 1], a[2]) for i, a in enumerate(asked)], axis=0)
     out = []
     for a in range(0, len(z), MAX_QUERIES):
         r = client.collision(

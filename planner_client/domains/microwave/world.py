@@ -88,7 +88,8 @@ class LatentState:
     predicted from, in its branch, since the hinge does not move; None: z itself).
     `encoded`: the encoder's latent of `surface`, for a predicted state whose surface is the
     observation with the door turned: the learned collision checks ask about it (in the
-    world's frame, its own door frame) instead of z."""
+    world's frame, its own door frame) instead of z, and pushes from the state start from
+    it."""
 
     z: np.ndarray
     plane: float | None = None
