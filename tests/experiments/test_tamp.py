@@ -28,6 +28,7 @@ from planner_client.clients import HttpSamplerClient, ZenohSamplerClient  # noqa
 from planner_client.domains.microwave import PlannerConfig, plan_task  # noqa: E402
 from planner_client.domains.microwave.articulation import WIDEST  # noqa: E402
 from planner_client.domains.microwave.planner import planning_streams  # noqa: E402
+from planner_client.domains.microwave.streams import STOW_BUDGET  # noqa: E402
 from planner_client.domains.microwave.world import BoxPose, LatentState  # noqa: E402
 from services.cluster import ClusterConfig, LocalCluster  # noqa: E402
 from services.engine.engine import SamplerEngine  # noqa: E402
@@ -331,6 +332,24 @@ def test_a_stow_slides_out_beside_a_door_standing_open(http) -> None:  # noqa: A
         poses = streams.stow_pose_gen(box, p1, "mw", z0)
         found = [next(poses) for _ in range(4)]
     assert sum(p is not None for p in found) >= 3, found
+
+
+def test_a_state_that_refused_the_arm_a_stow_thrice_gives_up_at_once(http, monkeypatch) -> None:  # noqa: ANN001
+    """Stow-pose calls that reach the arm and find no stow cost seconds each (at a door
+    ajar, every one of them): after STOW_BUDGET of them for a box at a state, the calls
+    there, for any pick pose, answer None without trying the arm again."""
+    task = sample_task("stow-close", 0)
+    with _streams(http, task, seed=0) as (problem, streams, z0):
+        box = problem.boxes[problem.goal_stowed[0]]
+        tried: list[int] = []
+        monkeypatch.setattr(streams, "_reachable_stow", lambda *a: tried.append(1))
+        p1 = BoxPose(box.name, box.pose, "initial")
+        gen = streams.stow_pose_gen(box, p1, "mw", z0)
+        out = [next(gen) for _ in range(STOW_BUDGET + 2)]
+        other = BoxPose(box.name, box.pose.copy(), "table")
+        out.append(next(streams.stow_pose_gen(box, other, "mw", z0)))
+    assert out == [None] * (STOW_BUDGET + 3)
+    assert len(tried) == STOW_BUDGET
 
 
 def test_the_empty_hand_leaves_the_cavity_straight_after_a_stow(http) -> None:  # noqa: ANN001

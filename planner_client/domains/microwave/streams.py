@@ -86,6 +86,10 @@ OBJECT_CLEARANCE = 0.12  # m, table placements keep this far (xy) from the objec
 PUSH_SINK = 0.005  # m the arm behind the tool may come into a state's points in a push
 GRASP_ROUND = 16  # grasps one stow-pose call looks through for one that reaches the box
 STOW_TRIES = 6  # cavity poses with a clear way in one stow-pose call tests for the arm
+# stow-pose calls for a box at one state that reach the arm and find no stow, before the
+# calls there give up at once: at Stow-Close-B seed 1's door ajar each took 2-5 s (six
+# stow configurations tried and failed), ten calls a run
+STOW_BUDGET = 3
 TABLE_TRIES = 4  # table poses one table-pose call tests for the arm
 TABLE_GRASPS = 8  # grasps tested per table pose
 # cavity fits in a row whose way in is blocked before a stow-pose call gives up: 14-24 of
@@ -164,6 +168,7 @@ class MicrowaveStreams:
         # grasp held beside the configuration so its id stays its own
         self._confs: dict[tuple[Any, int, Any], tuple[Any, Any]] = {}
         self._rests: dict[LatentState, np.ndarray] = {}  # state -> the arm's rest there
+        self._stow_misses: Counter[tuple[str, LatentState]] = Counter()  # (box, state)
         # the points the initial state shows or implies: where placements keep away from
         decoded = self.client.decode(self.z0.z[None], SURFACE_POINTS, seed=SURFACE_SEED)
         self.object_points = np.concatenate(
@@ -560,7 +565,7 @@ class MicrowaveStreams:
         grasps = grasping.grasps(b.size, self.rng, grasping.STOW_GRASPS)
         yaw0 = float(upright(p1.pose)[3])
         while True:
-            if shut:
+            if shut or self._stow_misses[(b.name, z)] >= STOW_BUDGET:
                 yield None
                 continue
             # side grasps that reach the box at p1 from the robot's side; every one of them
@@ -585,7 +590,10 @@ class MicrowaveStreams:
                 clear = self._cavity_poses(b, g, z)
             else:
                 clear = itertools.chain([first], clear)
-            yield self._reachable_stow(b, g, clear, z)
+            out = self._reachable_stow(b, g, clear, z)
+            if out is None:
+                self._stow_misses[(b.name, z)] += 1
+            yield out
 
     def _cavity_poses(self, b: KnownBox, g: Any, z: LatentState) -> Iterator[np.ndarray | None]:
         """Cavity poses of b (`cavity.sample_stow_poses`, nearest the front) at the yaws
